@@ -1,0 +1,117 @@
+"""The model manifest (README §8) and the two configurations of README §13."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+FORMAT = "evadrive-model"
+FORMAT_VERSION = 1
+OBJECTIVES = ("NC", "DAC", "EP", "TTC", "C")
+
+# NC:DAC:EP:TTC:C weights (README §13 / the brief)
+PRESETS = {
+    "conservative": [0.4, 0.2, 0.1, 0.2, 0.1],
+    "balanced": [0.2, 0.2, 0.2, 0.2, 0.2],
+    "aggressive": [0.1, 0.2, 0.4, 0.1, 0.2],
+    "comfort": [0.2, 0.2, 0.1, 0.1, 0.4],
+}
+
+
+def diffusion_coefficients(train_steps: int, beta_start: float, beta_end: float, step: int):
+    """(c_a, c_s) = (sqrt(abar_t), sqrt(1 - abar_t)) of the scaled-linear schedule, float64."""
+    betas = np.linspace(math.sqrt(beta_start), math.sqrt(beta_end), train_steps, dtype=np.float64) ** 2
+    abar = np.cumprod(1.0 - betas)
+    return float(np.sqrt(abar[step])), float(np.sqrt(1.0 - abar[step]))
+
+
+def _diffusion(step: int = 8) -> dict:
+    c_a, c_s = diffusion_coefficients(1000, 1e-4, 0.02, step)
+    return {"schedule": "scaled_linear", "train_steps": 1000, "beta_start": 1e-4,
+            "beta_end": 0.02, "step": step, "c_a": c_a, "c_s": c_s}
+
+
+@dataclass(frozen=True)
+class Config:
+    """Every size of a model; field order is the manifest's key order."""
+    name: str
+    d_model: int
+    n_heads: int
+    d_ffn: int
+    n_candidates: int
+    n_poses: int
+    n_history: int
+    n_image_tokens: int
+    d_image: int
+    d_ego: int
+    n_stage1_layers: int
+    n_decoder_layers: int
+    d_critic: int
+    objectives: list = field(default_factory=lambda: list(OBJECTIVES))
+    pose_offset: list = field(default_factory=lambda: [1.2, 20.0, 2.0])
+    pose_scale: list = field(default_factory=lambda: [56.9, 46.0, 3.9])
+    layer_norm_eps: float = 1e-5
+    diffusion: dict = field(default_factory=_diffusion)
+    tau: float = 0.5
+    default_iterations: int = 2
+    max_iterations: int = 4
+    default_guidance: int = 4
+    presets: dict = field(default_factory=lambda: {k: list(v) for k, v in PRESETS.items()})
+
+    @property
+    def d_head(self) -> int:
+        return self.d_model // self.n_heads
+
+    def to_manifest(self) -> dict:
+        m = {"format": FORMAT, "format_version": FORMAT_VERSION}
+        for f in dataclasses.fields(self):
+            m[f.name] = getattr(self, f.name)
+        return m
+
+    def to_json(self) -> str:
+        # Python floats print shortest-round-trip, so c_a/c_s are the exact float64 values.
+        return json.dumps(self.to_manifest(), indent=2) + "\n"
+
+    @staticmethod
+    def from_manifest(m: dict, source: str = "manifest.json") -> "Config":
+        if m.get("format") != FORMAT:
+            raise ValueError(f"{source}: unknown format {m.get('format')!r} (expected {FORMAT!r})")
+        if m.get("format_version") != FORMAT_VERSION:
+            raise ValueError(f"{source}: unknown format_version {m.get('format_version')!r} "
+                             f"(expected {FORMAT_VERSION})")
+        names = [f.name for f in dataclasses.fields(Config)]
+        missing = [n for n in names if n not in m]
+        if missing:
+            raise ValueError(f"{source}: missing field(s) {missing}")
+        extra = sorted(set(m) - set(names) - {"format", "format_version"})
+        if extra:
+            raise ValueError(f"{source}: unknown field(s) {extra}")
+        cfg = Config(**{n: m[n] for n in names})
+        if cfg.d_model % cfg.n_heads or cfg.d_model % 2:
+            raise ValueError(f"{source}: d_model must be even and divisible by n_heads")
+        if list(cfg.objectives) != list(OBJECTIVES):
+            raise ValueError(f"{source}: objectives must be {list(OBJECTIVES)}")
+        return cfg
+
+    @staticmethod
+    def read(path) -> "Config":
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: missing")
+        return Config.from_manifest(json.loads(path.read_text()), str(path))
+
+    def write(self, path) -> None:
+        Path(path).write_text(self.to_json())
+
+
+TINY = Config(name="tiny", d_model=32, n_heads=4, d_ffn=48, n_candidates=16, n_poses=6,
+              n_history=3, n_image_tokens=10, d_image=20, d_ego=8, n_stage1_layers=2,
+              n_decoder_layers=1, d_critic=24, default_guidance=4)
+PAPER = Config(name="paper", d_model=256, n_heads=8, d_ffn=1024, n_candidates=64, n_poses=8,
+               n_history=4, n_image_tokens=256, d_image=512, d_ego=8, n_stage1_layers=2,
+               n_decoder_layers=2, d_critic=256, default_guidance=8)
+CONFIGS = {"tiny": TINY, "paper": PAPER}
