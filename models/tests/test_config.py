@@ -1,0 +1,50 @@
+"""Manifest schema (README §8) and the configurations (§13). No torch."""
+import json
+
+import numpy as np
+import pytest
+
+from evadrive import config
+from evadrive.config import CONFIGS, PAPER, TINY, Config
+
+
+def test_sizes():
+    assert (TINY.d_model, TINY.n_heads, TINY.d_ffn, TINY.n_candidates, TINY.n_poses, TINY.n_history,
+            TINY.n_image_tokens, TINY.d_image, TINY.n_stage1_layers, TINY.n_decoder_layers,
+            TINY.d_critic, TINY.default_guidance, TINY.tau) == (32, 4, 48, 16, 6, 3, 10, 20, 2, 1, 24, 4, 0.5)
+    assert (PAPER.d_model, PAPER.n_heads, PAPER.d_ffn, PAPER.n_candidates, PAPER.n_poses, PAPER.n_history,
+            PAPER.n_image_tokens, PAPER.d_image, PAPER.n_stage1_layers, PAPER.n_decoder_layers,
+            PAPER.d_critic, PAPER.default_guidance, PAPER.tau) == (256, 8, 1024, 64, 8, 4, 256, 512, 2, 2, 256, 8, 0.5)
+    assert PAPER.presets["aggressive"] == [0.1, 0.2, 0.4, 0.1, 0.2]
+
+
+def test_diffusion_coefficients():
+    betas = np.linspace(1e-2, np.sqrt(0.02), 1000) ** 2
+    abar = np.prod(1 - betas[:9])
+    c = TINY.diffusion
+    assert c["step"] == 8 and c["c_a"] == pytest.approx(np.sqrt(abar), rel=1e-14)
+    assert c["c_s"] == pytest.approx(np.sqrt(1 - abar), rel=1e-10)
+    assert c["c_a"] ** 2 + c["c_s"] ** 2 == pytest.approx(1.0, abs=1e-15)
+
+
+@pytest.mark.parametrize("name", list(CONFIGS))
+def test_manifest_round_trip(name, tmp_path):
+    cfg = CONFIGS[name]
+    cfg.write(tmp_path / "m.json")
+    m = json.loads((tmp_path / "m.json").read_text())
+    assert list(m)[:3] == ["format", "format_version", "name"]
+    assert m["format"] == "evadrive-model" and m["format_version"] == 1
+    assert Config.read(tmp_path / "m.json") == cfg
+    assert (tmp_path / "m.json").read_text() == (config.Path(__file__).parents[1] / name / "manifest.json").read_text()
+
+
+@pytest.mark.parametrize("change,match", [({"format": "other"}, "format"), ({"format_version": 2}, "format_version"),
+                                          ({"tau": None, "__drop": "tau"}, "missing"), ({"extra": 1}, "unknown field")])
+def test_manifest_refusals(change, match):
+    m = TINY.to_manifest()
+    drop = change.pop("__drop", None)
+    m.update(change)
+    if drop:
+        del m[drop]
+    with pytest.raises(ValueError, match=match):
+        Config.from_manifest(m)

@@ -1,0 +1,104 @@
+"""The multi-round loop (README §6): determinism and independence of scenes. Needs torch."""
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from evadrive import golden, pareto  # noqa: E402
+from evadrive.export import load  # noqa: E402
+from evadrive.planner import Request, plan  # noqa: E402
+from conftest import MODELS  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load(MODELS / "tiny", dtype=torch.float64)
+
+
+def requests(cfg):
+    scenes = [golden.make_scene(cfg, s) for s in range(3)]
+    w = np.array([0.2, 0.1, 0.4, 0.1, 0.2], dtype=np.float32)
+    return [Request(*scenes[0], preference=w, iterations=3, guidance=4, seed=11),
+            Request(*scenes[1], preference=w[::-1].copy(), iterations=1, guidance=2, seed=2 ** 40 + 3),
+            Request(*scenes[2], preference=w, iterations=4, guidance=16, seed=5),
+            Request(*scenes[0], preference=w, iterations=2, guidance=1, seed=12)]
+
+
+def same(a, b, rtol=0.0):
+    """Identical discrete outputs; floats equal (rtol=0) or within rtol (other batch shapes:
+    BLAS blocking depends on the number of rows, so float64 rounding may move at 1e-15)."""
+    assert a.final_index == b.final_index
+    np.testing.assert_allclose(a.trajectory, b.trajectory, rtol=rtol, atol=rtol)
+    assert len(a.rounds) == len(b.rounds)
+    for ra, rb in zip(a.rounds, b.rounds):
+        for k in ("ranks", "front"):
+            np.testing.assert_array_equal(getattr(ra, k), getattr(rb, k), err_msg=k)
+        np.testing.assert_array_equal(ra.noise, rb.noise)
+        for k in ("anchors", "stage1_poses", "candidates", "rewards", "crowding"):
+            np.testing.assert_allclose(getattr(ra, k), getattr(rb, k), rtol=rtol, atol=rtol, err_msg=k)
+        assert (ra.guidance is None) == (rb.guidance is None)
+        if ra.guidance is not None:
+            np.testing.assert_array_equal(ra.guidance, rb.guidance)
+
+
+def test_same_seed_same_output(model):
+    actor, critic, cfg = model
+    a, b = plan(actor, critic, requests(cfg)), plan(actor, critic, requests(cfg))
+    for x, y in zip(a, b):
+        same(x, y)
+
+
+def test_scene_independent_of_batch(model):
+    actor, critic, cfg = model
+    reqs = requests(cfg)
+    batch = plan(actor, critic, reqs)
+    for s, q in enumerate(reqs):
+        same(plan(actor, critic, [q])[0], batch[s], rtol=1e-12)      # alone
+    rev = plan(actor, critic, reqs[::-1])                               # reordered
+    for s in range(len(reqs)):
+        same(rev[len(reqs) - 1 - s], batch[s], rtol=1e-12)
+
+
+def test_different_seed_different_noise(model):
+    actor, critic, cfg = model
+    q = requests(cfg)[0]
+    a = plan(actor, critic, [q])[0]
+    q.seed += 1
+    b = plan(actor, critic, [q])[0]
+    assert not np.array_equal(a.rounds[0].noise, b.rounds[0].noise)
+
+
+def test_loop_semantics(model):
+    actor, critic, cfg = model
+    res = plan(actor, critic, requests(cfg))
+    for q, r in zip(requests(cfg), res):
+        assert len(r.rounds) == q.iterations
+        np.testing.assert_array_equal(r.rounds[0].anchors, actor.anchors.double().numpy())
+        for t, rd in enumerate(r.rounds):
+            assert (rd.guidance is None) == (t == q.iterations - 1)
+            if rd.guidance is not None:
+                assert len(rd.guidance) == q.guidance and set(rd.guidance) <= set(rd.front)
+                nxt = r.rounds[t + 1].anchors
+                for n in range(cfg.n_candidates):
+                    np.testing.assert_array_equal(nxt[n], rd.candidates[rd.guidance[n % q.guidance]])
+        last = r.rounds[-1]
+        assert r.final_index in last.front
+        np.testing.assert_array_equal(r.trajectory, last.candidates[r.final_index])
+        assert r.final_index == pareto.select_final(last.rewards, last.front, q.preference)[0]
+
+
+def test_float32_close_to_float64():
+    a64, c64, cfg = load(MODELS / "tiny", dtype=torch.float64)
+    a32, c32, _ = load(MODELS / "tiny")
+    q = requests(cfg)[:1]
+    r64, r32 = plan(a64, c64, q)[0], plan(a32, c32, q, dtype=torch.float32)[0]
+    x, y = r64.rounds[0].rewards, r32.rounds[0].rewards
+    assert np.abs(x - y).max() / max(np.abs(x).max(), 1) < 1e-4
+
+
+def test_rejects_bad_requests(model):
+    actor, critic, cfg = model
+    q = requests(cfg)[0]
+    q.iterations = 5
+    with pytest.raises(ValueError):
+        plan(actor, critic, [q])
