@@ -1,0 +1,240 @@
+//! Dense layers on row-major activations. Products go through the `gemm` crate (faer's
+//! kernel crate), always sequential on a block whose size the scene alone fixes, so a row's
+//! bits never depend on the batch or the thread split. Parallelism is one level up (rayon
+//! over blocks).
+
+use super::simd;
+use crate::weights::Model;
+
+/// A strided matrix view: element `(i, j)` is `data[i rs + j cs]`.
+#[derive(Debug, Clone, Copy)]
+pub struct View<'a> {
+    pub data: &'a [f32],
+    pub rows: usize,
+    pub cols: usize,
+    pub rs: usize,
+    pub cs: usize,
+}
+
+impl<'a> View<'a> {
+    pub fn row_major(data: &'a [f32], rows: usize, cols: usize, rs: usize) -> View<'a> {
+        View {
+            data,
+            rows,
+            cols,
+            rs,
+            cs: 1,
+        }
+    }
+    pub fn t(self) -> View<'a> {
+        View {
+            data: self.data,
+            rows: self.cols,
+            cols: self.rows,
+            rs: self.cs,
+            cs: self.rs,
+        }
+    }
+    /// The largest index the view touches must lie in `data`: the products are unsafe code.
+    fn check(&self) {
+        if self.rows > 0 && self.cols > 0 {
+            assert!((self.rows - 1) * self.rs + (self.cols - 1) * self.cs < self.data.len());
+        }
+    }
+}
+
+/// `dst [m, n] (row stride ds) = alpha a b` (or `+=` when `accumulate`).
+pub fn gemm(dst: &mut [f32], ds: usize, a: View<'_>, b: View<'_>, alpha: f32, accumulate: bool) {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    assert_eq!(b.rows, k);
+    a.check();
+    b.check();
+    View::row_major(dst, m, n, ds).check();
+    if m == 0 || n == 0 {
+        return;
+    }
+    // SAFETY: the three views were bounds-checked above; dst does not alias a or b.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            ds as isize,
+            accumulate,
+            a.data.as_ptr(),
+            a.cs as isize,
+            a.rs as isize,
+            b.data.as_ptr(),
+            b.cs as isize,
+            b.rs as isize,
+            1.0,
+            alpha,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// `Linear(n_in -> n_out)`: `y = x W^T + b`, `W [n_out, n_in]` as PyTorch stores it.
+#[derive(Debug, Clone)]
+pub struct Linear {
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+    pub n_in: usize,
+    pub n_out: usize,
+}
+
+impl Linear {
+    pub fn new(weight: Vec<f32>, bias: Vec<f32>, n_in: usize, n_out: usize) -> Linear {
+        assert_eq!(weight.len(), n_in * n_out);
+        assert_eq!(bias.len(), n_out);
+        Linear {
+            weight,
+            bias,
+            n_in,
+            n_out,
+        }
+    }
+
+    /// Reads `{name}.weight`, `{name}.bias` from the actor (or critic) tensors.
+    pub fn load(get: &dyn Fn(&str) -> Vec<f32>, name: &str, n_in: usize, n_out: usize) -> Linear {
+        Linear::new(
+            get(&format!("{name}.weight")),
+            get(&format!("{name}.bias")),
+            n_in,
+            n_out,
+        )
+    }
+
+    /// Stacks layers over the same input into one (`[q; k; v]`-style fusion).
+    pub fn stack(parts: &[&Linear]) -> Linear {
+        let n_in = parts[0].n_in;
+        assert!(parts.iter().all(|p| p.n_in == n_in));
+        Linear::new(
+            parts
+                .iter()
+                .flat_map(|p| p.weight.iter().copied())
+                .collect(),
+            parts.iter().flat_map(|p| p.bias.iter().copied()).collect(),
+            n_in,
+            parts.iter().map(|p| p.n_out).sum(),
+        )
+    }
+
+    /// `W^T [n_in, n_out]`.
+    fn wt(&self) -> View<'_> {
+        View::row_major(&self.weight, self.n_out, self.n_in, self.n_in).t()
+    }
+
+    /// `y [rows, n_out] = x W^T + b`.
+    pub fn forward(&self, x: &[f32], rows: usize) -> Vec<f32> {
+        let mut y = Vec::with_capacity(rows * self.n_out);
+        for _ in 0..rows {
+            y.extend_from_slice(&self.bias);
+        }
+        gemm(
+            &mut y,
+            self.n_out,
+            View::row_major(x, rows, self.n_in, self.n_in),
+            self.wt(),
+            1.0,
+            true,
+        );
+        y
+    }
+
+    /// `y += x W^T + b` (a residual connection).
+    pub fn forward_add(&self, x: &[f32], rows: usize, y: &mut [f32]) {
+        for yr in y.chunks_exact_mut(self.n_out) {
+            for (v, b) in yr.iter_mut().zip(&self.bias) {
+                *v += b;
+            }
+        }
+        gemm(
+            y,
+            self.n_out,
+            View::row_major(x, rows, self.n_in, self.n_in),
+            self.wt(),
+            1.0,
+            true,
+        );
+    }
+
+    /// `y = x W^T + b` for one row, in float64 (load-time constants).
+    pub fn forward_f64(&self, x: &[f64]) -> Vec<f64> {
+        (0..self.n_out)
+            .map(|o| {
+                let w = &self.weight[o * self.n_in..(o + 1) * self.n_in];
+                self.bias[o] as f64 + w.iter().zip(x).map(|(&w, &x)| w as f64 * x).sum::<f64>()
+            })
+            .collect()
+    }
+}
+
+/// Layer norm over the last axis.
+#[derive(Debug, Clone)]
+pub struct LayerNorm {
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+    pub eps: f32,
+}
+
+impl LayerNorm {
+    pub fn load(get: &dyn Fn(&str) -> Vec<f32>, name: &str, eps: f32) -> LayerNorm {
+        LayerNorm {
+            weight: get(&format!("{name}.weight")),
+            bias: get(&format!("{name}.bias")),
+            eps,
+        }
+    }
+
+    pub fn forward(&self, x: &[f32]) -> Vec<f32> {
+        let mut y = vec![0.0; x.len()];
+        simd::layer_norm(
+            x,
+            self.weight.len(),
+            &self.weight,
+            &self.bias,
+            self.eps,
+            &mut y,
+        );
+        y
+    }
+}
+
+/// `FFN(z) = ffn.2(relu(ffn.0(z)))`.
+#[derive(Debug, Clone)]
+pub struct Ffn {
+    pub up: Linear,
+    pub down: Linear,
+}
+
+impl Ffn {
+    pub fn load(get: &dyn Fn(&str) -> Vec<f32>, prefix: &str, d: usize, f: usize) -> Ffn {
+        Ffn {
+            up: Linear::load(get, &format!("{prefix}.ffn.0"), d, f),
+            down: Linear::load(get, &format!("{prefix}.ffn.2"), f, d),
+        }
+    }
+
+    /// `z += FFN(u)`.
+    pub fn forward_add(&self, u: &[f32], rows: usize, z: &mut [f32]) {
+        let mut h = self.up.forward(u, rows);
+        simd::relu(&mut h);
+        self.down.forward_add(&h, rows, z);
+    }
+}
+
+/// A tensor getter over the actor's tensors.
+pub fn actor_getter(model: &Model) -> impl Fn(&str) -> Vec<f32> + '_ {
+    move |name| model.actor(name).to_vec()
+}
+
+/// A tensor getter over the critic's tensors.
+pub fn critic_getter(model: &Model) -> impl Fn(&str) -> Vec<f32> + '_ {
+    move |name| model.critic(name).to_vec()
+}

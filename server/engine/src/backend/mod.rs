@@ -1,0 +1,54 @@
+//! The network behind the multi-round loop. A backend holds only the actor and critic
+//! kernels; the loop (`multi_round`) owns the RNG, the Pareto machinery and the anchors.
+
+pub mod cpu;
+
+use std::any::Any;
+
+/// One scene's inputs, already validated against the manifest.
+#[derive(Debug, Clone, Copy)]
+pub struct SceneInput<'a> {
+    /// `[E]`.
+    pub ego_status: &'a [f32],
+    /// `[M_h, 3]`, metric.
+    pub history: &'a [f32],
+    /// `[L, D_f]`.
+    pub image_features: &'a [f32],
+}
+
+/// A scene's per-request state (scene tokens, per-layer image/history keys and values),
+/// opaque to the loop; each backend downcasts its own type.
+pub type EncodedScene = Box<dyn Any + Send + Sync>;
+
+/// One scene's work in one round.
+pub struct RoundJob<'a> {
+    pub scene: &'a EncodedScene,
+    /// Anchor poses `a [N, P, 3]`, metric.
+    pub anchors: &'a [f32],
+    /// Diffusion noise `eps [N, P, 3]`.
+    pub noise: &'a [f32],
+    /// Out: stage-I poses `Y1 [N, P, 3]`, normalised.
+    pub stage1_poses: Vec<f32>,
+    /// Out: candidates `T_pred [N, P, 3]`, metric.
+    pub candidates: Vec<f32>,
+    /// Out: rewards `r [N, 5]`.
+    pub rewards: Vec<f32>,
+}
+
+/// The network kernels. Every output of a scene must depend only on that scene's inputs
+/// (bit for bit), never on which other scenes share the call.
+pub trait Backend: Send + Sync {
+    fn name(&self) -> &'static str;
+    /// Once per request batch: everything a scene reuses in every round.
+    fn encode_scenes(&self, scenes: &[SceneInput<'_>]) -> Vec<EncodedScene>;
+    /// One round for the scenes still active: fills each job's outputs.
+    fn round(&self, jobs: &mut [RoundJob<'_>]);
+}
+
+/// Which backend `Engine::load` builds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum BackendKind {
+    /// faer on the CPU, rayon's global pool.
+    #[default]
+    Cpu,
+}

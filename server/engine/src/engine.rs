@@ -1,0 +1,111 @@
+//! The public entry point: load a model folder onto a backend, plan batches of scenes.
+
+use crate::backend::{cpu::CpuBackend, Backend, BackendKind};
+use crate::error::{LoadError, RequestError};
+use crate::manifest::Manifest;
+use crate::multi_round::{self, LoopParams};
+use crate::types::{SceneRequest, SceneResult};
+use crate::weights::Model;
+use std::path::Path;
+
+pub struct Engine {
+    manifest: Manifest,
+    params: LoopParams,
+    backend: Box<dyn Backend>,
+}
+
+impl Engine {
+    /// Reads and verifies the model folder, then builds the backend's weights.
+    pub fn load(folder: impl AsRef<Path>, kind: BackendKind) -> Result<Engine, LoadError> {
+        let model = Model::load(folder)?;
+        let backend: Box<dyn Backend> = match kind {
+            BackendKind::Cpu => Box::new(CpuBackend::new(&model)),
+        };
+        Ok(Engine::with_backend(&model, backend))
+    }
+
+    /// An engine over a backend built elsewhere (from the same model).
+    pub fn with_backend(model: &Model, backend: Box<dyn Backend>) -> Engine {
+        let m = &model.manifest;
+        Engine {
+            params: LoopParams {
+                n_candidates: m.n_candidates,
+                n_poses: m.n_poses,
+                tau: m.tau,
+                vocabulary: model.actor("anchors").to_vec(),
+            },
+            manifest: m.clone(),
+            backend,
+        }
+    }
+
+    pub fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+
+    pub fn backend_name(&self) -> &'static str {
+        self.backend.name()
+    }
+
+    /// Checks every scene's shapes and ranges; the first problem is returned.
+    pub fn validate(&self, requests: &[SceneRequest]) -> Result<(), RequestError> {
+        let m = &self.manifest;
+        for (scene, r) in requests.iter().enumerate() {
+            let err = |field: &'static str, reason: String| RequestError {
+                scene,
+                field,
+                reason,
+            };
+            let tensors: [(&'static str, &[f32], usize); 3] = [
+                ("ego_status", &r.ego_status, m.d_ego),
+                ("history", &r.history, m.n_history * 3),
+                (
+                    "image_features",
+                    &r.image_features,
+                    m.n_image_tokens * m.d_image,
+                ),
+            ];
+            for (field, data, len) in tensors {
+                if data.len() != len {
+                    return Err(err(
+                        field,
+                        format!("has {} values, expected {len}", data.len()),
+                    ));
+                }
+                if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+                    return Err(err(field, format!("value {i} is not finite")));
+                }
+            }
+            let w = &r.preference;
+            if w.iter().any(|v| !v.is_finite() || *v < 0.0) {
+                return Err(err("preference", "weights must be finite and >= 0".into()));
+            }
+            if w.iter().all(|v| *v == 0.0) {
+                return Err(err("preference", "weights are all 0".into()));
+            }
+            if r.iterations == 0 || r.iterations > m.max_iterations {
+                return Err(err(
+                    "iterations",
+                    format!("{} is outside 1..={}", r.iterations, m.max_iterations),
+                ));
+            }
+            if r.guidance == 0 || r.guidance > m.n_candidates {
+                return Err(err(
+                    "guidance",
+                    format!("{} is outside 1..={}", r.guidance, m.n_candidates),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Plans every scene; a scene's answer never depends on the rest of the batch.
+    pub fn plan(&self, requests: &[SceneRequest]) -> Result<Vec<SceneResult>, RequestError> {
+        self.validate(requests)?;
+        Ok(multi_round::run(
+            self.backend.as_ref(),
+            &self.params,
+            requests,
+        ))
+    }
+}

@@ -1,0 +1,65 @@
+//! Errors: refusing a model folder, refusing a request.
+
+use std::path::PathBuf;
+
+/// Why a model folder was refused; every variant names the file (and the tensor where there is one).
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    #[error("{file}: missing file")]
+    MissingFile { file: PathBuf },
+    #[error("{file}: cannot read: {source}")]
+    Io {
+        file: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{file}: invalid manifest: {reason}")]
+    Manifest { file: PathBuf, reason: String },
+    #[error("{file}: unknown format {found:?} (expected {expected:?})")]
+    Format {
+        file: PathBuf,
+        found: String,
+        expected: &'static str,
+    },
+    #[error("{file}: unknown format_version {found} (expected {expected})")]
+    Version {
+        file: PathBuf,
+        found: u64,
+        expected: u64,
+    },
+    #[error("{file}: not a valid safetensors file: {reason}")]
+    Safetensors { file: PathBuf, reason: String },
+    #[error("{file}: missing tensor {tensor}")]
+    MissingTensor { file: PathBuf, tensor: String },
+    #[error("{file}: unexpected tensor {tensor}")]
+    ExtraTensor { file: PathBuf, tensor: String },
+    #[error("{file}: tensor {tensor} has shape {found:?}, expected {expected:?}")]
+    Shape {
+        file: PathBuf,
+        tensor: String,
+        found: Vec<usize>,
+        expected: Vec<usize>,
+    },
+    #[error("{file}: tensor {tensor} has dtype {found}, expected F32")]
+    Dtype {
+        file: PathBuf,
+        tensor: String,
+        found: String,
+    },
+    #[error("{file}: tensor {tensor} has a non-finite value at flat index {index}")]
+    NonFinite {
+        file: PathBuf,
+        tensor: String,
+        index: usize,
+    },
+}
+
+/// Why a request was refused (the server maps it to INVALID_ARGUMENT).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("scene {scene}: {field}: {reason}")]
+pub struct RequestError {
+    /// Position of the scene in the request batch.
+    pub scene: usize,
+    pub field: &'static str,
+    pub reason: String,
+}

@@ -1,0 +1,21 @@
+//! `evadrive-engine`: batched multi-round EvaDrive inference (models/README.md is the contract).
+//!
+//! [`Engine::load`] reads a model folder onto a [`Backend`]; [`Engine::plan`] runs the
+//! multi-round Pareto loop of [`multi_round`] for a batch of [`SceneRequest`]s.
+
+pub mod backend;
+pub mod engine;
+pub mod error;
+pub mod manifest;
+pub mod multi_round;
+pub mod pareto;
+pub mod rng;
+pub mod types;
+pub mod weights;
+
+pub use backend::{Backend, BackendKind};
+pub use engine::Engine;
+pub use error::{LoadError, RequestError};
+pub use manifest::Manifest;
+pub use types::{RoundResult, SceneRequest, SceneResult};
+pub use weights::Model;

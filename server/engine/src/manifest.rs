@@ -1,0 +1,126 @@
+//! The model folder's `manifest.json` (models/README.md §8).
+
+use serde::Deserialize;
+use std::collections::BTreeMap;
+
+/// The only format this engine reads.
+pub const FORMAT: &str = "evadrive-model";
+pub const FORMAT_VERSION: u64 = 1;
+/// Objective order of every reward vector (§5).
+pub const OBJECTIVES: [&str; 5] = ["NC", "DAC", "EP", "TTC", "C"];
+/// Number of objectives `O`.
+pub const O: usize = 5;
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct Diffusion {
+    pub schedule: String,
+    pub train_steps: u64,
+    pub beta_start: f64,
+    pub beta_end: f64,
+    /// `t`, the 0-based truncation step.
+    pub step: u64,
+    /// `sqrt(abar_t)`.
+    pub c_a: f64,
+    /// `sqrt(1 - abar_t)`.
+    pub c_s: f64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct Manifest {
+    pub format: String,
+    pub format_version: u64,
+    pub name: String,
+    pub d_model: usize,
+    pub n_heads: usize,
+    pub d_ffn: usize,
+    pub n_candidates: usize,
+    pub n_poses: usize,
+    pub n_history: usize,
+    pub n_image_tokens: usize,
+    pub d_image: usize,
+    pub d_ego: usize,
+    pub n_stage1_layers: usize,
+    pub n_decoder_layers: usize,
+    pub d_critic: usize,
+    pub objectives: Vec<String>,
+    pub pose_offset: [f64; 3],
+    pub pose_scale: [f64; 3],
+    pub layer_norm_eps: f64,
+    pub diffusion: Diffusion,
+    pub tau: f64,
+    pub default_iterations: usize,
+    pub max_iterations: usize,
+    pub default_guidance: usize,
+    #[serde(default)]
+    pub presets: BTreeMap<String, [f64; 5]>,
+}
+
+impl Manifest {
+    /// Checks what the format promises beyond the JSON's types; the message names the field.
+    pub fn check(&self) -> Result<(), String> {
+        let positive = [
+            ("d_model", self.d_model),
+            ("n_heads", self.n_heads),
+            ("d_ffn", self.d_ffn),
+            ("n_candidates", self.n_candidates),
+            ("n_poses", self.n_poses),
+            ("n_history", self.n_history),
+            ("n_image_tokens", self.n_image_tokens),
+            ("d_image", self.d_image),
+            ("d_ego", self.d_ego),
+            ("d_critic", self.d_critic),
+            ("max_iterations", self.max_iterations),
+        ];
+        for (name, v) in positive {
+            if v == 0 {
+                return Err(format!("{name} must be positive"));
+            }
+        }
+        if self.d_model % self.n_heads != 0 {
+            return Err(format!(
+                "d_model {} is not a multiple of n_heads {}",
+                self.d_model, self.n_heads
+            ));
+        }
+        if self.d_model % 2 != 0 {
+            return Err("d_model must be even (sinusoidal timestep embedding)".into());
+        }
+        if self.objectives != OBJECTIVES {
+            return Err(format!(
+                "objectives must be {OBJECTIVES:?}, found {:?}",
+                self.objectives
+            ));
+        }
+        let finite = [
+            ("layer_norm_eps", self.layer_norm_eps),
+            ("tau", self.tau),
+            ("diffusion.c_a", self.diffusion.c_a),
+            ("diffusion.c_s", self.diffusion.c_s),
+        ];
+        for (name, v) in finite {
+            if !v.is_finite() {
+                return Err(format!("{name} is not finite"));
+            }
+        }
+        if self.tau <= 0.0 {
+            return Err("tau must be positive".into());
+        }
+        if self.pose_scale.iter().any(|s| !s.is_finite() || *s == 0.0)
+            || self.pose_offset.iter().any(|s| !s.is_finite())
+        {
+            return Err("pose_offset/pose_scale must be finite, scale non-zero".into());
+        }
+        if self.default_guidance == 0 || self.default_guidance > self.n_candidates {
+            return Err("default_guidance must be in 1..=n_candidates".into());
+        }
+        if self.default_iterations == 0 || self.default_iterations > self.max_iterations {
+            return Err("default_iterations must be in 1..=max_iterations".into());
+        }
+        Ok(())
+    }
+
+    /// `d_h = d / h`.
+    pub fn d_head(&self) -> usize {
+        self.d_model / self.n_heads
+    }
+}
