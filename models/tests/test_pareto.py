@@ -122,5 +122,5 @@ def test_tie_flags():
 
 def test_numpy_modules_do_not_import_torch():
     code = "import sys, evadrive.pareto, evadrive.rng, evadrive.config, evadrive.st_io; " \
-           "sys.exit('torch' in sys.modules)"
+           "sys.exit(sys.modules.get('torch') is not None)"
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
