@@ -1,0 +1,186 @@
+//! Every refusal class of the model loader, on corrupted copies of models/tiny.
+
+mod common;
+
+use evadrive_engine::{LoadError, Model};
+use safetensors::{tensor::TensorView, Dtype, SafeTensors};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// A fresh copy of models/tiny in a temporary folder.
+fn tiny_copy() -> PathBuf {
+    static N: AtomicUsize = AtomicUsize::new(0);
+    let dir = std::env::temp_dir().join(format!(
+        "evadrive-loader-{}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::SeqCst)
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    for f in ["manifest.json", "actor.safetensors", "critic.safetensors"] {
+        std::fs::copy(common::model_dir("tiny").join(f), dir.join(f)).unwrap();
+    }
+    dir
+}
+
+type Entry = (String, Dtype, Vec<usize>, Vec<u8>);
+
+/// Rewrites `file` after `edit` has changed its tensor list.
+fn rewrite(dir: &Path, file: &str, edit: impl FnOnce(&mut Vec<Entry>)) {
+    let path = dir.join(file);
+    let bytes = std::fs::read(&path).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let mut entries: Vec<Entry> = st
+        .tensors()
+        .into_iter()
+        .map(|(n, v)| (n, v.dtype(), v.shape().to_vec(), v.data().to_vec()))
+        .collect();
+    edit(&mut entries);
+    let views: Vec<(String, TensorView<'_>)> = entries
+        .iter()
+        .map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap()))
+        .collect();
+    std::fs::write(&path, safetensors::serialize(views, None).unwrap()).unwrap();
+}
+
+fn edit_manifest(dir: &Path, edit: impl FnOnce(&mut serde_json::Value)) {
+    let path = dir.join("manifest.json");
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    edit(&mut v);
+    std::fs::write(&path, v.to_string()).unwrap();
+}
+
+fn refuse(dir: &Path) -> LoadError {
+    let e = Model::load(dir).expect_err("corrupted model must be refused");
+    let _ = std::fs::remove_dir_all(dir);
+    e
+}
+
+#[test]
+fn intact_copy_loads() {
+    let dir = tiny_copy();
+    Model::load(&dir).expect("tiny loads");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn missing_file() {
+    let dir = tiny_copy();
+    std::fs::remove_file(dir.join("critic.safetensors")).unwrap();
+    let e = refuse(&dir);
+    assert!(matches!(e, LoadError::MissingFile { .. }), "{e}");
+    assert!(e.to_string().contains("critic.safetensors"), "{e}");
+}
+
+#[test]
+fn unknown_format_and_version() {
+    let dir = tiny_copy();
+    edit_manifest(&dir, |m| m["format"] = "other-model".into());
+    let e = refuse(&dir);
+    assert!(
+        matches!(e, LoadError::Format { .. }) && e.to_string().contains("manifest.json"),
+        "{e}"
+    );
+
+    let dir = tiny_copy();
+    edit_manifest(&dir, |m| m["format_version"] = 2.into());
+    let e = refuse(&dir);
+    assert!(matches!(e, LoadError::Version { found: 2, .. }), "{e}");
+
+    let dir = tiny_copy();
+    std::fs::write(dir.join("manifest.json"), "{not json").unwrap();
+    assert!(matches!(refuse(&dir), LoadError::Manifest { .. }));
+
+    let dir = tiny_copy();
+    edit_manifest(&dir, |m| m["n_heads"] = 5.into());
+    assert!(matches!(refuse(&dir), LoadError::Manifest { .. }));
+}
+
+#[test]
+fn missing_tensor() {
+    let dir = tiny_copy();
+    rewrite(&dir, "actor.safetensors", |t| {
+        t.retain(|e| e.0 != "stage1.norm.bias")
+    });
+    let e = refuse(&dir);
+    assert!(
+        matches!(&e, LoadError::MissingTensor { tensor, .. } if tensor == "stage1.norm.bias"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("actor.safetensors"), "{e}");
+}
+
+#[test]
+fn extra_tensor() {
+    let dir = tiny_copy();
+    rewrite(&dir, "critic.safetensors", |t| {
+        t.push(("mlp.4.weight".into(), Dtype::F32, vec![2], vec![0; 8]))
+    });
+    let e = refuse(&dir);
+    assert!(
+        matches!(&e, LoadError::ExtraTensor { tensor, .. } if tensor == "mlp.4.weight"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("critic.safetensors"), "{e}");
+}
+
+#[test]
+fn wrong_shape() {
+    let dir = tiny_copy();
+    rewrite(&dir, "actor.safetensors", |t| {
+        let e = t.iter_mut().find(|e| e.0 == "image_pos").unwrap();
+        let n: usize = e.2.iter().product();
+        e.2 = vec![n];
+    });
+    let e = refuse(&dir);
+    assert!(
+        matches!(&e, LoadError::Shape { tensor, .. } if tensor == "image_pos"),
+        "{e}"
+    );
+}
+
+#[test]
+fn wrong_dtype() {
+    let dir = tiny_copy();
+    rewrite(&dir, "actor.safetensors", |t| {
+        let e = t.iter_mut().find(|e| e.0 == "anchors").unwrap();
+        e.3 =
+            e.3.chunks_exact(4)
+                .flat_map(|b| (f32::from_le_bytes(b.try_into().unwrap()) as f64).to_le_bytes())
+                .collect();
+        e.1 = Dtype::F64;
+    });
+    let e = refuse(&dir);
+    assert!(
+        matches!(&e, LoadError::Dtype { tensor, .. } if tensor == "anchors"),
+        "{e}"
+    );
+}
+
+#[test]
+fn non_finite_value() {
+    for bad in [f32::NAN, f32::INFINITY] {
+        let dir = tiny_copy();
+        rewrite(&dir, "critic.safetensors", |t| {
+            let e = t.iter_mut().find(|e| e.0 == "mlp.0.weight").unwrap();
+            e.3[12..16].copy_from_slice(&bad.to_le_bytes());
+        });
+        let e = refuse(&dir);
+        assert!(
+            matches!(&e, LoadError::NonFinite { tensor, index: 3, .. } if tensor == "mlp.0.weight"),
+            "{e}"
+        );
+    }
+}
+
+#[test]
+fn not_safetensors() {
+    let dir = tiny_copy();
+    std::fs::write(dir.join("actor.safetensors"), b"garbage").unwrap();
+    let e = refuse(&dir);
+    assert!(
+        matches!(e, LoadError::Safetensors { .. }) && e.to_string().contains("actor.safetensors"),
+        "{e}"
+    );
+}
