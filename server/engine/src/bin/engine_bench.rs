@@ -1,1 +1,304 @@
-fn main() {}
+//! engine-bench: per-scene planning time at the paper configuration, FLOPs per scene from the
+//! configuration, achieved GFLOP/s against the GEMM kernel's own rate on the head's layer
+//! shapes (measured in the same run), and, given the PyTorch reference's JSON, the speed-up.
+//!
+//!     cargo run --release -p evadrive-engine --bin engine-bench -- --model models/paper \
+//!         [--batches 1,8,32] [--iterations 1,2,3,4] [--min-time 0.5] [--json OUT] \
+//!         [--torch TORCH.json --markdown BENCH.md]
+
+use evadrive_engine::{BackendKind, Engine, Manifest, SceneRequest};
+use rayon::prelude::*;
+use std::time::Instant;
+
+struct Args {
+    model: String,
+    batches: Vec<usize>,
+    iterations: Vec<usize>,
+    min_time: f64,
+    json: Option<String>,
+    torch: Option<String>,
+    markdown: Option<String>,
+}
+
+fn args() -> Args {
+    let mut a = Args {
+        model: "models/paper".into(),
+        batches: vec![1, 8, 32],
+        iterations: vec![1, 2, 3, 4],
+        min_time: 0.5,
+        json: None,
+        torch: None,
+        markdown: None,
+    };
+    let list = |s: &str| {
+        s.split(',')
+            .map(|x| x.parse().expect("integer list"))
+            .collect()
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(flag) = it.next() {
+        let v = it.next().unwrap_or_else(|| panic!("{flag} needs a value"));
+        match flag.as_str() {
+            "--model" => a.model = v,
+            "--batches" => a.batches = list(&v),
+            "--iterations" => a.iterations = list(&v),
+            "--min-time" => a.min_time = v.parse().unwrap(),
+            "--json" => a.json = Some(v),
+            "--torch" => a.torch = Some(v),
+            "--markdown" => a.markdown = Some(v),
+            f => panic!("unknown flag {f}"),
+        }
+    }
+    a
+}
+
+/// FLOPs (multiply-add = 2) the engine executes: `(once per request, per round)` per scene.
+///
+/// Per request: `2 L D_f d` (image_proj) + `n1 * 2 (M_h+L) d 2d` (stage-I `[k;v]` of history
+/// and image) + `2 L d 2d` (MHCA_S `[k;v]`).
+/// Per round, with `R = N P` query rows: anchor init `2R 3d + 2R d^2`; each stage-I layer
+/// `2R d^2 (q) + 2R d 2d (anchor k,v) + 2 * 2R (P + M_h + L) d (scores, PV) + 2R d^2 (o) +
+/// 4R d F (FFN)`; pose head `2R d 3`; stage II `2R 3d + 2R d^2 + 2 * 2R L d + 2R d^2` (embed,
+/// MHCA_S); each decoder layer `2R d 3d + 2 * 2R P d + 2R d^2 + 4R d F`; head `2R d^2 + 2R d 3`;
+/// critic `2N d d_c + 2N d_c 5`.
+fn flops(m: &Manifest) -> (f64, f64) {
+    let (d, f, n, p, mh, l, df, dc) = (
+        m.d_model as f64,
+        m.d_ffn as f64,
+        m.n_candidates as f64,
+        m.n_poses as f64,
+        m.n_history as f64,
+        m.n_image_tokens as f64,
+        m.d_image as f64,
+        m.d_critic as f64,
+    );
+    let (n1, n2) = (m.n_stage1_layers as f64, m.n_decoder_layers as f64);
+    let r = n * p;
+    let once = 2.0 * l * df * d + n1 * 2.0 * (mh + l) * d * 2.0 * d + 2.0 * l * d * 2.0 * d;
+    let anchor = 2.0 * r * 3.0 * d + 2.0 * r * d * d;
+    let s1 = 2.0 * r * d * d
+        + 2.0 * r * d * 2.0 * d
+        + 4.0 * r * (p + mh + l) * d
+        + 2.0 * r * d * d
+        + 4.0 * r * d * f;
+    let s2 = 2.0 * r * 3.0 * d + 2.0 * r * d * d + 4.0 * r * l * d + 2.0 * r * d * d;
+    let dec = 2.0 * r * d * 3.0 * d + 4.0 * r * p * d + 2.0 * r * d * d + 4.0 * r * d * f;
+    let head = 2.0 * r * d * d + 2.0 * r * d * 3.0 + 2.0 * r * d * 3.0;
+    let critic = 2.0 * n * d * dc + 2.0 * n * dc * 5.0;
+    (once, anchor + n1 * s1 + s2 + n2 * dec + head + critic)
+}
+
+fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".into())
+}
+
+/// Seconds per call: median of repetitions after one warm-up, at least 3, up to `min_time`.
+fn time_it(min_time: f64, mut f: impl FnMut()) -> f64 {
+    f();
+    let mut times = Vec::new();
+    let start = Instant::now();
+    while times.len() < 3 || (start.elapsed().as_secs_f64() < min_time && times.len() < 200) {
+        let t = Instant::now();
+        f();
+        times.push(t.elapsed().as_secs_f64());
+    }
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
+}
+
+/// The GEMM kernel's rate on `[m, k] x [k, n]` (row-major activations, `W^T` as stored), all
+/// cores: one product split by the kernel itself, and one sequential product per core.
+fn gemm_rate(m: usize, k: usize, n: usize, min_time: f64) -> (f64, f64) {
+    let threads = rayon::current_num_threads();
+    let a = vec![0.5f32; m * k];
+    let w = vec![0.25f32; n * k];
+    let run = |dst: &mut [f32], par: gemm::Parallelism| unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            false,
+            a.as_ptr(),
+            1,
+            k as isize,
+            w.as_ptr(),
+            k as isize,
+            1,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            par,
+        )
+    };
+    let mut dst = vec![0.0f32; m * n];
+    let t = time_it(min_time / 4.0, || {
+        run(&mut dst, gemm::Parallelism::Rayon(threads))
+    });
+    let split = 2.0 * (m * n * k) as f64 / t / 1e9;
+    let mut dsts: Vec<Vec<f32>> = (0..threads).map(|_| vec![0.0f32; m * n]).collect();
+    let t = time_it(min_time / 4.0, || {
+        dsts.par_iter_mut()
+            .for_each(|d| run(d, gemm::Parallelism::None))
+    });
+    let per_core = 2.0 * (threads * m * n * k) as f64 / t / 1e9;
+    (split, per_core)
+}
+
+fn request(m: &Manifest, s: usize, k: usize) -> SceneRequest {
+    let mut x = (s as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    let mut next = move || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        (x >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+    };
+    let mut ego = vec![0.0; m.d_ego];
+    ego[1] = 1.0;
+    ego[4] = 5.0 + next();
+    SceneRequest {
+        ego_status: ego,
+        history: (0..m.n_history * 3).map(|_| next()).collect(),
+        image_features: (0..m.n_image_tokens * m.d_image).map(|_| next()).collect(),
+        preference: [0.2; 5],
+        iterations: k,
+        guidance: m.default_guidance,
+        seed: 1000 + s as u64,
+    }
+}
+
+struct Point {
+    batch: usize,
+    k: usize,
+    ms_scene: f64,
+    gflops: f64,
+}
+
+fn main() {
+    let a = args();
+    let engine = Engine::load(&a.model, BackendKind::Cpu).expect("model");
+    let m = engine.manifest().clone();
+    let threads = rayon::current_num_threads();
+    let cpu = cpu_model();
+    println!("machine: {cpu}, {threads} threads (rayon)");
+
+    let shapes = [(512, 256, 256), (512, 256, 1024), (512, 1024, 256)];
+    let mut gemm_rows = Vec::new();
+    for &(mm, k, n) in &shapes {
+        let (split, per_core) = gemm_rate(mm, k, n, a.min_time);
+        println!("gemm {mm}x{k}x{n}: {split:.1} GFLOP/s (one product, {threads} threads), {per_core:.1} GFLOP/s (one per core)");
+        gemm_rows.push((mm, k, n, split, per_core));
+    }
+    // The reference rate: the better way to run the head's shapes on all cores.
+    let gemm_ref = gemm_rows.iter().map(|r| r.3.max(r.4)).sum::<f64>() / gemm_rows.len() as f64;
+
+    let (once, per_round) = flops(&m);
+    let mut points = Vec::new();
+    for &b in &a.batches {
+        for &k in &a.iterations {
+            let reqs: Vec<SceneRequest> = (0..b).map(|s| request(&m, s, k)).collect();
+            let t = time_it(a.min_time, || {
+                engine.plan(&reqs).expect("valid");
+            });
+            let ms_scene = t * 1e3 / b as f64;
+            let gflops = (once + k as f64 * per_round) * b as f64 / t / 1e9;
+            println!(
+                "batch {b:3}  K {k}  {ms_scene:8.2} ms/scene  {gflops:6.1} GFLOP/s  {:5.1}% of GEMM",
+                100.0 * gflops / gemm_ref
+            );
+            points.push(Point {
+                batch: b,
+                k,
+                ms_scene,
+                gflops,
+            });
+        }
+    }
+
+    let torch: Option<serde_json::Value> = a.torch.as_ref().map(|p| {
+        serde_json::from_str(&std::fs::read_to_string(p).expect("torch json")).expect("json")
+    });
+    let torch_ms = |b: usize, k: usize| -> Option<f64> {
+        torch.as_ref()?["points"].as_array()?.iter().find_map(|p| {
+            (p["batch"].as_u64()? == b as u64 && p["iterations"].as_u64()? == k as u64)
+                .then(|| p["ms_per_scene"].as_f64())
+                .flatten()
+        })
+    };
+    let ms = |b: usize, k: usize| {
+        points
+            .iter()
+            .find(|p| p.batch == b && p.k == k)
+            .map(|p| p.ms_scene)
+    };
+
+    if let Some(path) = &a.json {
+        let pts: Vec<serde_json::Value> = points
+            .iter()
+            .map(|p| serde_json::json!({"batch": p.batch, "iterations": p.k, "ms_per_scene": p.ms_scene, "gflops": p.gflops}))
+            .collect();
+        let v = serde_json::json!({"implementation": "evadrive-engine cpu", "cpu": cpu, "threads": threads,
+            "gemm_gflops": gemm_ref, "flops_once": once, "flops_per_round": per_round, "points": pts});
+        std::fs::write(path, serde_json::to_string_pretty(&v).unwrap()).expect("write json");
+    }
+
+    if let Some(path) = &a.markdown {
+        let mut md = String::new();
+        md.push_str("# evadrive-engine CPU benchmark (paper configuration)\n\n");
+        md.push_str("Reproduce: `server/engine/bench.sh` (runs the PyTorch reference, then this table).\n\n");
+        md.push_str(&format!(
+            "Machine: {cpu}, {threads} threads (rayon; PyTorch with `--threads {}`), float32.\n\n",
+            torch
+                .as_ref()
+                .and_then(|t| t["threads"].as_u64())
+                .unwrap_or(0)
+        ));
+        md.push_str(&format!(
+            "FLOPs per scene (what the engine executes, multiply-add = 2): {:.3} GFLOP once per request + \
+             {:.3} GFLOP per round (formula in `src/bin/engine_bench.rs::flops`).\n\n",
+            once / 1e9,
+            per_round / 1e9
+        ));
+        md.push_str("GEMM rate (the `gemm` crate, faer's kernel crate, same run, all cores):\n\n| shape m x k x n | one product, split | one product per core |\n|---|---|---|\n");
+        for (mm, k, n, s, p) in &gemm_rows {
+            md.push_str(&format!(
+                "| {mm} x {k} x {n} | {s:.1} GFLOP/s | {p:.1} GFLOP/s |\n"
+            ));
+        }
+        md.push_str(&format!(
+            "\nReference GEMM rate (mean of the better column): **{gemm_ref:.1} GFLOP/s**.\n\n"
+        ));
+        md.push_str("| batch | K | Rust ms/scene | GFLOP/s | % of GEMM | torch ms/scene | speed-up | batch-1 / batch-8 per scene |\n|---|---|---|---|---|---|---|---|\n");
+        for p in &points {
+            let t = torch_ms(p.batch, p.k);
+            let ratio = match (ms(1, p.k), ms(8, p.k)) {
+                (Some(b1), Some(b8)) if p.batch == 1 => format!("{:.2}", b1 / b8),
+                _ => String::new(),
+            };
+            md.push_str(&format!(
+                "| {} | {} | {:.2} | {:.1} | {:.0}% | {} | {} | {} |\n",
+                p.batch,
+                p.k,
+                p.ms_scene,
+                p.gflops,
+                100.0 * p.gflops / gemm_ref,
+                t.map_or("-".into(), |t| format!("{t:.2}")),
+                t.map_or("-".into(), |t| format!("{:.2}x", t / p.ms_scene)),
+                ratio
+            ));
+        }
+        std::fs::write(path, md).expect("write markdown");
+        println!("wrote {path}");
+    }
+}
