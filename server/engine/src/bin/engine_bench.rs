@@ -113,44 +113,30 @@ fn time_it(min_time: f64, mut f: impl FnMut()) -> f64 {
     times[times.len() / 2]
 }
 
-/// The GEMM kernel's rate on `[m, k] x [k, n]` (row-major activations, `W^T` as stored), all
-/// cores: one product split by the kernel itself, and one sequential product per core.
+/// faer's rate on `[m, k] x [k, n]` (row-major activations, `W^T` as stored), all cores: one
+/// product split by faer (`Par::rayon`), and one sequential product per core (the engine's way).
 fn gemm_rate(m: usize, k: usize, n: usize, min_time: f64) -> (f64, f64) {
+    use faer::linalg::matmul::matmul;
+    use faer::{Accum, MatMut, MatRef, Par};
     let threads = rayon::current_num_threads();
     let a = vec![0.5f32; m * k];
     let w = vec![0.25f32; n * k];
-    let run = |dst: &mut [f32], par: gemm::Parallelism| unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            n as isize,
-            false,
-            a.as_ptr(),
-            1,
-            k as isize,
-            w.as_ptr(),
-            k as isize,
-            1,
+    let run = |dst: &mut [f32], par: Par| {
+        matmul(
+            MatMut::from_row_major_slice_mut(dst, m, n),
+            Accum::Replace,
+            MatRef::from_row_major_slice(&a, m, k),
+            MatRef::from_row_major_slice(&w, n, k).transpose(),
             1.0,
-            1.0,
-            false,
-            false,
-            false,
             par,
         )
     };
     let mut dst = vec![0.0f32; m * n];
-    let t = time_it(min_time / 4.0, || {
-        run(&mut dst, gemm::Parallelism::Rayon(threads))
-    });
+    let t = time_it(min_time / 4.0, || run(&mut dst, Par::rayon(threads)));
     let split = 2.0 * (m * n * k) as f64 / t / 1e9;
     let mut dsts: Vec<Vec<f32>> = (0..threads).map(|_| vec![0.0f32; m * n]).collect();
     let t = time_it(min_time / 4.0, || {
-        dsts.par_iter_mut()
-            .for_each(|d| run(d, gemm::Parallelism::None))
+        dsts.par_iter_mut().for_each(|d| run(d, Par::Seq))
     });
     let per_core = 2.0 * (threads * m * n * k) as f64 / t / 1e9;
     (split, per_core)
@@ -177,6 +163,29 @@ fn request(m: &Manifest, s: usize, k: usize) -> SceneRequest {
         seed: 1000 + s as u64,
     }
 }
+
+const NOTES: &str = "
+Targets (issue 3) at K = 2, batch 8: >= 60% of the GEMM rate, >= 1.5x PyTorch; batch-1 K = 2
+within 1.3x of the per-scene time at batch 8 (last column).
+
+Notes:
+- The GEMM rate is faer 0.24's `matmul` (AVX-512 kernels on this machine) on the head's
+  layer shapes, both as one product split over the cores and as one sequential product per core
+  (how the engine runs them); the reference is the better of the two per shape.
+- faer 0.24.4 bug worked around: `MatMut::from_row_major_slice_with_stride_mut` swaps the two
+  strides (it builds a column-major view of a row-major slice), so products through it write out
+  of bounds (seen as heap corruption / SIGSEGV in the AVX-512 micro-kernels). The engine builds its
+  views with `from_raw_parts` after its own bounds check.
+- Work split: each scene's 64 candidates run as 4 blocks of 16 (128 query rows), each block start
+  to finish on one core with sequential products; rayon spreads (scene, block) pairs. Shapes are
+  fixed by the model, so results are bit-identical whatever the batch or thread count.
+- What keeps the engine below the GEMM rate: the attention products have a 32-wide inner
+  dimension (scores `Q_j K_j^T`) or output (`P V_j`), which the kernels run well below peak; about
+  3.3 M softmax exponentials per scene and round; layer norms; and every 128-row block re-packs
+  the full weight matrix of each layer.
+- PyTorch numbers come from `python -m evadrive.bench_reference` (the reference module in float32,
+  `torch.set_num_threads(2)`), run first by `bench.sh` on the same idle machine.
+";
 
 struct Point {
     batch: usize,
@@ -270,7 +279,7 @@ fn main() {
             once / 1e9,
             per_round / 1e9
         ));
-        md.push_str("GEMM rate (the `gemm` crate, faer's kernel crate, same run, all cores):\n\n| shape m x k x n | one product, split | one product per core |\n|---|---|---|\n");
+        md.push_str("GEMM rate (faer `matmul`, same run, all cores):\n\n| shape m x k x n | one product, split | one product per core |\n|---|---|---|\n");
         for (mm, k, n, s, p) in &gemm_rows {
             md.push_str(&format!(
                 "| {mm} x {k} x {n} | {s:.1} GFLOP/s | {p:.1} GFLOP/s |\n"
@@ -298,6 +307,7 @@ fn main() {
                 ratio
             ));
         }
+        md.push_str(NOTES);
         std::fs::write(path, md).expect("write markdown");
         println!("wrote {path}");
     }

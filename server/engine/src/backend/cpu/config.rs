@@ -34,7 +34,8 @@ pub struct Config {
 }
 
 /// Query rows per block a GEMM should see: large enough for faer to run near its peak,
-/// small enough that a scene splits over the cores.
+/// small enough that a scene splits over the cores (paper: 4 blocks of 16 candidates; 64 and
+/// 256 rows measured slower at batch 8 on the 2-core machine).
 const BLOCK_ROWS: usize = 128;
 
 impl Config {

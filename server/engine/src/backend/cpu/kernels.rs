@@ -1,10 +1,11 @@
-//! Dense layers on row-major activations. Products go through the `gemm` crate (faer's
-//! kernel crate), always sequential on a block whose size the scene alone fixes, so a row's
-//! bits never depend on the batch or the thread split. Parallelism is one level up (rayon
-//! over blocks).
+//! Dense layers on row-major activations. Products go through faer, always sequential
+//! (`Par::Seq`) on a block whose size the scene alone fixes, so a row's bits never depend on
+//! the batch or the thread split. Parallelism is one level up (rayon over blocks).
 
 use super::simd;
 use crate::weights::Model;
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
 
 /// A strided matrix view: element `(i, j)` is `data[i rs + j cs]`.
 #[derive(Debug, Clone, Copy)]
@@ -53,36 +54,30 @@ pub fn gemm(dst: &mut [f32], ds: usize, a: View<'_>, b: View<'_>, alpha: f32, ac
     if m == 0 || n == 0 {
         return;
     }
+    // Views are built from raw parts: faer 0.24.4's `MatMut::from_row_major_slice_with_stride_mut`
+    // swaps the two strides (it builds a column-major view), which writes out of bounds.
     // SAFETY: the three views were bounds-checked above; dst does not alias a or b.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            ds as isize,
-            accumulate,
-            a.data.as_ptr(),
-            a.cs as isize,
-            a.rs as isize,
-            b.data.as_ptr(),
-            b.cs as isize,
-            b.rs as isize,
-            1.0,
-            alpha,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
+    let (a, b, dst) = unsafe {
+        (
+            MatRef::from_raw_parts(a.data.as_ptr(), m, k, a.rs as isize, a.cs as isize),
+            MatRef::from_raw_parts(b.data.as_ptr(), k, n, b.rs as isize, b.cs as isize),
+            MatMut::from_raw_parts_mut(dst.as_mut_ptr(), m, n, ds as isize, 1isize),
+        )
+    };
+    let accum = if accumulate {
+        Accum::Add
+    } else {
+        Accum::Replace
+    };
+    matmul(dst, accum, a, b, alpha, Par::Seq);
 }
 
 /// `Linear(n_in -> n_out)`: `y = x W^T + b`, `W [n_out, n_in]` as PyTorch stores it.
 #[derive(Debug, Clone)]
 pub struct Linear {
     pub weight: Vec<f32>,
+    /// `W^T [n_in, n_out]` row-major: the layout faer's kernels read without packing.
+    wt: Vec<f32>,
     pub bias: Vec<f32>,
     pub n_in: usize,
     pub n_out: usize,
@@ -92,8 +87,12 @@ impl Linear {
     pub fn new(weight: Vec<f32>, bias: Vec<f32>, n_in: usize, n_out: usize) -> Linear {
         assert_eq!(weight.len(), n_in * n_out);
         assert_eq!(bias.len(), n_out);
+        let wt = (0..n_in * n_out)
+            .map(|x| weight[(x % n_out) * n_in + x / n_out])
+            .collect();
         Linear {
             weight,
+            wt,
             bias,
             n_in,
             n_out,
@@ -127,7 +126,7 @@ impl Linear {
 
     /// `W^T [n_in, n_out]`.
     fn wt(&self) -> View<'_> {
-        View::row_major(&self.weight, self.n_out, self.n_in, self.n_in).t()
+        View::row_major(&self.wt, self.n_in, self.n_out, self.n_out)
     }
 
     /// `y [rows, n_out] = x W^T + b`.

@@ -1,9 +1,10 @@
-//! Element-wise kernels written as plain loops the compiler vectorises, compiled twice: for
-//! AVX2+FMA (picked at run time) and for the baseline target. The choice depends only on the
+//! Element-wise kernels written as plain loops the compiler vectorises, compiled three times:
+//! for AVX-512, for AVX2+FMA (picked at run time) and for the baseline target. No variant
+//! contracts multiply-adds, so all three give the same bits. The choice depends only on the
 //! machine, so every scene on one machine takes the same path (batch invariance holds).
 //! Reductions use fixed lane-wise accumulators, so their order is fixed too.
 
-/// Defines `pub fn $name` that runs `$body` compiled with AVX2+FMA when the CPU has them.
+/// Defines `pub fn $name` that runs `$body` compiled for the widest vectors the CPU has.
 macro_rules! multiversion {
     ($(#[$meta:meta])* pub fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         $(#[$meta])*
@@ -12,6 +13,14 @@ macro_rules! multiversion {
             fn imp($($arg: $ty),*) $(-> $ret)? $body
             #[cfg(target_arch = "x86_64")]
             {
+                #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+                unsafe fn avx512($($arg: $ty),*) $(-> $ret)? { imp($($arg),*) }
+                if std::arch::is_x86_feature_detected!("avx512f")
+                    && std::arch::is_x86_feature_detected!("avx512vl")
+                {
+                    // SAFETY: the features were just detected.
+                    return unsafe { avx512($($arg),*) };
+                }
                 #[target_feature(enable = "avx2,fma")]
                 unsafe fn avx2($($arg: $ty),*) $(-> $ret)? { imp($($arg),*) }
                 if std::arch::is_x86_feature_detected!("avx2")
