@@ -99,7 +99,8 @@ fn cpu_model() -> String {
         .unwrap_or_else(|| "unknown".into())
 }
 
-/// Seconds per call: median of repetitions after one warm-up, at least 3, up to `min_time`.
+/// Seconds per call: the fastest of the repetitions after one warm-up (at least 3, up to
+/// `min_time`): the machine is shared, and the minimum is the least disturbed.
 fn time_it(min_time: f64, mut f: impl FnMut()) -> f64 {
     f();
     let mut times = Vec::new();
@@ -109,8 +110,13 @@ fn time_it(min_time: f64, mut f: impl FnMut()) -> f64 {
         f();
         times.push(t.elapsed().as_secs_f64());
     }
-    times.sort_by(f64::total_cmp);
-    times[times.len() / 2]
+    times.iter().copied().fold(f64::INFINITY, f64::min)
+}
+
+fn loadavg() -> String {
+    std::fs::read_to_string("/proc/loadavg").map_or("?".into(), |s| {
+        s.split_whitespace().take(3).collect::<Vec<_>>().join(" ")
+    })
 }
 
 /// faer's rate on `[m, k] x [k, n]` (row-major activations, `W^T` as stored), all cores: one
@@ -196,6 +202,7 @@ struct Point {
 
 fn main() {
     let a = args();
+    let load_before = loadavg();
     let engine = Engine::load(&a.model, BackendKind::Cpu).expect("model");
     let m = engine.manifest().clone();
     let threads = rayon::current_num_threads();
@@ -235,13 +242,14 @@ fn main() {
         }
     }
 
+    let load_after = loadavg();
     let torch: Option<serde_json::Value> = a.torch.as_ref().map(|p| {
         serde_json::from_str(&std::fs::read_to_string(p).expect("torch json")).expect("json")
     });
     let torch_ms = |b: usize, k: usize| -> Option<f64> {
         torch.as_ref()?["points"].as_array()?.iter().find_map(|p| {
             (p["batch"].as_u64()? == b as u64 && p["iterations"].as_u64()? == k as u64)
-                .then(|| p["ms_per_scene"].as_f64())
+                .then(|| Some(p["ms_min"].as_f64()? / b as f64))
                 .flatten()
         })
     };
@@ -272,6 +280,10 @@ fn main() {
                 .as_ref()
                 .and_then(|t| t["threads"].as_u64())
                 .unwrap_or(0)
+        ));
+        md.push_str(&format!(
+            "Load average (1, 5, 15 min) before / after the Rust run: {load_before} / {load_after}. \
+             Times are the fastest repetition (Rust) and `ms_min` (PyTorch) of each point.\n\n"
         ));
         md.push_str(&format!(
             "FLOPs per scene (what the engine executes, multiply-add = 2): {:.3} GFLOP once per request + \
