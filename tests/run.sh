@@ -1,7 +1,11 @@
 #!/usr/bin/env bash
-# The project's test command: Python model contract tests, then the Rust workspace.
+# The project's test command: builds the workspace, then runs the model contract tests (Python),
+# the Rust tests, and the service tests that drive the real server binary over loopback.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash tests/setup-python.sh
+cargo build --release --workspace --all-targets
 .venv/bin/python -m pytest -q models/tests
 cargo test --workspace --release
+.venv/bin/python -m pytest -q tests/server
+.venv/bin/python -m pytest -q tests/deploy

@@ -1,9 +1,13 @@
 #!/usr/bin/env bash
-# Creates .venv with the model package's requirements (idempotent).
+# Creates .venv with everything the Python tests need (idempotent).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 [ -x .venv/bin/python ] || python3 -m venv .venv
-if ! .venv/bin/python -c 'import numpy, safetensors, pymoo, pytest, torch' 2>/dev/null; then
-  .venv/bin/pip install -q --disable-pip-version-check -r models/requirements.txt
+reqs=(-r models/requirements.txt -r tests/requirements.txt -r tests/deploy/requirements.txt)
+stamp=.venv/.requirements.sha
+want=$(cat models/requirements.txt tests/requirements.txt tests/deploy/requirements.txt | sha256sum)
+if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
+  .venv/bin/pip install -q --disable-pip-version-check "${reqs[@]}"
+  echo "$want" > "$stamp"
 fi
 .venv/bin/pip install -q --disable-pip-version-check --no-deps -e models >/dev/null

@@ -1,0 +1,99 @@
+//! The one place the server touches the engine crate: loading, sizes, and batch planning.
+use std::path::Path;
+
+use evadrive_engine::{BackendKind, Engine};
+
+use crate::config::BackendChoice;
+use crate::errors::ServeError;
+use crate::model::{Answer, Limits, ModelDims};
+use crate::validate::Scene;
+
+pub fn load(folder: &Path, choice: BackendChoice) -> anyhow::Result<(Engine, String)> {
+    let kind = match choice {
+        BackendChoice::Auto | BackendChoice::Cpu => BackendKind::Cpu,
+        BackendChoice::Wgpu => {
+            anyhow::bail!("--backend wgpu: the wgpu backend is not built yet; use cpu or auto")
+        }
+    };
+    let engine = Engine::load(folder, kind)
+        .map_err(|e| anyhow::anyhow!("loading {}: {e}", folder.display()))?;
+    let name = engine.backend_name().to_string();
+    Ok((engine, name))
+}
+
+pub fn dims(engine: &Engine, limits: Limits) -> ModelDims {
+    let m = engine.manifest();
+    ModelDims {
+        name: m.name.clone(),
+        format_version: m.format_version as u32,
+        d_model: m.d_model,
+        n_heads: m.n_heads,
+        d_ffn: m.d_ffn,
+        n_candidates: m.n_candidates,
+        n_poses: m.n_poses,
+        n_history: m.n_history,
+        n_image_tokens: m.n_image_tokens,
+        d_image: m.d_image,
+        d_ego: m.d_ego,
+        n_stage1_layers: m.n_stage1_layers,
+        n_decoder_layers: m.n_decoder_layers,
+        objectives: m.objectives.clone(),
+        presets: m
+            .presets
+            .iter()
+            .map(|(k, w)| (k.clone(), w.map(|x| x as f32)))
+            .collect(),
+        default_iterations: m.default_iterations as u32,
+        max_iterations: m.max_iterations as u32,
+        default_guidance: m.default_guidance as u32,
+        tau: m.tau,
+        limits,
+    }
+}
+
+/// Plans a batch. Scenes are validated one by one first, so one bad scene only fails itself.
+pub fn plan(engine: &Engine, scenes: Vec<Scene>) -> Vec<Result<Answer, ServeError>> {
+    let mut out: Vec<Option<Result<Answer, ServeError>>> = Vec::with_capacity(scenes.len());
+    let mut valid = Vec::with_capacity(scenes.len());
+    for s in scenes {
+        match engine.validate(std::slice::from_ref(&s)) {
+            Ok(()) => {
+                out.push(None);
+                valid.push(s);
+            }
+            Err(e) => out.push(Some(Err(ServeError::invalid(e.field, e.reason)))),
+        }
+    }
+    let mut answers = match engine.plan(&valid) {
+        Ok(a) => a.into_iter().map(Ok).collect::<Vec<_>>(),
+        Err(e) => (0..valid.len())
+            .map(|_| Err(ServeError::Engine(e.to_string())))
+            .collect(),
+    }
+    .into_iter();
+    out.into_iter()
+        .map(|slot| slot.unwrap_or_else(|| answers.next().expect("one answer per valid scene")))
+        .collect()
+}
+
+/// A realistic scene for the warm-up batch: moving forward at 8 m/s, non-negative features.
+pub fn warmup_scene(d: &ModelDims) -> Scene {
+    let mut ego = vec![0.0; d.d_ego];
+    ego[1] = 1.0;
+    ego[4] = 8.0;
+    let history = (0..d.n_history)
+        .flat_map(|i| [8.0 * 0.5 * (i as f32 + 1.0 - d.n_history as f32), 0.0, 0.0])
+        .collect();
+    let image_features = (0..d.n_image_tokens * d.d_image)
+        .map(|i| ((i * 7919) % 13) as f32 / 13.0)
+        .collect();
+    Scene {
+        ego_status: ego,
+        history,
+        image_features,
+        preference: [0.2; 5],
+        iterations: d.max_iterations as usize,
+        guidance: d.default_guidance as usize,
+        seed: 0,
+    }
+}

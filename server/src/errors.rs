@@ -1,0 +1,72 @@
+//! Every error the service returns, and its gRPC status, in one place.
+use tonic::{Code, Status};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// A request field is malformed; names the field.
+    #[error("invalid {field}: {reason}")]
+    Invalid { field: String, reason: String },
+    /// The queue is at capacity: the caller should back off and retry.
+    #[error("queue full ({queued} of {capacity} scenes waiting); retry with backoff")]
+    QueueFull { queued: usize, capacity: usize },
+    #[error("the server is shutting down")]
+    ShuttingDown,
+    #[error("deadline passed before the scene was computed")]
+    DeadlineExceeded,
+    #[error("model {0:?} is not served here")]
+    UnknownModel(String),
+    #[error("missing or invalid bearer token")]
+    Unauthenticated,
+    #[error("engine failure: {0}")]
+    Engine(String),
+}
+
+impl ServeError {
+    pub fn invalid(field: impl Into<String>, reason: impl Into<String>) -> Self {
+        ServeError::Invalid {
+            field: field.into(),
+            reason: reason.into(),
+        }
+    }
+
+    pub fn code(&self) -> Code {
+        match self {
+            ServeError::Invalid { .. } => Code::InvalidArgument,
+            ServeError::QueueFull { .. } => Code::ResourceExhausted,
+            ServeError::ShuttingDown => Code::Unavailable,
+            ServeError::DeadlineExceeded => Code::DeadlineExceeded,
+            ServeError::UnknownModel(_) => Code::NotFound,
+            ServeError::Unauthenticated => Code::Unauthenticated,
+            ServeError::Engine(_) => Code::Internal,
+        }
+    }
+}
+
+impl From<ServeError> for Status {
+    fn from(e: ServeError) -> Status {
+        Status::new(e.code(), e.to_string())
+    }
+}
+
+/// The label value used for `code` in metrics (gRPC's canonical names).
+pub fn code_label(code: Code) -> &'static str {
+    match code {
+        Code::Ok => "OK",
+        Code::Cancelled => "CANCELLED",
+        Code::Unknown => "UNKNOWN",
+        Code::InvalidArgument => "INVALID_ARGUMENT",
+        Code::DeadlineExceeded => "DEADLINE_EXCEEDED",
+        Code::NotFound => "NOT_FOUND",
+        Code::AlreadyExists => "ALREADY_EXISTS",
+        Code::PermissionDenied => "PERMISSION_DENIED",
+        Code::ResourceExhausted => "RESOURCE_EXHAUSTED",
+        Code::FailedPrecondition => "FAILED_PRECONDITION",
+        Code::Aborted => "ABORTED",
+        Code::OutOfRange => "OUT_OF_RANGE",
+        Code::Unimplemented => "UNIMPLEMENTED",
+        Code::Internal => "INTERNAL",
+        Code::Unavailable => "UNAVAILABLE",
+        Code::DataLoss => "DATA_LOSS",
+        Code::Unauthenticated => "UNAUTHENTICATED",
+    }
+}

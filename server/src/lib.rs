@@ -1,0 +1,263 @@
+//! evadrive-server: transport (tonic) -> validation -> batching queue -> engine -> backend.
+//!
+//! `main.rs` parses flags and calls [`run`]; the modules are public so integration tests and
+//! tools can use the generated clients and the validation rules.
+pub mod config;
+pub mod engine_adapter;
+pub mod errors;
+pub mod kserve;
+pub mod metrics;
+pub mod model;
+pub mod planner;
+pub mod proto;
+pub mod queue;
+pub mod service;
+pub mod validate;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use tonic::transport::{Identity, Server, ServerTlsConfig};
+use tonic::{Request, Status};
+
+use crate::config::Args;
+use crate::metrics::Metrics;
+use crate::model::{EngineRunner, Limits};
+use crate::service::Core;
+
+/// Serves until SIGTERM or SIGINT, then drains and returns.
+pub async fn run(args: Args) -> anyhow::Result<()> {
+    if args.threads > 0 {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(args.threads)
+            .build_global()?;
+    }
+    let metrics = Arc::new(Metrics::new());
+    let folder = model::model_folder(args.model.as_deref())?;
+    let (engine, backend) = engine_adapter::load(&folder, args.backend)?;
+    let limits = Limits {
+        max_batch: args.max_batch.max(1),
+        max_queue: args.max_queue.max(1),
+        max_message_bytes: args.max_message_bytes,
+    };
+    let dims = Arc::new(engine_adapter::dims(&engine, limits.clone()));
+    tracing::info!(model = %dims.name, folder = %folder.display(), backend = %backend, "model loaded");
+    metrics
+        .model_info
+        .with_label_values(&[
+            &dims.name,
+            &dims.format_version.to_string(),
+            &backend,
+            &backend,
+        ])
+        .set(1);
+
+    let runner = EngineRunner {
+        engine,
+        metrics: metrics.clone(),
+        backend: backend.clone(),
+    };
+    let (queue, engine_thread) = queue::Queue::start(
+        runner,
+        queue::Limits {
+            max_batch: limits.max_batch,
+            max_queue: limits.max_queue,
+            max_queue_delay: Duration::from_micros(args.max_queue_delay_us),
+        },
+        metrics.clone(),
+    );
+    let core = Arc::new(Core {
+        queue: queue.clone(),
+        dims: dims.clone(),
+        metrics: metrics.clone(),
+        backend,
+        inflight: Default::default(),
+    });
+
+    let (health, health_svc) = tonic_health::server::health_reporter();
+    let ready = Arc::new(AtomicBool::new(false));
+    set_health(&health, false).await;
+
+    let reflection_v1 = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(proto::DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+    let reflection_v1alpha = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(proto::DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1alpha()?;
+
+    let auth = Auth(args.auth_token.clone().map(Arc::from));
+    let planner = proto::planner::planner_server::PlannerServer::new(planner::PlannerService {
+        core: core.clone(),
+    })
+    .max_decoding_message_size(args.max_message_bytes)
+    .max_encoding_message_size(args.max_message_bytes);
+    let kserve = proto::kserve::grpc_inference_service_server::GrpcInferenceServiceServer::new(
+        kserve::KserveService {
+            core: core.clone(),
+            ready: ready.clone(),
+        },
+    )
+    .max_decoding_message_size(args.max_message_bytes)
+    .max_encoding_message_size(args.max_message_bytes);
+
+    let mut builder = Server::builder()
+        .max_concurrent_streams(args.max_concurrent_streams)
+        .http2_keepalive_interval(Some(Duration::from_secs(30)));
+    if let (Some(cert), Some(key)) = (&args.tls_cert, &args.tls_key) {
+        let identity = Identity::from_pem(std::fs::read(cert)?, std::fs::read(key)?);
+        builder = builder.tls_config(ServerTlsConfig::new().identity(identity))?;
+    }
+    let router = builder
+        .add_service(health_svc)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
+        .add_service(tonic::service::interceptor::InterceptedService::new(
+            planner,
+            auth.clone(),
+        ))
+        .add_service(tonic::service::interceptor::InterceptedService::new(
+            kserve, auth,
+        ));
+
+    let metrics_listener = tokio::net::TcpListener::bind(args.metrics_addr).await?;
+    let metrics_for_http = metrics.clone();
+    let queue_for_http = queue.clone();
+    tokio::spawn(async move {
+        let app = axum::Router::new().route(
+            "/metrics",
+            axum::routing::get(move || {
+                let m = metrics_for_http.clone();
+                m.queue_depth.set(queue_for_http.depth() as i64);
+                async move {
+                    (
+                        [(
+                            axum::http::header::CONTENT_TYPE,
+                            "text/plain; version=0.0.4; charset=utf-8",
+                        )],
+                        m.render(),
+                    )
+                }
+            }),
+        );
+        if let Err(e) = axum::serve(metrics_listener, app).await {
+            tracing::error!(error = %e, "metrics server stopped");
+        }
+    });
+
+    let listener = tokio::net::TcpListener::bind(args.addr).await?;
+    tracing::info!(addr = %listener.local_addr()?, metrics = %args.metrics_addr, "listening");
+
+    // Warm up before reporting SERVING: one real batch through the engine.
+    let warm = engine_adapter::warmup_scene(&dims);
+    let warm_core = core.clone();
+    let health_for_warm = health.clone();
+    let ready_for_warm = ready.clone();
+    tokio::spawn(async move {
+        match warm_core.plan("warmup", vec![warm], None).await {
+            Ok(_) => {
+                ready_for_warm.store(true, Ordering::Release);
+                set_health(&health_for_warm, true).await;
+                tracing::info!("warm-up batch done; SERVING");
+            }
+            Err(e) => tracing::error!(error = %e, "warm-up failed; staying NOT_SERVING"),
+        }
+    });
+
+    // SIGTERM/SIGINT: NOT_SERVING, stop accepting, refuse new scenes (UNAVAILABLE), answer
+    // every admitted one, then exit. Long-lived streams (health Watch) do not hold the exit.
+    let (stop_tx, mut stop_rx) = tokio::sync::watch::channel(false);
+    let health_for_stop = health.clone();
+    let shutdown = async move {
+        shutdown_signal().await;
+        tracing::info!("shutdown requested: draining admitted requests");
+        set_health(&health_for_stop, false).await;
+        let _ = stop_tx.send(true);
+    };
+    let drain_core = core.clone();
+    let drained = async move {
+        let _ = stop_rx.wait_for(|&s| s).await;
+        drain_core.queue.close();
+        drain_core.drained().await;
+        // Let the last answers flush onto their connections.
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    };
+    let serve = router.serve_with_incoming_shutdown(
+        tokio_stream::wrappers::TcpListenerStream::new(listener),
+        shutdown,
+    );
+    tokio::select! {
+        r = serve => r?,
+        () = drained => {}
+    }
+    queue.close();
+    let _ = tokio::task::spawn_blocking(move || engine_thread.join()).await;
+    tracing::info!("stopped");
+    Ok(())
+}
+
+async fn set_health(h: &tonic_health::server::HealthReporter, serving: bool) {
+    use proto::kserve::grpc_inference_service_server::GrpcInferenceServiceServer as K;
+    use proto::planner::planner_server::PlannerServer as P;
+    use tonic::server::NamedService;
+    let status = if serving {
+        tonic_health::ServingStatus::Serving
+    } else {
+        tonic_health::ServingStatus::NotServing
+    };
+    for name in [
+        "",
+        <P<planner::PlannerService> as NamedService>::NAME,
+        <K<kserve::KserveService> as NamedService>::NAME,
+    ] {
+        h.set_service_status(name, status).await;
+    }
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+            .expect("SIGTERM handler");
+        tokio::select! {
+            _ = ctrl_c => {},
+            _ = term.recv() => {},
+        }
+    }
+    #[cfg(not(unix))]
+    let _ = ctrl_c.await;
+}
+
+/// The optional bearer token on the planning APIs.
+#[derive(Clone)]
+struct Auth(Option<Arc<str>>);
+
+impl tonic::service::Interceptor for Auth {
+    fn call(&mut self, req: Request<()>) -> Result<Request<()>, Status> {
+        let Some(token) = &self.0 else { return Ok(req) };
+        let given = req
+            .metadata()
+            .get("authorization")
+            .and_then(|v| v.to_str().ok());
+        match given.and_then(|v| v.strip_prefix("Bearer ")) {
+            Some(t) if t.as_bytes() == token.as_bytes() => Ok(req),
+            _ => Err(errors::ServeError::Unauthenticated.into()),
+        }
+    }
+}
+
+pub fn init_logs(json: bool) {
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let b = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    if json {
+        b.json().init();
+    } else {
+        b.init();
+    }
+}

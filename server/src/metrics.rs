@@ -1,0 +1,136 @@
+//! Prometheus metrics, served on their own HTTP port at /metrics.
+use prometheus::{
+    Encoder, Histogram, HistogramOpts, HistogramVec, IntCounterVec, IntGauge, IntGaugeVec, Opts,
+    Registry, TextEncoder,
+};
+
+pub struct Metrics {
+    pub registry: Registry,
+    pub request_duration: HistogramVec,
+    pub queue_duration: Histogram,
+    pub compute_duration: HistogramVec,
+    pub batch_size: Histogram,
+    pub front_size: Histogram,
+    pub requests: IntCounterVec,
+    pub rounds: IntCounterVec,
+    pub queue_depth: IntGauge,
+    pub dropped: IntCounterVec,
+    pub model_info: IntGaugeVec,
+}
+
+const LATENCY_BUCKETS: &[f64] = &[
+    0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0,
+];
+
+impl Metrics {
+    pub fn new() -> Self {
+        let registry = Registry::new();
+        let hist = |name: &str, help: &str, buckets: &[f64], labels: &[&str]| {
+            let v = HistogramVec::new(
+                HistogramOpts::new(name, help).buckets(buckets.to_vec()),
+                labels,
+            )
+            .unwrap();
+            registry.register(Box::new(v.clone())).unwrap();
+            v
+        };
+        let request_duration = hist(
+            "evadrive_request_duration_seconds",
+            "Time from admission to answer, per scene.",
+            LATENCY_BUCKETS,
+            &["api", "iterations"],
+        );
+        let queue_duration = hist(
+            "evadrive_queue_duration_seconds",
+            "Time a scene waited in the batching queue.",
+            LATENCY_BUCKETS,
+            &[],
+        )
+        .with_label_values(&[] as &[&str]);
+        let compute_duration = hist(
+            "evadrive_compute_duration_seconds",
+            "Engine time per batch.",
+            LATENCY_BUCKETS,
+            &["backend"],
+        );
+        let batch_size = hist(
+            "evadrive_batch_size",
+            "Scenes per engine batch.",
+            &[1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0],
+            &[],
+        )
+        .with_label_values(&[] as &[&str]);
+        let front_size = hist(
+            "evadrive_pareto_front_size",
+            "Pareto front size per round.",
+            &[1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0],
+            &[],
+        )
+        .with_label_values(&[] as &[&str]);
+        let counter = |name: &str, help: &str, labels: &[&str]| {
+            let v = IntCounterVec::new(Opts::new(name, help), labels).unwrap();
+            registry.register(Box::new(v.clone())).unwrap();
+            v
+        };
+        let requests = counter(
+            "evadrive_requests_total",
+            "Finished scene requests by API and gRPC status code.",
+            &["api", "code"],
+        );
+        let rounds = counter(
+            "evadrive_rounds_total",
+            "Multi-round loop rounds computed.",
+            &["iterations"],
+        );
+        let dropped = counter(
+            "evadrive_dropped_requests_total",
+            "Admitted scenes dropped before compute (deadline passed or caller gone).",
+            &["reason"],
+        );
+        for reason in ["deadline", "cancelled"] {
+            dropped.with_label_values(&[reason]);
+        }
+        let queue_depth =
+            IntGauge::new("evadrive_queue_depth", "Scenes waiting in the queue.").unwrap();
+        registry.register(Box::new(queue_depth.clone())).unwrap();
+        let gauge = |name: &str, help: &str, labels: &[&str]| {
+            let v = IntGaugeVec::new(Opts::new(name, help), labels).unwrap();
+            registry.register(Box::new(v.clone())).unwrap();
+            v
+        };
+        let model_info = gauge(
+            "evadrive_model_info",
+            "The loaded model (value 1).",
+            &["model", "format_version", "backend", "adapter"],
+        );
+        let build_info = gauge(
+            "evadrive_build_info",
+            "The server build (value 1).",
+            &["version"],
+        );
+        build_info
+            .with_label_values(&[env!("CARGO_PKG_VERSION")])
+            .set(1);
+        Metrics {
+            registry,
+            request_duration,
+            queue_duration,
+            compute_duration,
+            batch_size,
+            front_size,
+            requests,
+            rounds,
+            queue_depth,
+            dropped,
+            model_info,
+        }
+    }
+
+    pub fn render(&self) -> String {
+        let mut buf = Vec::new();
+        TextEncoder::new()
+            .encode(&self.registry.gather(), &mut buf)
+            .expect("text encoding never fails");
+        String::from_utf8(buf).expect("prometheus text is UTF-8")
+    }
+}

@@ -1,0 +1,91 @@
+//! The loaded model as the server sees it: its sizes, the embedded default, and the engine
+//! behind the batching queue.
+use std::path::{Path, PathBuf};
+
+use crate::errors::ServeError;
+use crate::queue::BatchRunner;
+use crate::validate::Scene;
+
+/// Request limits, reported by ModelInfo.
+#[derive(Clone, Debug)]
+pub struct Limits {
+    pub max_batch: usize,
+    pub max_queue: usize,
+    pub max_message_bytes: usize,
+}
+
+/// Every size a request is validated against, from the manifest.
+#[derive(Clone, Debug)]
+pub struct ModelDims {
+    pub name: String,
+    pub format_version: u32,
+    pub d_model: usize,
+    pub n_heads: usize,
+    pub d_ffn: usize,
+    pub n_candidates: usize,
+    pub n_poses: usize,
+    pub n_history: usize,
+    pub n_image_tokens: usize,
+    pub d_image: usize,
+    pub d_ego: usize,
+    pub n_stage1_layers: usize,
+    pub n_decoder_layers: usize,
+    pub objectives: Vec<String>,
+    pub presets: Vec<(String, [f32; 5])>,
+    pub default_iterations: u32,
+    pub max_iterations: u32,
+    pub default_guidance: u32,
+    pub tau: f64,
+    pub limits: Limits,
+}
+
+/// One scene's answer, as the engine gives it.
+pub type Answer = evadrive_engine::SceneResult;
+
+/// The default model compiled into the binary, used when no `--model` is given.
+pub mod embedded {
+    pub const NAME: &str = "tiny";
+    pub const MANIFEST: &[u8] = include_bytes!("../../models/tiny/manifest.json");
+    pub const ACTOR: &[u8] = include_bytes!("../../models/tiny/actor.safetensors");
+    pub const CRITIC: &[u8] = include_bytes!("../../models/tiny/critic.safetensors");
+
+    /// Writes the embedded model to a folder so the engine's one loader reads it.
+    pub fn materialise() -> std::io::Result<std::path::PathBuf> {
+        let dir =
+            std::env::temp_dir().join(format!("evadrive-embedded-{}-{}", NAME, std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        std::fs::write(dir.join("manifest.json"), MANIFEST)?;
+        std::fs::write(dir.join("actor.safetensors"), ACTOR)?;
+        std::fs::write(dir.join("critic.safetensors"), CRITIC)?;
+        Ok(dir)
+    }
+}
+
+pub fn model_folder(given: Option<&Path>) -> anyhow::Result<PathBuf> {
+    match given {
+        Some(p) => Ok(p.to_path_buf()),
+        None => Ok(embedded::materialise()?),
+    }
+}
+
+/// The engine behind the queue.
+pub struct EngineRunner {
+    pub engine: evadrive_engine::Engine,
+    pub metrics: std::sync::Arc<crate::metrics::Metrics>,
+    pub backend: String,
+}
+
+impl BatchRunner for EngineRunner {
+    type Scene = Scene;
+    type Answer = Answer;
+
+    fn run(&mut self, scenes: Vec<Scene>) -> Vec<Result<Answer, ServeError>> {
+        let started = std::time::Instant::now();
+        let out = crate::engine_adapter::plan(&self.engine, scenes);
+        self.metrics
+            .compute_duration
+            .with_label_values(&[&self.backend])
+            .observe(started.elapsed().as_secs_f64());
+        out
+    }
+}

@@ -1,0 +1,244 @@
+//! The native `evadrive.v1.Planner` service.
+use std::pin::Pin;
+use std::sync::Arc;
+
+use futures::{Stream, StreamExt};
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::{Request, Response, Status, Streaming};
+
+use crate::errors::ServeError;
+use crate::model::{Answer, ModelDims};
+use crate::proto::planner as pb;
+use crate::queue::Delivered;
+use crate::service::{grpc_timeout, Core};
+use crate::validate;
+
+pub struct PlannerService {
+    pub core: Arc<Core>,
+}
+
+const API: &str = "native";
+
+fn trajectory(poses: &[f32]) -> pb::Trajectory {
+    pb::Trajectory {
+        poses: poses
+            .chunks_exact(3)
+            .map(|p| pb::Pose {
+                x: p[0],
+                y: p[1],
+                heading: p[2],
+            })
+            .collect(),
+    }
+}
+
+fn candidate(
+    dims: &ModelDims,
+    round: &evadrive_engine::RoundResult,
+    n: usize,
+    crowding: f64,
+) -> pb::Candidate {
+    let pose_len = dims.n_poses * 3;
+    pb::Candidate {
+        index: n as u32,
+        trajectory: Some(trajectory(
+            &round.candidates[n * pose_len..(n + 1) * pose_len],
+        )),
+        rewards: round.rewards[n * 5..n * 5 + 5].to_vec(),
+        rank: round.ranks[n],
+        crowding_distance: crowding,
+    }
+}
+
+pub fn response(
+    dims: &ModelDims,
+    id: String,
+    s: &validate::Scene,
+    d: Delivered<Answer>,
+    all: bool,
+) -> Result<pb::PlanResponse, ServeError> {
+    let a = d.answer?;
+    let rounds = a
+        .rounds
+        .iter()
+        .enumerate()
+        .map(|(t, r)| {
+            let front = r
+                .front
+                .iter()
+                .zip(&r.crowding)
+                .map(|(&n, &c)| candidate(dims, r, n, c))
+                .collect();
+            let candidates = if all {
+                (0..dims.n_candidates)
+                    .map(|n| {
+                        let c = r
+                            .front
+                            .iter()
+                            .position(|&f| f == n)
+                            .map_or(0.0, |i| r.crowding[i]);
+                        candidate(dims, r, n, c)
+                    })
+                    .collect()
+            } else {
+                Vec::new()
+            };
+            pb::Round {
+                round: t as u32,
+                front,
+                guidance: r.guidance.iter().map(|&g| g as u32).collect(),
+                candidates,
+            }
+        })
+        .collect();
+    let last = a.rounds.last().expect("K >= 1");
+    let fi = a.final_index;
+    Ok(pb::PlanResponse {
+        request_id: id,
+        trajectory: Some(trajectory(&a.trajectory)),
+        final_index: fi as u32,
+        final_rewards: last.rewards[fi * 5..fi * 5 + 5].to_vec(),
+        rounds,
+        timing: Some(pb::Timing {
+            queue_ms: d.queue.as_secs_f64() * 1e3,
+            compute_ms: d.compute.as_secs_f64() * 1e3,
+            batch_size: d.batch_size as u32,
+        }),
+        iterations: s.iterations as u32,
+        guidance: s.guidance as u32,
+        preference: s.preference.to_vec(),
+    })
+}
+
+impl PlannerService {
+    async fn plan_one(
+        &self,
+        req: pb::PlanRequest,
+        timeout: Option<std::time::Duration>,
+    ) -> Result<pb::PlanResponse, ServeError> {
+        let scene = match validate::plan_request(&self.core.dims, &req) {
+            Ok(s) => s,
+            Err(e) => {
+                self.core.count(API, e.code(), 1);
+                return Err(e);
+            }
+        };
+        let mut answers = self.core.plan(API, vec![scene.clone()], timeout).await?;
+        let d = answers.pop().expect("one scene, one answer");
+        response(
+            &self.core.dims,
+            req.request_id,
+            &scene,
+            d,
+            req.return_candidates,
+        )
+    }
+}
+
+type PlanStreamOut = Pin<Box<dyn Stream<Item = Result<pb::PlanStreamResponse, Status>> + Send>>;
+
+#[tonic::async_trait]
+impl pb::planner_server::Planner for PlannerService {
+    async fn plan(
+        &self,
+        request: Request<pb::PlanRequest>,
+    ) -> Result<Response<pb::PlanResponse>, Status> {
+        let timeout = grpc_timeout(request.metadata());
+        Ok(Response::new(
+            self.plan_one(request.into_inner(), timeout).await?,
+        ))
+    }
+
+    type PlanStreamStream = PlanStreamOut;
+
+    async fn plan_stream(
+        &self,
+        request: Request<Streaming<pb::PlanRequest>>,
+    ) -> Result<Response<PlanStreamOut>, Status> {
+        let timeout = grpc_timeout(request.metadata());
+        let mut incoming = request.into_inner();
+        let (tx, rx) = mpsc::channel(64);
+        let this = PlannerService {
+            core: self.core.clone(),
+        };
+        tokio::spawn(async move {
+            // Each scene is planned concurrently; answers go out as they finish.
+            let mut pending = futures::stream::FuturesUnordered::new();
+            loop {
+                tokio::select! {
+                    next = incoming.next() => match next {
+                        Some(Ok(req)) => {
+                            let id = req.request_id.clone();
+                            let fut = this.plan_one(req, timeout);
+                            pending.push(async move { (id, fut.await) });
+                        }
+                        Some(Err(_)) | None => break,
+                    },
+                    Some((id, res)) = pending.next(), if !pending.is_empty() => {
+                        if tx.send(Ok(stream_item(id, res))).await.is_err() { return; }
+                    }
+                }
+            }
+            while let Some((id, res)) = pending.next().await {
+                if tx.send(Ok(stream_item(id, res))).await.is_err() {
+                    return;
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    async fn model_info(
+        &self,
+        _: Request<pb::ModelInfoRequest>,
+    ) -> Result<Response<pb::ModelInfoResponse>, Status> {
+        let d = &self.core.dims;
+        Ok(Response::new(pb::ModelInfoResponse {
+            name: d.name.clone(),
+            format_version: d.format_version,
+            d_model: d.d_model as u32,
+            n_heads: d.n_heads as u32,
+            d_ffn: d.d_ffn as u32,
+            n_candidates: d.n_candidates as u32,
+            n_poses: d.n_poses as u32,
+            n_history: d.n_history as u32,
+            n_image_tokens: d.n_image_tokens as u32,
+            d_image: d.d_image as u32,
+            d_ego: d.d_ego as u32,
+            n_stage1_layers: d.n_stage1_layers as u32,
+            n_decoder_layers: d.n_decoder_layers as u32,
+            objectives: d.objectives.clone(),
+            presets: d
+                .presets
+                .iter()
+                .map(|(n, w)| pb::PresetWeights {
+                    name: n.clone(),
+                    weights: w.to_vec(),
+                })
+                .collect(),
+            default_iterations: d.default_iterations,
+            max_iterations: d.max_iterations,
+            default_guidance: d.default_guidance,
+            backend: self.core.backend.clone(),
+            max_batch: d.limits.max_batch as u32,
+            max_queue: d.limits.max_queue as u32,
+            max_message_bytes: d.limits.max_message_bytes as u64,
+            tau: d.tau,
+        }))
+    }
+}
+
+fn stream_item(id: String, res: Result<pb::PlanResponse, ServeError>) -> pb::PlanStreamResponse {
+    let result = match res {
+        Ok(r) => pb::plan_stream_response::Result::Response(r),
+        Err(e) => pb::plan_stream_response::Result::Error(pb::PlanError {
+            request_id: id,
+            code: e.code() as i32,
+            message: e.to_string(),
+        }),
+    };
+    pb::PlanStreamResponse {
+        result: Some(result),
+    }
+}

@@ -1,0 +1,214 @@
+//! The dynamic batcher: one bounded queue for every caller and both APIs, drained by a
+//! dedicated engine thread (Triton's dynamic-batcher semantics).
+//!
+//! A batch takes every queued scene up to `max_batch` at once. It waits for more (at most
+//! `max_queue_delay`) only when the batch is not full, the queue is empty, and recent arrivals
+//! say another scene is likely to come within the remaining delay; otherwise the engine starts
+//! at once, so it never idles while work is queued.
+use std::collections::VecDeque;
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::{Duration, Instant};
+
+use tokio::sync::oneshot;
+
+use crate::errors::ServeError;
+use crate::metrics::Metrics;
+
+/// What the engine thread runs: one batch of independent scenes.
+pub trait BatchRunner: Send + 'static {
+    type Scene: Send + 'static;
+    type Answer: Send + 'static;
+    fn run(&mut self, scenes: Vec<Self::Scene>) -> Vec<Result<Self::Answer, ServeError>>;
+}
+
+/// The answer delivered to a caller, with where its time went.
+pub struct Delivered<A> {
+    pub answer: Result<A, ServeError>,
+    pub queue: Duration,
+    pub compute: Duration,
+    pub batch_size: usize,
+}
+
+struct Job<S, A> {
+    scene: S,
+    enqueued: Instant,
+    deadline: Option<Instant>,
+    reply: oneshot::Sender<Delivered<A>>,
+}
+
+struct State<S, A> {
+    jobs: VecDeque<Job<S, A>>,
+    closed: bool,
+    /// Exponentially weighted mean gap between arrivals, for the "does waiting help" rule.
+    mean_gap: Option<Duration>,
+    last_arrival: Option<Instant>,
+}
+
+pub struct Limits {
+    pub max_batch: usize,
+    pub max_queue: usize,
+    pub max_queue_delay: Duration,
+}
+
+pub struct Queue<S, A> {
+    state: Mutex<State<S, A>>,
+    ready: Condvar,
+    limits: Limits,
+    metrics: Arc<Metrics>,
+}
+
+/// A scene waiting for its answer; dropping it before the answer marks the caller as gone.
+pub type Ticket<A> = oneshot::Receiver<Delivered<A>>;
+
+impl<S: Send + 'static, A: Send + 'static> Queue<S, A> {
+    /// Starts the engine thread and returns the queue that feeds it.
+    pub fn start<R>(
+        runner: R,
+        limits: Limits,
+        metrics: Arc<Metrics>,
+    ) -> (Arc<Self>, std::thread::JoinHandle<()>)
+    where
+        R: BatchRunner<Scene = S, Answer = A>,
+    {
+        let queue = Arc::new(Queue {
+            state: Mutex::new(State {
+                jobs: VecDeque::new(),
+                closed: false,
+                mean_gap: None,
+                last_arrival: None,
+            }),
+            ready: Condvar::new(),
+            limits,
+            metrics,
+        });
+        let q = queue.clone();
+        let handle = std::thread::Builder::new()
+            .name("evadrive-engine".into())
+            .spawn(move || q.engine_loop(runner))
+            .expect("spawn the engine thread");
+        (queue, handle)
+    }
+
+    /// Admits all scenes of one request or none of them (a KServe request is one batch of
+    /// scenes; a partial admission would answer it half).
+    pub fn submit(
+        &self,
+        scenes: Vec<S>,
+        deadline: Option<Instant>,
+    ) -> Result<Vec<Ticket<A>>, ServeError> {
+        let mut st = self.state.lock().unwrap();
+        if st.closed {
+            return Err(ServeError::ShuttingDown);
+        }
+        if st.jobs.len() + scenes.len() > self.limits.max_queue {
+            return Err(ServeError::QueueFull {
+                queued: st.jobs.len(),
+                capacity: self.limits.max_queue,
+            });
+        }
+        let now = Instant::now();
+        if let Some(last) = st.last_arrival {
+            let gap = now - last;
+            st.mean_gap = Some(match st.mean_gap {
+                Some(m) => m.mul_f64(0.8) + gap.mul_f64(0.2),
+                None => gap,
+            });
+        }
+        st.last_arrival = Some(now);
+        let mut tickets = Vec::with_capacity(scenes.len());
+        for scene in scenes {
+            let (tx, rx) = oneshot::channel();
+            st.jobs.push_back(Job {
+                scene,
+                enqueued: now,
+                deadline,
+                reply: tx,
+            });
+            tickets.push(rx);
+        }
+        self.metrics.queue_depth.set(st.jobs.len() as i64);
+        drop(st);
+        self.ready.notify_one();
+        Ok(tickets)
+    }
+
+    /// Stops admitting; the engine thread finishes every admitted scene, then exits.
+    pub fn close(&self) {
+        self.state.lock().unwrap().closed = true;
+        self.ready.notify_all();
+    }
+
+    pub fn depth(&self) -> usize {
+        self.state.lock().unwrap().jobs.len()
+    }
+
+    fn engine_loop<R: BatchRunner<Scene = S, Answer = A>>(&self, mut runner: R) {
+        while let Some(batch) = self.next_batch() {
+            let started = Instant::now();
+            let (live, dropped): (Vec<_>, Vec<_>) = batch
+                .into_iter()
+                .partition(|j| !j.reply.is_closed() && j.deadline.is_none_or(|d| d > started));
+            for job in dropped {
+                let reason = if job.reply.is_closed() {
+                    "cancelled"
+                } else {
+                    "deadline"
+                };
+                self.metrics.dropped.with_label_values(&[reason]).inc();
+                let _ = job.reply.send(Delivered {
+                    answer: Err(ServeError::DeadlineExceeded),
+                    queue: started - job.enqueued,
+                    compute: Duration::ZERO,
+                    batch_size: 0,
+                });
+            }
+            if live.is_empty() {
+                continue;
+            }
+            let n = live.len();
+            let (scenes, meta): (Vec<_>, Vec<_>) = live
+                .into_iter()
+                .map(|j| (j.scene, (j.enqueued, j.reply)))
+                .unzip();
+            let answers = runner.run(scenes);
+            let compute = started.elapsed();
+            self.metrics.batch_size.observe(n as f64);
+            for ((enqueued, reply), answer) in meta.into_iter().zip(answers) {
+                let queue = started - enqueued;
+                self.metrics.queue_duration.observe(queue.as_secs_f64());
+                let _ = reply.send(Delivered {
+                    answer,
+                    queue,
+                    compute,
+                    batch_size: n,
+                });
+            }
+        }
+    }
+
+    /// Blocks until there is work (or the queue is closed and drained), then forms a batch.
+    fn next_batch(&self) -> Option<Vec<Job<S, A>>> {
+        let mut st = self.state.lock().unwrap();
+        while st.jobs.is_empty() {
+            if st.closed {
+                return None;
+            }
+            st = self.ready.wait(st).unwrap();
+        }
+        let window_end = st.jobs[0].enqueued + self.limits.max_queue_delay;
+        loop {
+            let now = Instant::now();
+            let full = st.jobs.len() >= self.limits.max_batch;
+            let remaining = window_end.saturating_duration_since(now);
+            let more_likely = st.mean_gap.is_some_and(|g| g < remaining);
+            if full || st.closed || remaining.is_zero() || !more_likely {
+                break;
+            }
+            st = self.ready.wait_timeout(st, remaining).unwrap().0;
+        }
+        let take = st.jobs.len().min(self.limits.max_batch);
+        let batch: Vec<_> = st.jobs.drain(..take).collect();
+        self.metrics.queue_depth.set(st.jobs.len() as i64);
+        Some(batch)
+    }
+}

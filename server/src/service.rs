@@ -1,0 +1,129 @@
+//! What both APIs share: admission into the queue, waiting for the answer, and accounting.
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use tonic::Code;
+
+use crate::errors::{code_label, ServeError};
+use crate::metrics::Metrics;
+use crate::model::{Answer, ModelDims};
+use crate::queue::{Delivered, Queue};
+use crate::validate::Scene;
+
+pub type PlanQueue = Queue<Scene, Answer>;
+
+/// The state every handler holds.
+pub struct Core {
+    pub queue: Arc<PlanQueue>,
+    pub dims: Arc<ModelDims>,
+    pub metrics: Arc<Metrics>,
+    pub backend: String,
+    /// Scenes admitted and not yet answered, for the shutdown drain.
+    pub inflight: std::sync::atomic::AtomicUsize,
+}
+
+struct InflightGuard<'a>(&'a std::sync::atomic::AtomicUsize, usize);
+
+impl Drop for InflightGuard<'_> {
+    fn drop(&mut self) {
+        self.0
+            .fetch_sub(self.1, std::sync::atomic::Ordering::AcqRel);
+    }
+}
+
+impl Core {
+    /// Admits a request's scenes and waits for all their answers. `timeout` is the caller's
+    /// gRPC deadline, if any: a scene still queued when it passes is dropped before compute.
+    pub async fn plan(
+        &self,
+        api: &'static str,
+        scenes: Vec<Scene>,
+        timeout: Option<Duration>,
+    ) -> Result<Vec<Delivered<Answer>>, ServeError> {
+        let started = Instant::now();
+        let ks: Vec<usize> = scenes.iter().map(|s| s.iterations).collect();
+        let deadline = timeout.map(|t| started + t);
+        let n = scenes.len();
+        self.inflight
+            .fetch_add(n, std::sync::atomic::Ordering::AcqRel);
+        let _guard = InflightGuard(&self.inflight, n);
+        let tickets = match self.queue.submit(scenes, deadline) {
+            Ok(t) => t,
+            Err(e) => {
+                self.count(api, e.code(), ks.len());
+                return Err(e);
+            }
+        };
+        let mut out = Vec::with_capacity(tickets.len());
+        for t in tickets {
+            let d = t
+                .await
+                .map_err(|_| ServeError::Engine("the engine thread stopped".into()))?;
+            out.push(d);
+        }
+        let elapsed = started.elapsed().as_secs_f64();
+        let mut first_err = None;
+        for (d, k) in out.iter().zip(&ks) {
+            let code = match &d.answer {
+                Ok(a) => {
+                    for r in &a.rounds {
+                        self.metrics.front_size.observe(r.front.len() as f64);
+                    }
+                    self.metrics
+                        .rounds
+                        .with_label_values(&[&k.to_string()])
+                        .inc_by(*k as u64);
+                    Code::Ok
+                }
+                Err(e) => e.code(),
+            };
+            self.metrics
+                .request_duration
+                .with_label_values(&[api, &k.to_string()])
+                .observe(elapsed);
+            self.metrics
+                .requests
+                .with_label_values(&[api, code_label(code)])
+                .inc();
+            if code != Code::Ok && first_err.is_none() {
+                first_err = Some(code);
+            }
+        }
+        if first_err.is_some() {
+            // A request is answered whole or not at all; report the first failure.
+            let e = out.into_iter().find_map(|d| d.answer.err()).unwrap();
+            return Err(e);
+        }
+        Ok(out)
+    }
+
+    /// Waits until every admitted scene has been answered.
+    pub async fn drained(&self) {
+        while self.inflight.load(std::sync::atomic::Ordering::Acquire) > 0 {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    }
+
+    pub fn count(&self, api: &str, code: Code, n: usize) {
+        self.metrics
+            .requests
+            .with_label_values(&[api, code_label(code)])
+            .inc_by(n as u64);
+    }
+}
+
+/// The caller's gRPC deadline, from the `grpc-timeout` header.
+pub fn grpc_timeout(meta: &tonic::metadata::MetadataMap) -> Option<Duration> {
+    let v = meta.get("grpc-timeout")?.to_str().ok()?;
+    let (num, unit) = v.split_at(v.len().checked_sub(1)?);
+    let n: u64 = num.parse().ok()?;
+    Some(match unit {
+        "H" => Duration::from_secs(n * 3600),
+        "M" => Duration::from_secs(n * 60),
+        "S" => Duration::from_secs(n),
+        "m" => Duration::from_millis(n),
+        "u" => Duration::from_micros(n),
+        "n" => Duration::from_nanos(n),
+        _ => return None,
+    })
+}

@@ -1,0 +1,187 @@
+//! Turns wire requests into engine scenes, checking every field; errors name the field.
+use crate::errors::ServeError;
+use crate::model::ModelDims;
+use crate::proto::planner as pb;
+
+/// One scene, validated, as the engine takes it.
+pub type Scene = evadrive_engine::SceneRequest;
+
+pub fn finite(field: &str, v: &[f32]) -> Result<(), ServeError> {
+    match v.iter().position(|x| !x.is_finite()) {
+        None => Ok(()),
+        Some(i) => Err(ServeError::invalid(
+            field,
+            format!("element {i} is {}", v[i]),
+        )),
+    }
+}
+
+fn exact_len(field: &str, v: &[f32], want: usize, shape: &str) -> Result<(), ServeError> {
+    if v.len() != want {
+        return Err(ServeError::invalid(
+            field,
+            format!("has {} values, the model needs {want} ({shape})", v.len()),
+        ));
+    }
+    finite(field, v)
+}
+
+/// Preference weights: non-negative, finite, not all zero; normalised to sum 1.
+pub fn preference(field: &str, w: [f32; 5]) -> Result<[f32; 5], ServeError> {
+    finite(field, &w)?;
+    if let Some(i) = w.iter().position(|&x| x < 0.0) {
+        return Err(ServeError::invalid(
+            field,
+            format!("weight {i} is negative ({})", w[i]),
+        ));
+    }
+    let sum: f32 = w.iter().sum();
+    if sum <= 0.0 {
+        return Err(ServeError::invalid(field, "all weights are zero"));
+    }
+    Ok(w.map(|x| x / sum))
+}
+
+pub fn preset(dims: &ModelDims, name: &str) -> Option<[f32; 5]> {
+    dims.presets
+        .iter()
+        .find(|(n, _)| n == name)
+        .map(|(_, w)| *w)
+}
+
+pub fn iterations(dims: &ModelDims, field: &str, k: u32) -> Result<usize, ServeError> {
+    match k {
+        0 => Ok(dims.default_iterations as usize),
+        k if k <= dims.max_iterations => Ok(k as usize),
+        k => Err(ServeError::invalid(
+            field,
+            format!("{k} is outside 1..={}", dims.max_iterations),
+        )),
+    }
+}
+
+pub fn guidance(dims: &ModelDims, field: &str, m: u32) -> Result<usize, ServeError> {
+    match m {
+        0 => Ok(dims.default_guidance as usize),
+        m if m as usize <= dims.n_candidates => Ok(m as usize),
+        m => Err(ServeError::invalid(
+            field,
+            format!("{m} is outside 1..={}", dims.n_candidates),
+        )),
+    }
+}
+
+/// Decodes little-endian f32 or f16 bytes.
+pub fn decode_floats(
+    field: &str,
+    dtype_f16: bool,
+    data: &[u8],
+    count: usize,
+) -> Result<Vec<f32>, ServeError> {
+    let width = if dtype_f16 { 2 } else { 4 };
+    if data.len() != count * width {
+        return Err(ServeError::invalid(
+            field,
+            format!(
+                "has {} bytes, expected {} ({count} values of {width} bytes)",
+                data.len(),
+                count * width
+            ),
+        ));
+    }
+    let v: Vec<f32> = if dtype_f16 {
+        data.chunks_exact(2)
+            .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
+            .collect()
+    } else {
+        data.chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect()
+    };
+    finite(field, &v)?;
+    Ok(v)
+}
+
+/// The native API's request.
+pub fn plan_request(dims: &ModelDims, r: &pb::PlanRequest) -> Result<Scene, ServeError> {
+    let scene = r
+        .scene
+        .as_ref()
+        .ok_or_else(|| ServeError::invalid("scene", "missing"))?;
+    exact_len(
+        "scene.ego_status",
+        &scene.ego_status,
+        dims.d_ego,
+        &format!("[{}]", dims.d_ego),
+    )?;
+    exact_len(
+        "scene.history",
+        &scene.history,
+        dims.n_history * 3,
+        &format!("[{}, 3] row-major", dims.n_history),
+    )?;
+    let img = scene
+        .image_features
+        .as_ref()
+        .ok_or_else(|| ServeError::invalid("scene.image_features", "missing"))?;
+    if img.tokens as usize != dims.n_image_tokens || img.channels as usize != dims.d_image {
+        return Err(ServeError::invalid(
+            "scene.image_features",
+            format!(
+                "shape [{}, {}], the model needs [{}, {}]",
+                img.tokens, img.channels, dims.n_image_tokens, dims.d_image
+            ),
+        ));
+    }
+    let f16 = match pb::Dtype::try_from(img.dtype) {
+        Ok(pb::Dtype::F32) => false,
+        Ok(pb::Dtype::F16) => true,
+        _ => {
+            return Err(ServeError::invalid(
+                "scene.image_features.dtype",
+                format!("{} is not DTYPE_F32 or DTYPE_F16", img.dtype),
+            ))
+        }
+    };
+    let image_features = decode_floats(
+        "scene.image_features.data",
+        f16,
+        &img.data,
+        dims.n_image_tokens * dims.d_image,
+    )?;
+    let preference = match r.preference.as_ref().and_then(|p| p.kind.as_ref()) {
+        None => preset(dims, "balanced").unwrap_or([0.2; 5]),
+        Some(pb::preference::Kind::Preset(p)) => {
+            let name = match pb::Preset::try_from(*p) {
+                Ok(pb::Preset::Conservative) => "conservative",
+                Ok(pb::Preset::Balanced) => "balanced",
+                Ok(pb::Preset::Aggressive) => "aggressive",
+                Ok(pb::Preset::Comfort) => "comfort",
+                _ => {
+                    return Err(ServeError::invalid(
+                        "preference.preset",
+                        format!("unknown preset {p}"),
+                    ))
+                }
+            };
+            preset(dims, name).ok_or_else(|| {
+                ServeError::invalid(
+                    "preference.preset",
+                    format!("the model has no preset {name}"),
+                )
+            })?
+        }
+        Some(pb::preference::Kind::Weights(w)) => {
+            preference("preference.weights", [w.nc, w.dac, w.ep, w.ttc, w.c])?
+        }
+    };
+    Ok(Scene {
+        ego_status: scene.ego_status.clone(),
+        history: scene.history.clone(),
+        image_features,
+        preference,
+        iterations: iterations(dims, "iterations", r.iterations)?,
+        guidance: guidance(dims, "guidance", r.guidance)?,
+        seed: r.seed,
+    })
+}

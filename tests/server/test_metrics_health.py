@@ -1,0 +1,71 @@
+"""Metrics scraped and checked by promtool; health transitions; the bearer token."""
+import shutil
+import signal
+import subprocess
+import time
+
+import grpc
+import pytest
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+from harness import Server
+from scenes import golden, request, scene_arrays
+
+
+def test_metrics_pass_promtool_and_count_requests(server):
+    g = golden("tiny")
+    ego, hist, img = scene_arrays(g, 0)
+    for k in (1, 2, 3):
+        server.planner.Plan(request(ego, hist, img, k=k))
+    text = server.metrics()
+    promtool = shutil.which("promtool")
+    assert promtool, "promtool missing (Debian package prometheus)"
+    out = subprocess.run([promtool, "check", "metrics"], input=text, capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
+    for name in ["evadrive_request_duration_seconds_bucket", "evadrive_queue_duration_seconds_count",
+                 "evadrive_compute_duration_seconds_count", "evadrive_batch_size_bucket",
+                 "evadrive_pareto_front_size_count", "evadrive_requests_total", "evadrive_queue_depth",
+                 "evadrive_model_info", "evadrive_build_info"]:
+        assert name in text, name
+    assert server.metric("evadrive_request_duration_seconds_count", api="native", iterations="3") >= 1
+    assert server.metric("evadrive_requests_total", api="native", code="OK") >= 3
+
+
+def test_health_goes_serving_after_warmup_and_not_serving_on_shutdown():
+    s = Server(model=Server.paper_model(), wait_ready=False)
+    stub = health_pb2_grpc.HealthStub(s.channel)
+    seen = []
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        try:
+            st = stub.Check(health_pb2.HealthCheckRequest(service=""), timeout=1).status
+        except grpc.RpcError:
+            time.sleep(0.01)
+            continue
+        if not seen or seen[-1] != st:
+            seen.append(st)
+        if st == health_pb2.HealthCheckResponse.SERVING:
+            break
+    assert seen[-1] == health_pb2.HealthCheckResponse.SERVING, seen
+    watch = stub.Watch(health_pb2.HealthCheckRequest(service="evadrive.v1.Planner"))
+    assert next(watch).status == health_pb2.HealthCheckResponse.SERVING
+    s.proc.send_signal(signal.SIGTERM)
+    assert next(watch).status == health_pb2.HealthCheckResponse.NOT_SERVING
+    assert s.proc.wait(timeout=60) == 0
+    if len(seen) > 1:
+        assert seen[0] == health_pb2.HealthCheckResponse.NOT_SERVING
+
+
+def test_bearer_token_guards_the_planning_apis():
+    s = Server("--auth-token", "s3cret")
+    try:
+        g = golden("tiny")
+        ego, hist, img = scene_arrays(g, 0)
+        with pytest.raises(grpc.RpcError) as e:
+            s.planner.Plan(request(ego, hist, img))
+        assert e.value.code() == grpc.StatusCode.UNAUTHENTICATED
+        ok = s.planner.Plan(request(ego, hist, img), metadata=[("authorization", "Bearer s3cret")])
+        assert len(ok.trajectory.poses) > 0
+        assert health_pb2_grpc.HealthStub(s.channel).Check(health_pb2.HealthCheckRequest()).status == 1
+    finally:
+        s.stop()
