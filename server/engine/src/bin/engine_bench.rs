@@ -16,7 +16,7 @@ struct Args {
     iterations: Vec<usize>,
     min_time: f64,
     json: Option<String>,
-    torch: Option<String>,
+    torch: Vec<String>,
     markdown: Option<String>,
 }
 
@@ -27,7 +27,7 @@ fn args() -> Args {
         iterations: vec![1, 2, 3, 4],
         min_time: 0.5,
         json: None,
-        torch: None,
+        torch: Vec::new(),
         markdown: None,
     };
     let list = |s: &str| {
@@ -44,7 +44,7 @@ fn args() -> Args {
             "--iterations" => a.iterations = list(&v),
             "--min-time" => a.min_time = v.parse().unwrap(),
             "--json" => a.json = Some(v),
-            "--torch" => a.torch = Some(v),
+            "--torch" => a.torch.push(v),
             "--markdown" => a.markdown = Some(v),
             f => panic!("unknown flag {f}"),
         }
@@ -243,15 +243,25 @@ fn main() {
     }
 
     let load_after = loadavg();
-    let torch: Option<serde_json::Value> = a.torch.as_ref().map(|p| {
-        serde_json::from_str(&std::fs::read_to_string(p).expect("torch json")).expect("json")
-    });
-    let torch_ms = |b: usize, k: usize| -> Option<f64> {
-        torch.as_ref()?["points"].as_array()?.iter().find_map(|p| {
-            (p["batch"].as_u64()? == b as u64 && p["iterations"].as_u64()? == k as u64)
-                .then(|| Some(p["ms_min"].as_f64()? / b as f64))
-                .flatten()
+    // Several PyTorch runs (bench.sh runs it before and after this one): per point, the fastest.
+    let torch: Vec<serde_json::Value> = a
+        .torch
+        .iter()
+        .map(|p| {
+            serde_json::from_str(&std::fs::read_to_string(p).expect("torch json")).expect("json")
         })
+        .collect();
+    let torch_ms = |b: usize, k: usize| -> Option<f64> {
+        torch
+            .iter()
+            .filter_map(|t| {
+                t["points"].as_array()?.iter().find_map(|p| {
+                    (p["batch"].as_u64()? == b as u64 && p["iterations"].as_u64()? == k as u64)
+                        .then(|| Some(p["ms_min"].as_f64()? / b as f64))
+                        .flatten()
+                })
+            })
+            .reduce(f64::min)
     };
     let ms = |b: usize, k: usize| {
         points
@@ -277,13 +287,13 @@ fn main() {
         md.push_str(&format!(
             "Machine: {cpu}, {threads} threads (rayon; PyTorch with `--threads {}`), float32.\n\n",
             torch
-                .as_ref()
+                .first()
                 .and_then(|t| t["threads"].as_u64())
                 .unwrap_or(0)
         ));
         md.push_str(&format!(
             "Load average (1, 5, 15 min) before / after the Rust run: {load_before} / {load_after}. \
-             Times are the fastest repetition (Rust) and `ms_min` (PyTorch) of each point.\n\n"
+             The machine is shared with other sessions' builds and load tests, so times are the fastest repetition (Rust) and the fastest `ms_min` over the PyTorch runs (PyTorch ran before and, for K = 2, again after the Rust run).\n\n"
         ));
         md.push_str(&format!(
             "FLOPs per scene (what the engine executes, multiply-add = 2): {:.3} GFLOP once per request + \
