@@ -103,7 +103,11 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     .max_decoding_message_size(args.max_message_bytes)
     .max_encoding_message_size(args.max_message_bytes);
 
+    // Windows large enough that a scene's features (0.5 MiB at the paper size) cross in one
+    // round trip instead of waiting on WINDOW_UPDATEs.
     let mut builder = Server::builder()
+        .initial_stream_window_size(4u32 << 20)
+        .initial_connection_window_size(16u32 << 20)
         .max_concurrent_streams(args.max_concurrent_streams)
         .http2_keepalive_interval(Some(Duration::from_secs(30)));
     if let (Some(cert), Some(key)) = (&args.tls_cert, &args.tls_key) {
@@ -185,7 +189,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         tokio::time::sleep(Duration::from_millis(200)).await;
     };
     let serve = router.serve_with_incoming_shutdown(
-        tokio_stream::wrappers::TcpListenerStream::new(listener),
+        tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)),
         shutdown,
     );
     tokio::select! {

@@ -1,0 +1,236 @@
+//! The server's cost over the engine alone, and its throughput under concurrent callers.
+//!
+//! `cargo run --release -p evadrive-server --bin server-bench -- --model models/paper`
+//! Prints a Markdown report (machine, engine-alone latency and best batch throughput, the
+//! server's unary latency at 1 caller and its throughput at 1, 8 and 32 callers).
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use clap::Parser;
+use evadrive_engine::{BackendKind, Engine, SceneRequest};
+use evadrive_server::proto::planner::{self as pb, planner_client::PlannerClient};
+use tonic_health::pb::{
+    health_check_response::ServingStatus, health_client::HealthClient, HealthCheckRequest,
+};
+
+#[derive(Parser)]
+struct Args {
+    #[arg(long, default_value = "models/paper")]
+    model: PathBuf,
+    #[arg(long, default_value_t = 2)]
+    iterations: usize,
+    /// Sequential calls for the latency comparison.
+    #[arg(long, default_value_t = 40)]
+    reps: usize,
+    /// Requests per concurrency level.
+    #[arg(long, default_value_t = 96)]
+    requests: usize,
+}
+
+fn scene(engine: &Engine, k: usize, seed: u64) -> SceneRequest {
+    let m = engine.manifest();
+    let mut ego = vec![0.0; m.d_ego];
+    ego[1] = 1.0;
+    ego[4] = 8.0;
+    SceneRequest {
+        ego_status: ego,
+        history: (0..m.n_history)
+            .flat_map(|i| [4.0 * (i as f32 + 1.0 - m.n_history as f32), 0.0, 0.0])
+            .collect(),
+        image_features: (0..m.n_image_tokens * m.d_image)
+            .map(|i| ((i * 7919) % 23) as f32 / 23.0)
+            .collect(),
+        preference: [0.2; 5],
+        iterations: k,
+        guidance: m.default_guidance,
+        seed,
+    }
+}
+
+fn request(s: &SceneRequest, m: &evadrive_engine::Manifest) -> pb::PlanRequest {
+    pb::PlanRequest {
+        request_id: String::new(),
+        scene: Some(pb::Scene {
+            ego_status: s.ego_status.clone(),
+            history: s.history.clone(),
+            image_features: Some(pb::ImageFeatures {
+                tokens: m.n_image_tokens as u32,
+                channels: m.d_image as u32,
+                dtype: pb::Dtype::F32 as i32,
+                data: s
+                    .image_features
+                    .iter()
+                    .flat_map(|x| x.to_le_bytes())
+                    .collect(),
+            }),
+        }),
+        preference: None,
+        iterations: s.iterations as u32,
+        guidance: s.guidance as u32,
+        seed: s.seed,
+        return_candidates: false,
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn machine() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    format!(
+        "{cpu}, {} cores",
+        std::thread::available_parallelism().map_or(0, |n| n.get())
+    )
+}
+
+#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
+async fn main() -> anyhow::Result<()> {
+    let a = Args::parse();
+    let engine = Engine::load(&a.model, BackendKind::Cpu)?;
+    let m = engine.manifest().clone();
+    let k = a.iterations;
+
+    // Engine alone: batch-1 latency, and the best per-batch throughput.
+    let one = vec![scene(&engine, k, 1)];
+    engine.plan(&one)?;
+    let engine_ms = median(
+        (0..a.reps)
+            .map(|_| {
+                let t = Instant::now();
+                engine.plan(&one).unwrap();
+                t.elapsed().as_secs_f64() * 1e3
+            })
+            .collect(),
+    );
+    let mut engine_best = (0usize, 0.0f64);
+    for b in [1usize, 8, 32] {
+        let batch: Vec<_> = (0..b).map(|i| scene(&engine, k, i as u64)).collect();
+        let t = Instant::now();
+        let reps = (64 / b).max(2);
+        for _ in 0..reps {
+            engine.plan(&batch)?;
+        }
+        let rate = (b * reps) as f64 / t.elapsed().as_secs_f64();
+        if rate > engine_best.1 {
+            engine_best = (b, rate);
+        }
+    }
+    drop(engine);
+
+    // The real server binary, next to this one.
+    let exe = std::env::current_exe()?.with_file_name("evadrive-server");
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let mport = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let mut child = Command::new(exe)
+        .args([
+            "--addr",
+            &format!("127.0.0.1:{port}"),
+            "--metrics-addr",
+            &format!("127.0.0.1:{mport}"),
+        ])
+        .arg("--model")
+        .arg(&a.model)
+        .args(["--max-batch", "32"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()?;
+    let url = format!("http://127.0.0.1:{port}");
+    let channel = loop {
+        let endpoint = tonic::transport::Channel::from_shared(url.clone())?
+            .initial_stream_window_size(4u32 << 20)
+            .initial_connection_window_size(16u32 << 20)
+            .tcp_nodelay(true);
+        if let Ok(ch) = endpoint.connect().await {
+            let st = HealthClient::new(ch.clone())
+                .check(HealthCheckRequest {
+                    service: String::new(),
+                })
+                .await;
+            if st.is_ok_and(|r| r.into_inner().status == ServingStatus::Serving as i32) {
+                break ch;
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    let client = PlannerClient::new(channel).max_decoding_message_size(64 << 20);
+    let req = request(&one[0], &m);
+    client.clone().plan(req.clone()).await?;
+    let (mut lat, mut queue, mut compute) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..a.reps {
+        let t = Instant::now();
+        let r = client.clone().plan(req.clone()).await?.into_inner();
+        lat.push(t.elapsed().as_secs_f64() * 1e3);
+        let timing = r.timing.unwrap_or_default();
+        queue.push(timing.queue_ms);
+        compute.push(timing.compute_ms);
+    }
+    let (server_ms, queue_ms, compute_ms) = (median(lat), median(queue), median(compute));
+    let mut rows = Vec::new();
+    for callers in [1usize, 8, 32] {
+        let per = a.requests.div_ceil(callers);
+        let t = Instant::now();
+        let tasks: Vec<_> = (0..callers)
+            .map(|c| {
+                let mut cl = client.clone();
+                let mut r = req.clone();
+                tokio::spawn(async move {
+                    for i in 0..per {
+                        r.seed = (c * per + i) as u64;
+                        cl.plan(r.clone()).await.expect("plan");
+                    }
+                })
+            })
+            .collect();
+        for t in tasks {
+            t.await?;
+        }
+        let rate = (per * callers) as f64 / t.elapsed().as_secs_f64();
+        rows.push((callers, rate));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+
+    println!("# evadrive-server benchmark ({}, K = {k})\n", m.name);
+    println!(
+        "Machine: {}. Client and server share it (the client's cost is in the server numbers).\n",
+        machine()
+    );
+    println!(
+        "Reproduce: `cargo run --release -p evadrive-server --bin server-bench -- --model {}`\n",
+        a.model.display()
+    );
+    println!("| measure | value | ratio |");
+    println!("|---|---|---|");
+    println!("| engine alone, batch 1, median ms | {engine_ms:.2} | 1.00 |");
+    println!(
+        "| server unary Plan, 1 caller, median ms | {server_ms:.2} | {:.3} (added {:+.1}%) |",
+        server_ms / engine_ms,
+        100.0 * (server_ms / engine_ms - 1.0)
+    );
+    println!("| of which: queue wait / engine batch (server-reported), median ms | {queue_ms:.2} / {compute_ms:.2} | |");
+    println!(
+        "| engine best batch throughput (batch {}), scenes/s | {:.1} | 1.00 |",
+        engine_best.0, engine_best.1
+    );
+    for (c, r) in rows {
+        println!(
+            "| server, {c} concurrent callers, scenes/s | {r:.1} | {:.3} |",
+            r / engine_best.1
+        );
+    }
+    Ok(())
+}
