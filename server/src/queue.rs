@@ -212,3 +212,112 @@ impl<S: Send + 'static, A: Send + 'static> Queue<S, A> {
         Some(batch)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::mpsc;
+
+    /// Echoes each scene and records batch sizes; waits for a go signal before each batch, so
+    /// a test can pile up work while the engine is "busy".
+    struct Gate {
+        go: mpsc::Receiver<()>,
+        sizes: mpsc::Sender<usize>,
+    }
+
+    impl BatchRunner for Gate {
+        type Scene = u32;
+        type Answer = u32;
+        fn run(&mut self, scenes: Vec<u32>) -> Vec<Result<u32, ServeError>> {
+            let _ = self.go.recv();
+            let _ = self.sizes.send(scenes.len());
+            scenes.into_iter().map(Ok).collect()
+        }
+    }
+
+    fn start(max_batch: usize, max_queue: usize, delay_ms: u64) -> (Arc<Queue<u32, u32>>, mpsc::Sender<()>, mpsc::Receiver<usize>) {
+        let (go_tx, go) = mpsc::channel();
+        let (sizes, sizes_rx) = mpsc::channel();
+        let limits = Limits {
+            max_batch,
+            max_queue,
+            max_queue_delay: Duration::from_millis(delay_ms),
+        };
+        let (q, _) = Queue::start(Gate { go, sizes }, limits, Arc::new(Metrics::new()));
+        (q, go_tx, sizes_rx)
+    }
+
+    fn answer(t: Ticket<u32>) -> Delivered<u32> {
+        tokio::runtime::Builder::new_current_thread().build().unwrap().block_on(t).unwrap()
+    }
+
+    #[test]
+    fn queued_scenes_form_one_batch_up_to_max_batch() {
+        let (q, go, sizes) = start(4, 64, 0);
+        let first = q.submit(vec![0], None).unwrap();
+        std::thread::sleep(Duration::from_millis(50)); // the engine holds scene 0
+        let rest = q.submit((1..7).collect(), None).unwrap();
+        for _ in 0..3 {
+            go.send(()).unwrap();
+        }
+        assert_eq!(sizes.recv().unwrap(), 1);
+        assert_eq!(sizes.recv().unwrap(), 4);
+        assert_eq!(sizes.recv().unwrap(), 2);
+        let got: Vec<u32> = first.into_iter().chain(rest).map(|t| answer(t).answer.unwrap()).collect();
+        assert_eq!(got, (0..7).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn a_full_queue_refuses_the_whole_request() {
+        let (q, go, _sizes) = start(1, 3, 0);
+        let _held = q.submit(vec![0], None).unwrap();
+        std::thread::sleep(Duration::from_millis(50));
+        let _queued = q.submit(vec![1, 2], None).unwrap();
+        match q.submit(vec![3, 4], None) {
+            Err(ServeError::QueueFull { queued: 2, capacity: 3 }) => {}
+            other => panic!("expected QueueFull, got {:?}", other.map(|_| ())),
+        }
+        assert_eq!(q.depth(), 2, "nothing of the refused request was admitted");
+        drop(go);
+    }
+
+    #[test]
+    fn an_expired_deadline_is_dropped_before_compute() {
+        let (q, go, sizes) = start(8, 64, 0);
+        let _held = q.submit(vec![0], None).unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+        let late = q.submit(vec![1], Some(Instant::now() + Duration::from_millis(10))).unwrap();
+        let fine = q.submit(vec![2], None).unwrap();
+        std::thread::sleep(Duration::from_millis(30));
+        go.send(()).unwrap();
+        go.send(()).unwrap();
+        assert!(matches!(answer(late.into_iter().next().unwrap()).answer, Err(ServeError::DeadlineExceeded)));
+        assert_eq!(answer(fine.into_iter().next().unwrap()).answer.unwrap(), 2);
+        assert_eq!(sizes.recv().unwrap(), 1);
+        assert_eq!(sizes.recv().unwrap(), 1, "the expired scene was not computed");
+        assert_eq!(q.metrics.dropped.with_label_values(&["deadline"]).get(), 1);
+    }
+
+    #[test]
+    fn close_answers_what_was_admitted_and_refuses_the_rest() {
+        let (q, go, _sizes) = start(2, 64, 0);
+        let admitted = q.submit(vec![5, 6, 7], None).unwrap();
+        q.close();
+        assert!(matches!(q.submit(vec![8], None), Err(ServeError::ShuttingDown)));
+        for _ in 0..3 {
+            let _ = go.send(());
+        }
+        let got: Vec<u32> = admitted.into_iter().map(|t| answer(t).answer.unwrap()).collect();
+        assert_eq!(got, vec![5, 6, 7]);
+    }
+
+    #[test]
+    fn a_lone_caller_is_not_held_for_the_delay() {
+        let (q, go, _sizes) = start(8, 64, 500);
+        go.send(()).unwrap();
+        let t = Instant::now();
+        let one = q.submit(vec![1], None).unwrap();
+        answer(one.into_iter().next().unwrap());
+        assert!(t.elapsed() < Duration::from_millis(400), "waited {:?} with nobody else arriving", t.elapsed());
+    }
+}

@@ -69,3 +69,33 @@ def test_bearer_token_guards_the_planning_apis():
         assert health_pb2_grpc.HealthStub(s.channel).Check(health_pb2.HealthCheckRequest()).status == 1
     finally:
         s.stop()
+
+
+def test_tls(tmp_path):
+    key, cert = tmp_path / "key.pem", tmp_path / "cert.pem"
+    subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", str(key),
+                    "-out", str(cert), "-days", "1", "-subj", "/CN=localhost",
+                    "-addext", "subjectAltName=DNS:localhost,IP:127.0.0.1"], check=True, capture_output=True)
+    s = Server("--tls-cert", str(cert), "--tls-key", str(key), wait_ready=False)
+    try:
+        creds = grpc.ssl_channel_credentials(root_certificates=cert.read_bytes())
+        channel = grpc.secure_channel(s.addr, creds, options=[("grpc.ssl_target_name_override", "localhost")])
+        health = health_pb2_grpc.HealthStub(channel)
+        deadline = time.time() + 30
+        while True:
+            try:
+                if health.Check(health_pb2.HealthCheckRequest(), timeout=1).status == 1:
+                    break
+            except grpc.RpcError:
+                assert time.time() < deadline, s.logs()
+                time.sleep(0.05)
+        from harness import planner_pb2_grpc
+        g = golden("tiny")
+        ego, hist, img = scene_arrays(g, 0)
+        assert len(planner_pb2_grpc.PlannerStub(channel).Plan(request(ego, hist, img)).trajectory.poses) > 0
+        # A plaintext client cannot talk to it.
+        with pytest.raises(grpc.RpcError):
+            s.planner.Plan(request(ego, hist, img), timeout=2)
+        channel.close()
+    finally:
+        s.stop()
