@@ -235,7 +235,15 @@ mod tests {
         }
     }
 
-    fn start(max_batch: usize, max_queue: usize, delay_ms: u64) -> (Arc<Queue<u32, u32>>, mpsc::Sender<()>, mpsc::Receiver<usize>) {
+    fn start(
+        max_batch: usize,
+        max_queue: usize,
+        delay_ms: u64,
+    ) -> (
+        Arc<Queue<u32, u32>>,
+        mpsc::Sender<()>,
+        mpsc::Receiver<usize>,
+    ) {
         let (go_tx, go) = mpsc::channel();
         let (sizes, sizes_rx) = mpsc::channel();
         let limits = Limits {
@@ -248,7 +256,11 @@ mod tests {
     }
 
     fn answer(t: Ticket<u32>) -> Delivered<u32> {
-        tokio::runtime::Builder::new_current_thread().build().unwrap().block_on(t).unwrap()
+        tokio::runtime::Builder::new_current_thread()
+            .build()
+            .unwrap()
+            .block_on(t)
+            .unwrap()
     }
 
     #[test]
@@ -263,7 +275,11 @@ mod tests {
         assert_eq!(sizes.recv().unwrap(), 1);
         assert_eq!(sizes.recv().unwrap(), 4);
         assert_eq!(sizes.recv().unwrap(), 2);
-        let got: Vec<u32> = first.into_iter().chain(rest).map(|t| answer(t).answer.unwrap()).collect();
+        let got: Vec<u32> = first
+            .into_iter()
+            .chain(rest)
+            .map(|t| answer(t).answer.unwrap())
+            .collect();
         assert_eq!(got, (0..7).collect::<Vec<_>>());
     }
 
@@ -274,7 +290,10 @@ mod tests {
         std::thread::sleep(Duration::from_millis(50));
         let _queued = q.submit(vec![1, 2], None).unwrap();
         match q.submit(vec![3, 4], None) {
-            Err(ServeError::QueueFull { queued: 2, capacity: 3 }) => {}
+            Err(ServeError::QueueFull {
+                queued: 2,
+                capacity: 3,
+            }) => {}
             other => panic!("expected QueueFull, got {:?}", other.map(|_| ())),
         }
         assert_eq!(q.depth(), 2, "nothing of the refused request was admitted");
@@ -286,15 +305,24 @@ mod tests {
         let (q, go, sizes) = start(8, 64, 0);
         let _held = q.submit(vec![0], None).unwrap();
         std::thread::sleep(Duration::from_millis(20));
-        let late = q.submit(vec![1], Some(Instant::now() + Duration::from_millis(10))).unwrap();
+        let late = q
+            .submit(vec![1], Some(Instant::now() + Duration::from_millis(10)))
+            .unwrap();
         let fine = q.submit(vec![2], None).unwrap();
         std::thread::sleep(Duration::from_millis(30));
         go.send(()).unwrap();
         go.send(()).unwrap();
-        assert!(matches!(answer(late.into_iter().next().unwrap()).answer, Err(ServeError::DeadlineExceeded)));
+        assert!(matches!(
+            answer(late.into_iter().next().unwrap()).answer,
+            Err(ServeError::DeadlineExceeded)
+        ));
         assert_eq!(answer(fine.into_iter().next().unwrap()).answer.unwrap(), 2);
         assert_eq!(sizes.recv().unwrap(), 1);
-        assert_eq!(sizes.recv().unwrap(), 1, "the expired scene was not computed");
+        assert_eq!(
+            sizes.recv().unwrap(),
+            1,
+            "the expired scene was not computed"
+        );
         assert_eq!(q.metrics.dropped.with_label_values(&["deadline"]).get(), 1);
     }
 
@@ -303,11 +331,17 @@ mod tests {
         let (q, go, _sizes) = start(2, 64, 0);
         let admitted = q.submit(vec![5, 6, 7], None).unwrap();
         q.close();
-        assert!(matches!(q.submit(vec![8], None), Err(ServeError::ShuttingDown)));
+        assert!(matches!(
+            q.submit(vec![8], None),
+            Err(ServeError::ShuttingDown)
+        ));
         for _ in 0..3 {
             let _ = go.send(());
         }
-        let got: Vec<u32> = admitted.into_iter().map(|t| answer(t).answer.unwrap()).collect();
+        let got: Vec<u32> = admitted
+            .into_iter()
+            .map(|t| answer(t).answer.unwrap())
+            .collect();
         assert_eq!(got, vec![5, 6, 7]);
     }
 
@@ -318,6 +352,10 @@ mod tests {
         let t = Instant::now();
         let one = q.submit(vec![1], None).unwrap();
         answer(one.into_iter().next().unwrap());
-        assert!(t.elapsed() < Duration::from_millis(400), "waited {:?} with nobody else arriving", t.elapsed());
+        assert!(
+            t.elapsed() < Duration::from_millis(400),
+            "waited {:?} with nobody else arriving",
+            t.elapsed()
+        );
     }
 }

@@ -35,7 +35,7 @@ impl Drop for Server {
 async fn start() -> Server {
     let port = free_port();
     let addr = format!("127.0.0.1:{port}");
-    let child = Command::new(env!("CARGO_BIN_EXE_evadrive-server"))
+    let server = Command::new(env!("CARGO_BIN_EXE_evadrive-server"))
         .args([
             "--addr",
             &addr,
@@ -49,7 +49,9 @@ async fn start() -> Server {
         .stderr(Stdio::null())
         .spawn()
         .expect("start the server");
-    let url = format!("http://{addr}");
+    // Owned from here on, so a failed start still kills and reaps it.
+    let server = Server(server, format!("http://{addr}"));
+    let url = server.1.clone();
     let end = Instant::now() + Duration::from_secs(60);
     while Instant::now() < end {
         if let Ok(ch) = tonic::transport::Channel::from_shared(url.clone())
@@ -65,7 +67,7 @@ async fn start() -> Server {
                 .await
             {
                 if r.into_inner().status == ServingStatus::Serving as i32 {
-                    return Server(child, url);
+                    return server;
                 }
             }
         }
