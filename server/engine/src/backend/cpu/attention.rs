@@ -32,9 +32,22 @@ impl<'a> Strided<'a> {
 /// Keys and values shared by every candidate of the scene.
 #[derive(Debug, Clone, Copy)]
 pub struct Shared<'a> {
-    pub k: Strided<'a>,
+    /// `K^T [d, len]`: transposed once per request, so head `j`'s score product reads its
+    /// keys in the layout faer's kernels take without packing.
+    pub kt: &'a [f32],
     pub v: Strided<'a>,
     pub len: usize,
+}
+
+/// `K^T [d, len]` of the key columns of a fused `[k; v]` buffer `[len, 2d]`.
+pub fn transpose_keys(kv: &[f32], len: usize, d: usize) -> Vec<f32> {
+    let mut kt = vec![0.0f32; d * len];
+    for (key, row) in kv.chunks_exact(2 * d).take(len).enumerate() {
+        for (c, &k) in row[..d].iter().enumerate() {
+            kt[c * len + key] = k;
+        }
+    }
+    kt
 }
 
 /// Per-candidate keys and values: rows `[n P, (n+1) P)` belong to candidate `n`.
@@ -70,7 +83,7 @@ pub fn attend(
                 &mut s[lp..],
                 width,
                 q.head_view(rows, j, dh),
-                sh.k.head_view(sh.len, j, dh).t(),
+                View::row_major(&sh.kt[j * dh * sh.len..], dh, sh.len, sh.len),
                 scale,
                 false,
             );

@@ -77,9 +77,13 @@ impl CpuBackend {
             .anchor_init
             .forward(c, &anchors[span.clone()], &scene.anchor_bias);
         let (a_ar, y1) = self.stage1.forward(c, &a0, &scene.stage1_kv);
-        let (a_hat, t_pred) = self
-            .stage2
-            .forward(c, &a_ar, &y1, &noise[span], &scene.cross_kv);
+        let (a_hat, t_pred) = self.stage2.forward(
+            c,
+            &a_ar,
+            &y1,
+            &noise[span],
+            (&scene.cross_kv.0, &scene.cross_kv.1),
+        );
         let rewards = self.critic.forward(c, &a_hat);
         BlockOut {
             y1,

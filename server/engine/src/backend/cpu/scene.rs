@@ -3,6 +3,7 @@
 //! keys and values, reused by all candidates in every round.
 
 use super::anchor_init::AnchorInit;
+use super::attention::transpose_keys;
 use super::config::Config;
 use super::kernels::Linear;
 use super::stage1::Stage1;
@@ -13,10 +14,10 @@ use rayon::prelude::*;
 /// What a scene reuses in every round.
 #[derive(Debug, Clone)]
 pub struct CpuScene {
-    /// Per stage-I layer: `[k; v]` of `[H'; F']`, `[M_h + L, 2d]`.
-    pub stage1_kv: Vec<Vec<f32>>,
-    /// MHCA_S: `[k; v]` of `F'`, `[L, 2d]`.
-    pub cross_kv: Vec<f32>,
+    /// Per stage-I layer: `[k; v]` of `[H'; F']`, `[M_h + L, 2d]`, and its `K^T [d, M_h + L]`.
+    pub stage1_kv: Vec<(Vec<f32>, Vec<f32>)>,
+    /// MHCA_S: `[k; v]` of `F'`, `[L, 2d]`, and its `K^T [d, L]`.
+    pub cross_kv: (Vec<f32>, Vec<f32>),
     /// The ego half of `anchor_init.mlp.0`, `[d]`.
     pub anchor_bias: Vec<f32>,
 }
@@ -83,11 +84,15 @@ pub fn encode(
     let image = &mem[c.mh * c.d..];
     // One task per attention layer; each product's shape is fixed by the model.
     let n1 = stage1.layers.len();
-    let mut kv: Vec<Vec<f32>> = (0..=n1)
+    let mut kv: Vec<(Vec<f32>, Vec<f32>)> = (0..=n1)
         .into_par_iter()
-        .map(|i| match stage1.layers.get(i) {
-            Some(layer) => layer.attn.kv.forward(&mem, c.mh + c.l),
-            None => stage2.cross.kv.forward(image, c.l),
+        .map(|i| {
+            let (kv, len) = match stage1.layers.get(i) {
+                Some(layer) => (layer.attn.kv.forward(&mem, c.mh + c.l), c.mh + c.l),
+                None => (stage2.cross.kv.forward(image, c.l), c.l),
+            };
+            let kt = transpose_keys(&kv, len, c.d);
+            (kv, kt)
         })
         .collect();
     let cross_kv = kv.pop().expect("cross layer");

@@ -43,20 +43,22 @@ impl Stage1 {
     }
 
     /// `(A_AR [rows, d], Y1 [rows, 3])` of a block from its `A0`; `memory_kv[i]` is layer
-    /// `i`'s `[k; v]` of the scene's history and image tokens `[M_h + L, 2d]`.
-    pub fn forward(&self, c: &Config, a0: &[f32], memory_kv: &[Vec<f32>]) -> (Vec<f32>, Vec<f32>) {
+    /// `i`'s `[k; v]` of the scene's history and image tokens `[M_h + L, 2d]` with its `K^T`.
+    pub fn forward(
+        &self,
+        c: &Config,
+        a0: &[f32],
+        memory_kv: &[(Vec<f32>, Vec<f32>)],
+    ) -> (Vec<f32>, Vec<f32>) {
         let (d, rows) = (c.d, a0.len() / c.d);
         let mut x = a0.to_vec();
-        for (layer, kv_mem) in self.layers.iter().zip(memory_kv) {
+        for (layer, (kv_mem, kt_mem)) in self.layers.iter().zip(memory_kv) {
             let u = layer.norm1.forward(&x);
             let q = layer.attn.q.forward(&u, rows);
             // The anchor part of the memory is A0 itself (not normalised).
             let kv_anchor = layer.attn.kv.forward(a0, rows);
             let shared = Shared {
-                k: Strided {
-                    data: kv_mem,
-                    stride: 2 * d,
-                },
+                kt: kt_mem,
                 v: Strided {
                     data: &kv_mem[d..],
                     stride: 2 * d,

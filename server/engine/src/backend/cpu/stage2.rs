@@ -88,7 +88,7 @@ impl Stage2 {
         a_ar: &[f32],
         y1: &[f32],
         eps: &[f32],
-        image_kv: &[f32],
+        (image_kv, image_kt): (&[f32], &[f32]),
     ) -> (Vec<f32>, Vec<f32>) {
         let (d, rows) = (c.d, a_ar.len() / c.d);
         // x_t = c_a Y1 + c_s eps: one noising step.
@@ -109,10 +109,7 @@ impl Stage2 {
         let u = self.cross_norm.forward(&z);
         let q = self.cross.q.forward(&u, rows);
         let shared = Shared {
-            k: Strided {
-                data: image_kv,
-                stride: 2 * d,
-            },
+            kt: image_kt,
             v: Strided {
                 data: &image_kv[d..],
                 stride: 2 * d,
