@@ -3,7 +3,7 @@
 //! shapes (measured in the same run), and, given the PyTorch reference's JSON, the speed-up.
 //!
 //!     cargo run --release -p evadrive-engine --bin engine-bench -- --model models/paper \
-//!         [--batches 1,8,32] [--iterations 1,2,3,4] [--min-time 0.5] [--json OUT] \
+//!         [--batches 1,8,32] [--iterations 1,2,3,4] [--min-time 0.5] [--sweeps 2] [--json OUT] \
 //!         [--torch TORCH.json --markdown BENCH.md]
 
 use evadrive_engine::{BackendKind, Engine, Manifest, SceneRequest};
@@ -15,6 +15,7 @@ struct Args {
     batches: Vec<usize>,
     iterations: Vec<usize>,
     min_time: f64,
+    sweeps: usize,
     json: Option<String>,
     torch: Vec<String>,
     markdown: Option<String>,
@@ -26,6 +27,7 @@ fn args() -> Args {
         batches: vec![1, 8, 32],
         iterations: vec![1, 2, 3, 4],
         min_time: 0.5,
+        sweeps: 2,
         json: None,
         torch: Vec::new(),
         markdown: None,
@@ -43,6 +45,7 @@ fn args() -> Args {
             "--batches" => a.batches = list(&v),
             "--iterations" => a.iterations = list(&v),
             "--min-time" => a.min_time = v.parse().unwrap(),
+            "--sweeps" => a.sweeps = v.parse().unwrap(),
             "--json" => a.json = Some(v),
             "--torch" => a.torch.push(v),
             "--markdown" => a.markdown = Some(v),
@@ -209,38 +212,63 @@ fn main() {
     let cpu = cpu_model();
     println!("machine: {cpu}, {threads} threads (rayon)");
 
+    // Each sweep measures the GEMM shapes, then every point; the machine is shared, so the
+    // sweeps spread each point over time and the best of them is kept (fastest time, best rate).
     let shapes = [(512, 256, 256), (512, 256, 1024), (512, 1024, 256)];
-    let mut gemm_rows = Vec::new();
-    for &(mm, k, n) in &shapes {
-        let (split, per_core) = gemm_rate(mm, k, n, a.min_time);
-        println!("gemm {mm}x{k}x{n}: {split:.1} GFLOP/s (one product, {threads} threads), {per_core:.1} GFLOP/s (one per core)");
-        gemm_rows.push((mm, k, n, split, per_core));
-    }
-    // The reference rate: the better way to run the head's shapes on all cores.
-    let gemm_ref = gemm_rows.iter().map(|r| r.3.max(r.4)).sum::<f64>() / gemm_rows.len() as f64;
-
+    let mut gemm_rows: Vec<(usize, usize, usize, f64, f64)> = shapes
+        .iter()
+        .map(|&(mm, k, n)| (mm, k, n, 0.0, 0.0))
+        .collect();
     let (once, per_round) = flops(&m);
-    let mut points = Vec::new();
-    for &b in &a.batches {
-        for &k in &a.iterations {
+    let grid: Vec<(usize, usize)> = a
+        .batches
+        .iter()
+        .flat_map(|&b| a.iterations.iter().map(move |&k| (b, k)))
+        .collect();
+    let mut best = vec![f64::INFINITY; grid.len()];
+    for sweep in 0..a.sweeps {
+        for row in gemm_rows.iter_mut() {
+            let (split, per_core) = gemm_rate(row.0, row.1, row.2, a.min_time);
+            println!(
+                "sweep {sweep} gemm {}x{}x{}: {split:.1} GFLOP/s (one product, {threads} threads), \
+                 {per_core:.1} GFLOP/s (one per core)",
+                row.0, row.1, row.2
+            );
+            row.3 = row.3.max(split);
+            row.4 = row.4.max(per_core);
+        }
+        for (i, &(b, k)) in grid.iter().enumerate() {
             let reqs: Vec<SceneRequest> = (0..b).map(|s| request(&m, s, k)).collect();
             let t = time_it(a.min_time, || {
                 engine.plan(&reqs).expect("valid");
             });
-            let ms_scene = t * 1e3 / b as f64;
-            let gflops = (once + k as f64 * per_round) * b as f64 / t / 1e9;
+            best[i] = best[i].min(t);
             println!(
-                "batch {b:3}  K {k}  {ms_scene:8.2} ms/scene  {gflops:6.1} GFLOP/s  {:5.1}% of GEMM",
-                100.0 * gflops / gemm_ref
+                "sweep {sweep} batch {b:3}  K {k}  {:8.2} ms/scene",
+                t * 1e3 / b as f64
             );
-            points.push(Point {
-                batch: b,
-                k,
-                ms_scene,
-                gflops,
-            });
         }
     }
+    // The reference rate: the better way to run the head's shapes on all cores.
+    let gemm_ref = gemm_rows.iter().map(|r| r.3.max(r.4)).sum::<f64>() / gemm_rows.len() as f64;
+    let points: Vec<Point> = grid
+        .iter()
+        .zip(&best)
+        .map(|(&(b, k), &t)| {
+            let gflops = (once + k as f64 * per_round) * b as f64 / t / 1e9;
+            println!(
+                "best batch {b:3}  K {k}  {:8.2} ms/scene  {gflops:6.1} GFLOP/s  {:5.1}% of GEMM",
+                t * 1e3 / b as f64,
+                100.0 * gflops / gemm_ref
+            );
+            Point {
+                batch: b,
+                k,
+                ms_scene: t * 1e3 / b as f64,
+                gflops,
+            }
+        })
+        .collect();
 
     let load_after = loadavg();
     // Several PyTorch runs (bench.sh runs it before and after this one): per point, the fastest.
@@ -293,7 +321,7 @@ fn main() {
         ));
         md.push_str(&format!(
             "Load average (1, 5, 15 min) before / after the Rust run: {load_before} / {load_after}. \
-             The machine is shared with other sessions' builds and load tests, so times are the fastest repetition (Rust) and the fastest `ms_min` over the PyTorch runs (PyTorch ran before and, for K = 2, again after the Rust run).\n\n"
+             The machine is shared with other sessions' builds and load tests, so times are the fastest repetition over two sweeps (Rust; GEMM rates the best of the sweeps) and the fastest `ms_min` over the PyTorch runs (PyTorch ran before and, for K = 2, again after the Rust run).\n\n"
         ));
         md.push_str(&format!(
             "FLOPs per scene (what the engine executes, multiply-add = 2): {:.3} GFLOP once per request + \
