@@ -55,6 +55,19 @@ pub struct Args {
     /// Require `authorization: Bearer <token>` on the planning APIs (health and reflection stay open).
     #[arg(long, env = "EVADRIVE_AUTH_TOKEN", hide_env_values = true)]
     pub auth_token: Option<String>,
+    /// Record every admitted request and its answer as MCAP files in this folder.
+    #[arg(long, env = "EVADRIVE_RECORD")]
+    pub record: Option<PathBuf>,
+    /// Start a new recording file after this many bytes (0: no size limit).
+    #[arg(long, env = "EVADRIVE_RECORD_MAX_BYTES", default_value_t = 256 << 20)]
+    pub record_max_bytes: u64,
+    /// Start a new recording file after this many seconds (0: no age limit).
+    #[arg(long, env = "EVADRIVE_RECORD_MAX_SECONDS", default_value_t = 3600)]
+    pub record_max_seconds: u64,
+    /// Requests waiting for the recording writer; beyond it they are dropped and counted in
+    /// evadrive_record_dropped_total.
+    #[arg(long, env = "EVADRIVE_RECORD_QUEUE", default_value_t = 1024)]
+    pub record_queue: usize,
     /// Log as JSON lines.
     #[arg(long, env = "EVADRIVE_LOG_JSON")]
     pub log_json: bool,

@@ -16,6 +16,7 @@ use tonic::{Request, Response, Status};
 use crate::errors::ServeError;
 use crate::model::ModelDims;
 use crate::proto::kserve as kv;
+use crate::record::Origin;
 use crate::service::{grpc_timeout, Core};
 use crate::validate::{self, Scene};
 
@@ -516,7 +517,10 @@ impl kv::grpc_inference_service_server::GrpcInferenceService for KserveService {
                 return Err(e.into());
             }
         };
-        let delivered = self.core.plan(API, scenes, timeout).await?;
+        let delivered = self
+            .core
+            .plan_from(API, scenes, timeout, Origin::Kserve(req.id.clone()))
+            .await?;
         let answers: Vec<_> = delivered
             .into_iter()
             .map(|d| d.answer.expect("errors returned above"))

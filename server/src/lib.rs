@@ -11,6 +11,7 @@ pub mod model;
 pub mod planner;
 pub mod proto;
 pub mod queue;
+pub mod record;
 pub mod service;
 pub mod validate;
 
@@ -67,12 +68,27 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         },
         metrics.clone(),
     );
+    let recorder = match &args.record {
+        Some(dir) => Some(Arc::new(record::Recorder::start(
+            record::Options {
+                dir: dir.clone(),
+                max_bytes: args.record_max_bytes,
+                max_age: Duration::from_secs(args.record_max_seconds),
+                queue: args.record_queue,
+            },
+            dims.clone(),
+            backend.clone(),
+            metrics.clone(),
+        )?)),
+        None => None,
+    };
     let core = Arc::new(Core {
         queue: queue.clone(),
         dims: dims.clone(),
         metrics: metrics.clone(),
         backend,
         inflight: Default::default(),
+        recorder: recorder.clone(),
     });
 
     let (health, health_svc) = tonic_health::server::health_reporter();
@@ -198,6 +214,9 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     }
     queue.close();
     let _ = tokio::task::spawn_blocking(move || engine_thread.join()).await;
+    if let Some(r) = recorder {
+        let _ = tokio::task::spawn_blocking(move || r.close()).await;
+    }
     tracing::info!("stopped");
     Ok(())
 }

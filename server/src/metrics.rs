@@ -1,7 +1,7 @@
 //! Prometheus metrics, served on their own HTTP port at /metrics.
 use prometheus::{
-    Encoder, Histogram, HistogramOpts, HistogramVec, IntCounterVec, IntGauge, IntGaugeVec, Opts,
-    Registry, TextEncoder,
+    Encoder, Histogram, HistogramOpts, HistogramVec, IntCounter, IntCounterVec, IntGauge,
+    IntGaugeVec, Opts, Registry, TextEncoder,
 };
 
 pub struct Metrics {
@@ -16,6 +16,8 @@ pub struct Metrics {
     pub queue_depth: IntGauge,
     pub dropped: IntCounterVec,
     pub model_info: IntGaugeVec,
+    pub recorded: IntCounter,
+    pub record_dropped: IntCounterVec,
 }
 
 const LATENCY_BUCKETS: &[f64] = &[
@@ -90,6 +92,20 @@ impl Metrics {
         for reason in ["deadline", "cancelled"] {
             dropped.with_label_values(&[reason]);
         }
+        let recorded = IntCounter::new(
+            "evadrive_recorded_total",
+            "Scenes written to the MCAP recording (--record).",
+        )
+        .unwrap();
+        registry.register(Box::new(recorded.clone())).unwrap();
+        let record_dropped = counter(
+            "evadrive_record_dropped_total",
+            "Scenes the recorder could not write (queue_full: its channel was full; write_error; stopped).",
+            &["reason"],
+        );
+        for reason in ["queue_full", "write_error", "stopped"] {
+            record_dropped.with_label_values(&[reason]);
+        }
         let queue_depth =
             IntGauge::new("evadrive_queue_depth", "Scenes waiting in the queue.").unwrap();
         registry.register(Box::new(queue_depth.clone())).unwrap();
@@ -123,6 +139,8 @@ impl Metrics {
             queue_depth,
             dropped,
             model_info,
+            recorded,
+            record_dropped,
         }
     }
 

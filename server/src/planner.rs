@@ -11,6 +11,7 @@ use crate::errors::ServeError;
 use crate::model::{Answer, ModelDims};
 use crate::proto::planner as pb;
 use crate::queue::Delivered;
+use crate::record::Origin;
 use crate::service::{grpc_timeout, Core};
 use crate::validate;
 
@@ -124,15 +125,18 @@ impl PlannerService {
                 return Err(e);
             }
         };
-        let mut answers = self.core.plan(API, vec![scene.clone()], timeout).await?;
+        let (id, all) = (req.request_id.clone(), req.return_candidates);
+        let origin = if self.core.recorder.is_some() {
+            Origin::Native(req)
+        } else {
+            Origin::Other
+        };
+        let mut answers = self
+            .core
+            .plan_from(API, vec![scene.clone()], timeout, origin)
+            .await?;
         let d = answers.pop().expect("one scene, one answer");
-        response(
-            &self.core.dims,
-            req.request_id,
-            &scene,
-            d,
-            req.return_candidates,
-        )
+        response(&self.core.dims, id, &scene, d, all)
     }
 }
 

@@ -10,3 +10,12 @@ pub mod kserve {
 }
 
 pub const DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/descriptor.bin"));
+
+/// Foxglove's schemas (`proto/foxglove/`), for the recorder's SceneUpdate pictures.
+pub mod foxglove {
+    tonic::include_proto!("foxglove");
+}
+
+/// A prost-encoded FileDescriptorSet of `foxglove/SceneUpdate.proto` and everything it imports.
+pub const FOXGLOVE_DESCRIPTOR_SET: &[u8] =
+    include_bytes!(concat!(env!("OUT_DIR"), "/foxglove_descriptor.bin"));

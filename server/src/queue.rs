@@ -149,10 +149,12 @@ impl<S: Send + 'static, A: Send + 'static> Queue<S, A> {
                 .into_iter()
                 .partition(|j| !j.reply.is_closed() && j.deadline.is_none_or(|d| d > started));
             for job in dropped {
-                let reason = if job.reply.is_closed() {
-                    "cancelled"
-                } else {
+                // A passed deadline also closes the reply (tonic drops the handler at the
+                // deadline), so it is checked first.
+                let reason = if job.deadline.is_some_and(|d| d <= started) {
                     "deadline"
+                } else {
+                    "cancelled"
                 };
                 self.metrics.dropped.with_label_values(&[reason]).inc();
                 let _ = job.reply.send(Delivered {

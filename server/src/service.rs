@@ -8,9 +8,14 @@ use crate::errors::{code_label, ServeError};
 use crate::metrics::Metrics;
 use crate::model::{Answer, ModelDims};
 use crate::queue::{Delivered, Queue};
+use crate::record::{Origin, Pending};
 use crate::validate::Scene;
 
 pub type PlanQueue = Queue<Scene, Answer>;
+
+/// The server gives up on a scene this long before the caller's deadline, so the caller gets
+/// DEADLINE_EXCEEDED from us (tonic's own deadline enforcement answers CANCELLED).
+const DEADLINE_MARGIN: Duration = Duration::from_millis(5);
 
 /// The state every handler holds.
 pub struct Core {
@@ -20,6 +25,8 @@ pub struct Core {
     pub backend: String,
     /// Scenes admitted and not yet answered, for the shutdown drain.
     pub inflight: std::sync::atomic::AtomicUsize,
+    /// The MCAP recorder (`--record`), if any.
+    pub recorder: Option<Arc<crate::record::Recorder>>,
 }
 
 struct InflightGuard<'a>(&'a std::sync::atomic::AtomicUsize, usize);
@@ -40,9 +47,24 @@ impl Core {
         scenes: Vec<Scene>,
         timeout: Option<Duration>,
     ) -> Result<Vec<Delivered<Answer>>, ServeError> {
+        self.plan_from(api, scenes, timeout, Origin::Other).await
+    }
+
+    /// [`Core::plan`], telling the recorder where the scenes came from.
+    pub async fn plan_from(
+        &self,
+        api: &'static str,
+        scenes: Vec<Scene>,
+        timeout: Option<Duration>,
+        origin: Origin,
+    ) -> Result<Vec<Delivered<Answer>>, ServeError> {
         let started = Instant::now();
+        let record = match &self.recorder {
+            Some(r) if api != "warmup" => Some((r, Pending::new(&self.dims, api, &scenes, origin))),
+            _ => None,
+        };
         let ks: Vec<usize> = scenes.iter().map(|s| s.iterations).collect();
-        let deadline = timeout.map(|t| started + t);
+        let deadline = timeout.map(|t| started + t.saturating_sub(DEADLINE_MARGIN));
         let n = scenes.len();
         self.inflight
             .fetch_add(n, std::sync::atomic::Ordering::AcqRel);
@@ -51,17 +73,31 @@ impl Core {
             Ok(t) => t,
             Err(e) => {
                 self.count(api, e.code(), ks.len());
+                if let Some((r, p)) = record {
+                    p.refused(r, &e);
+                }
                 return Err(e);
             }
         };
         let mut out = Vec::with_capacity(tickets.len());
         for t in tickets {
-            let d = t
-                .await
-                .map_err(|_| ServeError::Engine("the engine thread stopped".into()))?;
+            let d = match deadline {
+                Some(at) => match tokio::time::timeout_at(at.into(), t).await {
+                    Ok(d) => d,
+                    Err(_) => {
+                        self.count(api, tonic::Code::DeadlineExceeded, ks.len());
+                        return Err(ServeError::DeadlineExceeded);
+                    }
+                },
+                None => t.await,
+            }
+            .map_err(|_| ServeError::Engine("the engine thread stopped".into()))?;
             out.push(d);
         }
         let elapsed = started.elapsed().as_secs_f64();
+        if let Some((r, p)) = record {
+            p.answered(r, &out);
+        }
         let mut first_err = None;
         for (d, k) in out.iter().zip(&ks) {
             let code = match &d.answer {

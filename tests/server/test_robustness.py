@@ -43,21 +43,45 @@ def test_overload_burst_is_shed_with_resource_exhausted():
 def test_deadline_shorter_than_the_queue_wait_is_dropped_before_compute():
     s = Server("--max-batch", "1", model=Server.paper_model())
     try:
-        reqs = paper_requests(6)
-        with cf.ThreadPoolExecutor(6) as ex:
-            slow = [ex.submit(s.planner.Plan, r, timeout=120) for r in reqs[:5]]
-            time.sleep(0.2)
+        # About a second of queued work (batches of one, K = 4), then a 0.2 s deadline.
+        reqs = paper_requests(11)
+        with cf.ThreadPoolExecutor(10) as ex:
+            slow = [ex.submit(s.planner.Plan, r, timeout=120) for r in reqs[:10]]
+            time.sleep(0.1)
             try:
-                s.planner.Plan(reqs[5], timeout=0.3)
+                s.planner.Plan(reqs[10], timeout=0.2)
                 raise AssertionError("expected DEADLINE_EXCEEDED")
             except grpc.RpcError as e:
                 assert e.code() == grpc.StatusCode.DEADLINE_EXCEEDED
             for f in slow:
                 f.result()
         deadline = time.time() + 10
-        while s.metric("evadrive_dropped_requests_total") < 1 and time.time() < deadline:
+        while s.metric("evadrive_dropped_requests_total", reason="deadline") < 1 and time.time() < deadline:
             time.sleep(0.1)
-        assert s.metric("evadrive_dropped_requests_total") >= 1
+        assert s.metric("evadrive_dropped_requests_total", reason="deadline") == 1
+        assert s.metric("evadrive_dropped_requests_total", reason="cancelled") == 0
+    finally:
+        assert s.stop() == 0, s.logs()
+
+
+def test_a_caller_that_goes_away_is_dropped_before_compute():
+    s = Server("--max-batch", "1", model=Server.paper_model())
+    try:
+        reqs = paper_requests(11)
+        with cf.ThreadPoolExecutor(10) as ex:
+            slow = [ex.submit(s.planner.Plan, r, timeout=120) for r in reqs[:10]]
+            time.sleep(0.1)
+            gone = s.planner.Plan.future(reqs[10])
+            time.sleep(0.1)
+            assert gone.cancel()
+            for f in slow:
+                f.result()
+        deadline = time.time() + 10
+        while s.metric("evadrive_dropped_requests_total", reason="cancelled") < 1 and time.time() < deadline:
+            time.sleep(0.1)
+        assert s.metric("evadrive_dropped_requests_total", reason="cancelled") == 1
+        # Ten computed batches of one, plus the warm-up: the cancelled scene never ran.
+        assert s.metric("evadrive_batch_size_count") == 11
     finally:
         assert s.stop() == 0, s.logs()
 
