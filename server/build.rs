@@ -1,4 +1,5 @@
-//! Compiles proto/ with protox (no system protoc) and keeps the descriptor set for reflection.
+//! Compiles proto/ with protox (no system protoc) and keeps the descriptor sets (reflection; the
+//! recorder's MCAP schemas, Foxglove's included).
 use std::{env, path::PathBuf};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -16,5 +17,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     tonic_prost_build::configure()
         .build_client(true)
         .compile_fds(fds)?;
+
+    // The Foxglove schemas the recorder writes (messages only, no services).
+    let fox = ["foxglove/SceneUpdate.proto"];
+    println!(
+        "cargo:rerun-if-changed={}",
+        proto_root.join("foxglove").display()
+    );
+    let fox_fds = protox::compile(fox, [&proto_root])?;
+    std::fs::write(
+        out.join("foxglove_descriptor.bin"),
+        prost::Message::encode_to_vec(&fox_fds),
+    )?;
+    tonic_prost_build::configure()
+        .build_client(false)
+        .build_server(false)
+        .compile_fds(fox_fds)?;
     Ok(())
 }
