@@ -192,6 +192,11 @@ Notes:
   dimension (scores `Q_j K_j^T`) or output (`P V_j`), which the kernels run well below peak; about
   3.3 M softmax exponentials per scene and round; layer norms; and every 128-row block re-packs
   the full weight matrix of each layer.
+- Variance: the 2 vCPUs are shared with other sessions' builds and load tests. During the day the
+  GEMM reference of a run ranged from 185 to 322 GFLOP/s, so compare numbers only within one run.
+  PyTorch's OpenMP threads suffer far more than rayon's work stealing when another process takes
+  a core (batch 1, K = 1: 32 ms in a quiet moment earlier, much slower in a loaded one), so its
+  K != 2 points, measured once, are pessimistic; the K = 2 points are the best of two runs.
 - PyTorch numbers come from `python -m evadrive.bench_reference` (the reference module in float32,
   `torch.set_num_threads(2)`), run first by `bench.sh` on the same idle machine.
 ";
