@@ -190,15 +190,16 @@ Notes:
   fixed by the model, so results are bit-identical whatever the batch or thread count.
 - What keeps the engine below the GEMM rate: the attention products have a 32-wide inner
   dimension (scores `Q_j K_j^T`) or output (`P V_j`), which the kernels run well below peak; about
-  3.3 M softmax exponentials per scene and round; layer norms; and every 128-row block re-packs
-  the full weight matrix of each layer.
+  3.3 M softmax exponentials per scene and round; layer norms; and the remainder tiles of faer's
+  96-row micro-kernel on 256-wide outputs (256 = 96 + 96 + 64). Weights are stored transposed
+  and shared keys transposed per request, so the layer products run without packing.
 - Variance: the 2 vCPUs are shared with other sessions' builds and load tests. During the day the
   GEMM reference of a run ranged from 185 to 322 GFLOP/s, so compare numbers only within one run.
   PyTorch's OpenMP threads suffer far more than rayon's work stealing when another process takes
   a core (batch 1, K = 1: 32 ms in a quiet moment earlier, much slower in a loaded one), so its
   K != 2 points, measured once, are pessimistic; the K = 2 points are the best of two runs.
 - PyTorch numbers come from `python -m evadrive.bench_reference` (the reference module in float32,
-  `torch.set_num_threads(2)`), run first by `bench.sh` on the same idle machine.
+  `torch.set_num_threads(2)`), run by `bench.sh` on the same machine just before the Rust run.
 ";
 
 struct Point {
