@@ -1,22 +1,31 @@
 //! The one place the server touches the engine crate: loading, sizes, and batch planning.
 use std::path::Path;
 
-use evadrive_engine::{BackendKind, Engine};
+use evadrive_engine::{BackendKind, Engine, Model};
 
 use crate::config::BackendChoice;
 use crate::errors::ServeError;
 use crate::model::{Answer, Limits, ModelDims};
 use crate::validate::Scene;
 
-pub fn load(folder: &Path, choice: BackendChoice) -> anyhow::Result<(Engine, String)> {
+/// Loads `folder`, or the embedded default model when there is none.
+pub fn load(folder: Option<&Path>, choice: BackendChoice) -> anyhow::Result<(Engine, String)> {
     let kind = match choice {
         BackendChoice::Auto | BackendChoice::Cpu => BackendKind::Cpu,
         BackendChoice::Wgpu => {
             anyhow::bail!("--backend wgpu: the wgpu backend is not built yet; use cpu or auto")
         }
     };
-    let engine = Engine::load(folder, kind)
-        .map_err(|e| anyhow::anyhow!("loading {}: {e}", folder.display()))?;
+    let model = match folder {
+        Some(f) => Model::load(f),
+        None => {
+            use crate::model::embedded as e;
+            let label = Path::new("<embedded>").join(e::NAME);
+            Model::from_bytes(&label, e::MANIFEST, e::ACTOR, e::CRITIC)
+        }
+    }
+    .map_err(|e| anyhow::anyhow!("loading the model: {e}"))?;
+    let engine = Engine::from_model(&model, kind);
     let name = engine.backend_name().to_string();
     Ok((engine, name))
 }

@@ -35,15 +35,18 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
             .build_global()?;
     }
     let metrics = Arc::new(Metrics::new());
-    let folder = model::model_folder(args.model.as_deref())?;
-    let (engine, backend) = engine_adapter::load(&folder, args.backend)?;
+    let (engine, backend) = engine_adapter::load(args.model.as_deref(), args.backend)?;
     let limits = Limits {
         max_batch: args.max_batch.max(1),
         max_queue: args.max_queue.max(1),
         max_message_bytes: args.max_message_bytes,
     };
     let dims = Arc::new(engine_adapter::dims(&engine, limits.clone()));
-    tracing::info!(model = %dims.name, folder = %folder.display(), backend = %backend, "model loaded");
+    let source = args
+        .model
+        .as_ref()
+        .map_or("<embedded>".into(), |p| p.display().to_string());
+    tracing::info!(model = %dims.name, %source, backend = %backend, "model loaded");
     metrics
         .model_info
         .with_label_values(&[

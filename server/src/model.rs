@@ -1,7 +1,5 @@
 //! The loaded model as the server sees it: its sizes, the embedded default, and the engine
 //! behind the batching queue.
-use std::path::{Path, PathBuf};
-
 use crate::errors::ServeError;
 use crate::queue::BatchRunner;
 use crate::validate::Scene;
@@ -42,30 +40,13 @@ pub struct ModelDims {
 /// One scene's answer, as the engine gives it.
 pub type Answer = evadrive_engine::SceneResult;
 
-/// The default model compiled into the binary, used when no `--model` is given.
+/// The default model compiled into the binary, used when no `--model` is given. It is loaded
+/// from memory, so the server writes nothing (a read-only root filesystem is fine).
 pub mod embedded {
     pub const NAME: &str = "tiny";
     pub const MANIFEST: &[u8] = include_bytes!("../../models/tiny/manifest.json");
     pub const ACTOR: &[u8] = include_bytes!("../../models/tiny/actor.safetensors");
     pub const CRITIC: &[u8] = include_bytes!("../../models/tiny/critic.safetensors");
-
-    /// Writes the embedded model to a folder so the engine's one loader reads it.
-    pub fn materialise() -> std::io::Result<std::path::PathBuf> {
-        let dir =
-            std::env::temp_dir().join(format!("evadrive-embedded-{}-{}", NAME, std::process::id()));
-        std::fs::create_dir_all(&dir)?;
-        std::fs::write(dir.join("manifest.json"), MANIFEST)?;
-        std::fs::write(dir.join("actor.safetensors"), ACTOR)?;
-        std::fs::write(dir.join("critic.safetensors"), CRITIC)?;
-        Ok(dir)
-    }
-}
-
-pub fn model_folder(given: Option<&Path>) -> anyhow::Result<PathBuf> {
-    match given {
-        Some(p) => Ok(p.to_path_buf()),
-        None => Ok(embedded::materialise()?),
-    }
 }
 
 /// The engine behind the queue.

@@ -45,7 +45,7 @@ def free_port():
 
 
 class Server:
-    def __init__(self, *flags, model=ROOT / "models" / "tiny", wait_ready=True):
+    def __init__(self, *flags, model=ROOT / "models" / "tiny", wait_ready=True, env=None):
         self.port, self.metrics_port = free_port(), free_port()
         self.addr = f"127.0.0.1:{self.port}"
         args = [str(BINARY), "--addr", self.addr, "--metrics-addr", f"127.0.0.1:{self.metrics_port}"]
@@ -53,7 +53,7 @@ class Server:
             args += ["--model", str(model)]
         self.log = tempfile.NamedTemporaryFile(prefix="evadrive-server-", suffix=".log", delete=False)
         self.proc = subprocess.Popen(args + list(flags), stdout=self.log, stderr=subprocess.STDOUT,
-                                     env={**os.environ, "RUST_LOG": "info"})
+                                     env={**os.environ, "RUST_LOG": "info", **(env or {})})
         self.channel = grpc.insecure_channel(self.addr, options=[
             ("grpc.max_send_message_length", 256 << 20), ("grpc.max_receive_message_length", 256 << 20)])
         self.planner = planner_pb2_grpc.PlannerStub(self.channel)

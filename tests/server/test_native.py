@@ -24,6 +24,19 @@ def test_model_info(server):
     assert info.backend.startswith("cpu") and info.max_iterations == 4
 
 
+def test_embedded_default_model_needs_no_files():
+    """No --model: the model compiled into the binary, loaded from memory (no temp files)."""
+    from harness import Server
+    s = Server(model=None, env={"TMPDIR": "/nonexistent"})
+    try:
+        assert s.planner.ModelInfo(planner_pb2.ModelInfoRequest()).name == "tiny"
+        g = golden("tiny")
+        ego, hist, img = scene_arrays(g, 0)
+        assert len(s.planner.Plan(request(ego, hist, img)).trajectory.poses) == 6
+    finally:
+        assert s.stop() == 0, s.logs()
+
+
 def golden_cases(g):
     n = int(max(int(k.split(".")[1]) for k in g if k.startswith("case."))) + 1
     for c in range(n):

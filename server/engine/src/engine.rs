@@ -17,11 +17,15 @@ pub struct Engine {
 impl Engine {
     /// Reads and verifies the model folder, then builds the backend's weights.
     pub fn load(folder: impl AsRef<Path>, kind: BackendKind) -> Result<Engine, LoadError> {
-        let model = Model::load(folder)?;
+        Ok(Engine::from_model(&Model::load(folder)?, kind))
+    }
+
+    /// An engine over a verified model (see [`Model::from_bytes`] for one held in memory).
+    pub fn from_model(model: &Model, kind: BackendKind) -> Engine {
         let backend: Box<dyn Backend> = match kind {
-            BackendKind::Cpu => Box::new(CpuBackend::new(&model)),
+            BackendKind::Cpu => Box::new(CpuBackend::new(model)),
         };
-        Ok(Engine::with_backend(&model, backend))
+        Engine::with_backend(model, backend)
     }
 
     /// An engine over a backend built elsewhere (from the same model).

@@ -39,10 +39,26 @@ impl Model {
     /// Reads and verifies `folder`.
     pub fn load(folder: impl AsRef<Path>) -> Result<Model, LoadError> {
         let folder = folder.as_ref();
-        let manifest = read_manifest(&folder.join(MANIFEST_FILE))?;
+        let (m, a, c) = (
+            folder.join(MANIFEST_FILE),
+            folder.join(ACTOR_FILE),
+            folder.join(CRITIC_FILE),
+        );
+        Model::from_bytes(folder, &read_bytes(&m)?, &read_bytes(&a)?, &read_bytes(&c)?)
+    }
+
+    /// Verifies a model held in memory (e.g. one embedded in a binary) with the same checks as
+    /// [`Model::load`]; `folder` only names the files in errors.
+    pub fn from_bytes(
+        folder: &Path,
+        manifest: &[u8],
+        actor: &[u8],
+        critic: &[u8],
+    ) -> Result<Model, LoadError> {
+        let manifest = read_manifest(&folder.join(MANIFEST_FILE), manifest)?;
         let (actor_shapes, critic_shapes) = expected_tensors(&manifest);
-        let actor = read_tensors(&folder.join(ACTOR_FILE), &actor_shapes)?;
-        let critic = read_tensors(&folder.join(CRITIC_FILE), &critic_shapes)?;
+        let actor = read_tensors(&folder.join(ACTOR_FILE), actor, &actor_shapes)?;
+        let critic = read_tensors(&folder.join(CRITIC_FILE), critic, &critic_shapes)?;
         Ok(Model {
             manifest,
             actor,
@@ -64,15 +80,13 @@ fn read_bytes(file: &Path) -> Result<Vec<u8>, LoadError> {
     })
 }
 
-fn read_manifest(file: &Path) -> Result<Manifest, LoadError> {
-    let bytes = read_bytes(file)?;
+fn read_manifest(file: &Path, bytes: &[u8]) -> Result<Manifest, LoadError> {
     let bad = |reason: String| LoadError::Manifest {
         file: file.into(),
         reason,
     };
     // Format and version first, so a future format is named as such, not as a schema error.
-    let value: serde_json::Value =
-        serde_json::from_slice(&bytes).map_err(|e| bad(e.to_string()))?;
+    let value: serde_json::Value = serde_json::from_slice(bytes).map_err(|e| bad(e.to_string()))?;
     let format = value.get("format").and_then(|v| v.as_str()).unwrap_or("");
     if format != FORMAT {
         return Err(LoadError::Format {
@@ -96,10 +110,10 @@ fn read_manifest(file: &Path) -> Result<Manifest, LoadError> {
 
 fn read_tensors(
     file: &Path,
+    bytes: &[u8],
     expected: &BTreeMap<String, Vec<usize>>,
 ) -> Result<BTreeMap<String, Tensor>, LoadError> {
-    let bytes = read_bytes(file)?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| LoadError::Safetensors {
+    let st = SafeTensors::deserialize(bytes).map_err(|e| LoadError::Safetensors {
         file: file.into(),
         reason: e.to_string(),
     })?;
