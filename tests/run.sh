@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The project's test command: builds the workspace, then runs the model contract tests (Python),
-# the Rust tests, and the service tests that drive the real server binary over loopback.
+# the Rust tests, and the service tests that drive the real server binary over loopback
+# (tests/server; tests/record: recording, clients, replay, load generator).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash tests/setup-python.sh
@@ -8,4 +9,5 @@ cargo build --release --workspace --all-targets
 .venv/bin/python -m pytest -q models/tests
 cargo test --workspace --release
 .venv/bin/python -m pytest -q tests/server
+.venv/bin/python -m pytest -q tests/record
 .venv/bin/python -m pytest -q tests/deploy

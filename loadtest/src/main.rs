@@ -299,7 +299,7 @@ async fn main() {
 
 async fn run(a: Args) -> Result<()> {
     check_target(&a.addr, a.allow_remote)?;
-    if a.ks.is_empty() || a.ks.iter().any(|&k| k == 0) {
+    if a.ks.is_empty() || a.ks.contains(&0) {
         bail!("--ks must list iteration counts >= 1");
     }
     let loads: Vec<f64> = match a.mode {

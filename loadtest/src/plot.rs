@@ -24,7 +24,7 @@ const COLOURS: [&str; 6] = [
 ];
 
 fn nice_max(v: f64) -> f64 {
-    if !(v > 0.0) {
+    if v.is_nan() || v <= 0.0 {
         return 1.0;
     }
     let e = 10f64.powf(v.log10().floor());
@@ -42,6 +42,9 @@ fn esc(s: &str) -> String {
         .replace('>', "&gt;")
 }
 
+/// A named, coloured line of (x, y) points.
+type Series<'a> = (String, &'a str, Vec<(f64, f64)>);
+
 struct Panel<'a> {
     x0: f64,
     y0: f64,
@@ -50,7 +53,7 @@ struct Panel<'a> {
     ylabel: &'a str,
     xs: Vec<f64>,
     ymax: f64,
-    series: Vec<(String, &'a str, Vec<(f64, f64)>)>,
+    series: Vec<Series<'a>>,
 }
 
 impl Panel<'_> {
@@ -147,9 +150,7 @@ impl Panel<'_> {
 }
 
 fn fmt_num(v: f64) -> String {
-    if v == v.round() && v.abs() < 1e6 {
-        format!("{v:.0}")
-    } else if v.abs() >= 10.0 {
+    if (v == v.round() && v.abs() < 1e6) || v.abs() >= 10.0 {
         format!("{v:.0}")
     } else {
         format!("{v:.2}")

@@ -1,0 +1,46 @@
+"""evadrive-loadtest against the real server: bounded runs, open and closed loop, outputs."""
+import csv
+import json
+import subprocess
+
+from conftest import LOADTEST
+from harness import Server
+
+
+def run(*args, check=True):
+    r = subprocess.run([str(LOADTEST), *map(str, args)], capture_output=True, text=True, timeout=120)
+    if check:
+        assert r.returncode == 0, r.stderr
+    return r
+
+
+def test_open_and_closed_loop_sweeps(tmp_path):
+    s = Server()
+    try:
+        common = ["--addr", s.addr, "--metrics-addr", f"127.0.0.1:{s.metrics_port}", "--warmup", "0.2"]
+        run(*common, "--mode", "open", "--arrivals", "poisson", "--rates", "40,80", "--ks", "1,2",
+            "--duration", "1.5", "--max-requests", "50", "--out", tmp_path / "open")
+        doc = json.loads((tmp_path / "open/results.json").read_text())
+        assert doc["model"] == "tiny" and doc["latency_from"] == "intended send time"
+        assert [(p["k"], p["load"]) for p in doc["points"]] == [(1, 40), (1, 80), (2, 40), (2, 80)]
+        for p in doc["points"]:
+            assert p["sent"] <= 50 and p["ok"] == p["sent"] and not p["errors"]
+            lat = p["latency_ms"]
+            assert 0 < lat["p50"] <= lat["p90"] <= lat["p99"] <= lat["p99.9"] <= lat["max"]
+            assert p["server"]["batches"] >= 1 and p["server"]["batch_size_mean"] >= 1
+        rows = list(csv.DictReader((tmp_path / "open/results.csv").open()))
+        assert len(rows) == 4 and "p99_9_ms" in rows[0]
+        svg = (tmp_path / "open/plot.svg").read_text()
+        assert svg.startswith("<svg") and "latency vs K" in svg and "throughput vs" in svg
+        run(*common, "--mode", "closed", "--concurrency", "1,4", "--ks", "4", "--duration", "1",
+            "--max-requests", "40", "--out", tmp_path / "closed")
+        doc = json.loads((tmp_path / "closed/results.json").read_text())
+        assert [p["load"] for p in doc["points"]] == [1, 4]
+        assert all(p["ok"] == p["sent"] <= 40 for p in doc["points"])
+    finally:
+        s.stop()
+
+
+def test_only_loopback_unless_allowed():
+    r = run("--addr", "192.0.2.1:50051", check=False)
+    assert r.returncode == 2 and "not a loopback address" in r.stderr
