@@ -205,9 +205,13 @@ async fn main() -> anyhow::Result<()> {
     let _ = child.wait();
 
     println!("# evadrive-server benchmark ({}, K = {k})\n", m.name);
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    let load: Vec<&str> = load.split_whitespace().take(3).collect();
     println!(
-        "Machine: {}. Client and server share it (the client's cost is in the server numbers).\n",
-        machine()
+        "Machine: {}. Client and server share it (the client's cost is in the server numbers). \
+         Load average at the end (1, 5, 15 min): {}.\n",
+        machine(),
+        load.join(" ")
     );
     println!(
         "Reproduce: `cargo run --release -p evadrive-server --bin server-bench -- --model {}`\n",
