@@ -90,10 +90,6 @@ pub struct NamedScene {
     pub scene: pb::Scene,
 }
 
-fn f32_bytes(v: &[f32]) -> Vec<u8> {
-    v.iter().flat_map(|x| x.to_le_bytes()).collect()
-}
-
 /// The folder of the default scene set: `$EVADRIVE_SCENES`, else `models/golden` under the
 /// current directory, else the one in this source tree.
 pub fn default_scene_dir() -> PathBuf {
@@ -147,16 +143,7 @@ pub fn default_scenes(dir: &Path, model: &str) -> Result<Vec<NamedScene>> {
         }
         out.push(NamedScene {
             name: format!("{model}:{s}"),
-            scene: pb::Scene {
-                ego_status: ego,
-                history,
-                image_features: Some(pb::ImageFeatures {
-                    tokens: shape[0] as u32,
-                    channels: shape[1] as u32,
-                    dtype: pb::Dtype::F32 as i32,
-                    data: f32_bytes(&img),
-                }),
-            },
+            scene: evadrive_server::wire::scene(ego, history, shape[0], shape[1], &img),
         });
     }
     if out.is_empty() {
@@ -222,16 +209,7 @@ pub fn json_scene(path: &Path) -> Result<NamedScene> {
     };
     Ok(NamedScene {
         name: path.display().to_string(),
-        scene: pb::Scene {
-            ego_status: ego,
-            history,
-            image_features: Some(pb::ImageFeatures {
-                tokens: tokens as u32,
-                channels: channels as u32,
-                dtype: pb::Dtype::F32 as i32,
-                data: f32_bytes(&img),
-            }),
-        },
+        scene: evadrive_server::wire::scene(ego, history, tokens, channels, &img),
     })
 }
 

@@ -14,6 +14,7 @@ pub mod queue;
 pub mod record;
 pub mod service;
 pub mod validate;
+pub mod wire;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;

@@ -202,42 +202,16 @@ pub fn native_equivalent(dims: &ModelDims, s: &Scene, request_id: String) -> pb:
             "comfort" => Some(pb::Preset::Comfort),
             _ => None,
         });
-    let kind = match preset {
-        Some(p) => pb::preference::Kind::Preset(p as i32),
-        None => {
-            // The writer thread makes these replay bit for bit (`weights_normalising_to`).
-            let w = s.preference;
-            pb::preference::Kind::Weights(pb::Weights {
-                nc: w[0],
-                dac: w[1],
-                ep: w[2],
-                ttc: w[3],
-                c: w[4],
-            })
-        }
-    };
-    let mut data = Vec::with_capacity(s.image_features.len() * 4);
-    for x in &s.image_features {
-        data.extend_from_slice(&x.to_le_bytes());
+    // Non-preset weights: the writer thread makes them replay bit for bit
+    // (`weights_normalising_to`).
+    let mut req =
+        crate::wire::plan_request(s, dims.n_image_tokens, dims.d_image, request_id, false);
+    if let Some(p) = preset {
+        req.preference = Some(pb::Preference {
+            kind: Some(pb::preference::Kind::Preset(p as i32)),
+        });
     }
-    pb::PlanRequest {
-        request_id,
-        scene: Some(pb::Scene {
-            ego_status: s.ego_status.clone(),
-            history: s.history.clone(),
-            image_features: Some(pb::ImageFeatures {
-                tokens: dims.n_image_tokens as u32,
-                channels: dims.d_image as u32,
-                dtype: pb::Dtype::F32 as i32,
-                data,
-            }),
-        }),
-        preference: Some(pb::Preference { kind: Some(kind) }),
-        iterations: s.iterations as u32,
-        guidance: s.guidance as u32,
-        seed: s.seed,
-        return_candidates: false,
-    }
+    req
 }
 
 /// Weights `w` with `validate::preference(w) == t` bit for bit: `t` itself when it is a fixed

@@ -111,37 +111,7 @@ fn scene(engine: &Engine, i: u64) -> SceneRequest {
 }
 
 fn request(s: &SceneRequest, m: &evadrive_engine::Manifest, id: u64) -> pb::PlanRequest {
-    let w = s.preference;
-    pb::PlanRequest {
-        request_id: id.to_string(),
-        scene: Some(pb::Scene {
-            ego_status: s.ego_status.clone(),
-            history: s.history.clone(),
-            image_features: Some(pb::ImageFeatures {
-                tokens: m.n_image_tokens as u32,
-                channels: m.d_image as u32,
-                dtype: pb::Dtype::F32 as i32,
-                data: s
-                    .image_features
-                    .iter()
-                    .flat_map(|x| x.to_le_bytes())
-                    .collect(),
-            }),
-        }),
-        preference: Some(pb::Preference {
-            kind: Some(pb::preference::Kind::Weights(pb::Weights {
-                nc: w[0],
-                dac: w[1],
-                ep: w[2],
-                ttc: w[3],
-                c: w[4],
-            })),
-        }),
-        iterations: s.iterations as u32,
-        guidance: s.guidance as u32,
-        seed: s.seed,
-        return_candidates: true,
-    }
+    evadrive_server::wire::plan_request(s, m.n_image_tokens, m.d_image, id.to_string(), true)
 }
 
 fn assert_same(resp: &pb::PlanResponse, want: &evadrive_engine::SceneResult) {

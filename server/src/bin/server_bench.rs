@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use clap::Parser;
 use evadrive_engine::{BackendKind, Engine, SceneRequest};
-use evadrive_server::proto::planner::{self as pb, planner_client::PlannerClient};
+use evadrive_server::proto::planner::planner_client::PlannerClient;
 use tonic_health::pb::{
     health_check_response::ServingStatus, health_client::HealthClient, HealthCheckRequest,
 };
@@ -45,31 +45,6 @@ fn scene(engine: &Engine, k: usize, seed: u64) -> SceneRequest {
         iterations: k,
         guidance: m.default_guidance,
         seed,
-    }
-}
-
-fn request(s: &SceneRequest, m: &evadrive_engine::Manifest) -> pb::PlanRequest {
-    pb::PlanRequest {
-        request_id: String::new(),
-        scene: Some(pb::Scene {
-            ego_status: s.ego_status.clone(),
-            history: s.history.clone(),
-            image_features: Some(pb::ImageFeatures {
-                tokens: m.n_image_tokens as u32,
-                channels: m.d_image as u32,
-                dtype: pb::Dtype::F32 as i32,
-                data: s
-                    .image_features
-                    .iter()
-                    .flat_map(|x| x.to_le_bytes())
-                    .collect(),
-            }),
-        }),
-        preference: None,
-        iterations: s.iterations as u32,
-        guidance: s.guidance as u32,
-        seed: s.seed,
-        return_candidates: false,
     }
 }
 
@@ -167,7 +142,13 @@ async fn main() -> anyhow::Result<()> {
         tokio::time::sleep(Duration::from_millis(50)).await;
     };
     let client = PlannerClient::new(channel).max_decoding_message_size(64 << 20);
-    let req = request(&one[0], &m);
+    let req = evadrive_server::wire::plan_request(
+        &one[0],
+        m.n_image_tokens,
+        m.d_image,
+        String::new(),
+        false,
+    );
     client.clone().plan(req.clone()).await?;
     let (mut lat, mut queue, mut compute) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..a.reps {
