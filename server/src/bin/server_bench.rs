@@ -78,15 +78,6 @@ async fn main() -> anyhow::Result<()> {
     // Engine alone: batch-1 latency, and the best per-batch throughput.
     let one = vec![scene(&engine, k, 1)];
     engine.plan(&one)?;
-    let engine_ms = median(
-        (0..a.reps)
-            .map(|_| {
-                let t = Instant::now();
-                engine.plan(&one).unwrap();
-                t.elapsed().as_secs_f64() * 1e3
-            })
-            .collect(),
-    );
     let mut engine_best = (0usize, 0.0f64);
     for b in [1usize, 8, 32] {
         let batch: Vec<_> = (0..b).map(|i| scene(&engine, k, i as u64)).collect();
@@ -100,7 +91,6 @@ async fn main() -> anyhow::Result<()> {
             engine_best = (b, rate);
         }
     }
-    drop(engine);
 
     // The real server binary, next to this one.
     let exe = std::env::current_exe()?.with_file_name("evadrive-server");
@@ -150,8 +140,13 @@ async fn main() -> anyhow::Result<()> {
         false,
     );
     client.clone().plan(req.clone()).await?;
-    let (mut lat, mut queue, mut compute) = (Vec::new(), Vec::new(), Vec::new());
+    // Engine alone and through the server, interleaved, so the machine's drift hits both alike.
+    let (mut alone, mut lat, mut queue, mut compute) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for _ in 0..a.reps {
+        let t = Instant::now();
+        engine.plan(&one)?;
+        alone.push(t.elapsed().as_secs_f64() * 1e3);
         let t = Instant::now();
         let r = client.clone().plan(req.clone()).await?.into_inner();
         lat.push(t.elapsed().as_secs_f64() * 1e3);
@@ -159,7 +154,8 @@ async fn main() -> anyhow::Result<()> {
         queue.push(timing.queue_ms);
         compute.push(timing.compute_ms);
     }
-    let (server_ms, queue_ms, compute_ms) = (median(lat), median(queue), median(compute));
+    let (engine_ms, server_ms, queue_ms, compute_ms) =
+        (median(alone), median(lat), median(queue), median(compute));
     let mut rows = Vec::new();
     for callers in [1usize, 8, 32] {
         let per = a.requests.div_ceil(callers);
