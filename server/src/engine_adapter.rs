@@ -33,29 +33,12 @@ pub fn load(folder: Option<&Path>, choice: BackendChoice) -> anyhow::Result<(Eng
 pub fn dims(engine: &Engine, limits: Limits) -> ModelDims {
     let m = engine.manifest();
     ModelDims {
-        name: m.name.clone(),
-        format_version: m.format_version as u32,
-        d_model: m.d_model,
-        n_heads: m.n_heads,
-        d_ffn: m.d_ffn,
-        n_candidates: m.n_candidates,
-        n_poses: m.n_poses,
-        n_history: m.n_history,
-        n_image_tokens: m.n_image_tokens,
-        d_image: m.d_image,
-        d_ego: m.d_ego,
-        n_stage1_layers: m.n_stage1_layers,
-        n_decoder_layers: m.n_decoder_layers,
-        objectives: m.objectives.clone(),
         presets: m
             .presets
             .iter()
             .map(|(k, w)| (k.clone(), w.map(|x| x as f32)))
             .collect(),
-        default_iterations: m.default_iterations as u32,
-        max_iterations: m.max_iterations as u32,
-        default_guidance: m.default_guidance as u32,
-        tau: m.tau,
+        manifest: m.clone(),
         limits,
     }
 }
@@ -101,8 +84,8 @@ pub fn warmup_scene(d: &ModelDims) -> Scene {
         history,
         image_features,
         preference: [0.2; 5],
-        iterations: d.max_iterations as usize,
-        guidance: d.default_guidance as usize,
+        iterations: d.max_iterations,
+        guidance: d.default_guidance,
         seed: 0,
     }
 }

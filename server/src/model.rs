@@ -12,29 +12,20 @@ pub struct Limits {
     pub max_message_bytes: usize,
 }
 
-/// Every size a request is validated against, from the manifest.
+/// The model as requests are validated against it: the manifest (every size, through
+/// `Deref`), its presets as f32 weights, and the server's limits.
 #[derive(Clone, Debug)]
 pub struct ModelDims {
-    pub name: String,
-    pub format_version: u32,
-    pub d_model: usize,
-    pub n_heads: usize,
-    pub d_ffn: usize,
-    pub n_candidates: usize,
-    pub n_poses: usize,
-    pub n_history: usize,
-    pub n_image_tokens: usize,
-    pub d_image: usize,
-    pub d_ego: usize,
-    pub n_stage1_layers: usize,
-    pub n_decoder_layers: usize,
-    pub objectives: Vec<String>,
+    pub manifest: evadrive_engine::Manifest,
     pub presets: Vec<(String, [f32; 5])>,
-    pub default_iterations: u32,
-    pub max_iterations: u32,
-    pub default_guidance: u32,
-    pub tau: f64,
     pub limits: Limits,
+}
+
+impl std::ops::Deref for ModelDims {
+    type Target = evadrive_engine::Manifest;
+    fn deref(&self) -> &Self::Target {
+        &self.manifest
+    }
 }
 
 /// One scene's answer, as the engine gives it.

@@ -200,7 +200,7 @@ impl pb::planner_server::Planner for PlannerService {
         let d = &self.core.dims;
         Ok(Response::new(pb::ModelInfoResponse {
             name: d.name.clone(),
-            format_version: d.format_version,
+            format_version: d.format_version as u32,
             d_model: d.d_model as u32,
             n_heads: d.n_heads as u32,
             d_ffn: d.d_ffn as u32,
@@ -221,9 +221,9 @@ impl pb::planner_server::Planner for PlannerService {
                     weights: w.to_vec(),
                 })
                 .collect(),
-            default_iterations: d.default_iterations,
-            max_iterations: d.max_iterations,
-            default_guidance: d.default_guidance,
+            default_iterations: d.default_iterations as u32,
+            max_iterations: d.max_iterations as u32,
+            default_guidance: d.default_guidance as u32,
             backend: self.core.backend.clone(),
             max_batch: d.limits.max_batch as u32,
             max_queue: d.limits.max_queue as u32,

@@ -51,8 +51,8 @@ pub fn preset(dims: &ModelDims, name: &str) -> Option<[f32; 5]> {
 
 pub fn iterations(dims: &ModelDims, field: &str, k: u32) -> Result<usize, ServeError> {
     match k {
-        0 => Ok(dims.default_iterations as usize),
-        k if k <= dims.max_iterations => Ok(k as usize),
+        0 => Ok(dims.default_iterations),
+        k if k as usize <= dims.max_iterations => Ok(k as usize),
         k => Err(ServeError::invalid(
             field,
             format!("{k} is outside 1..={}", dims.max_iterations),
@@ -62,7 +62,7 @@ pub fn iterations(dims: &ModelDims, field: &str, k: u32) -> Result<usize, ServeE
 
 pub fn guidance(dims: &ModelDims, field: &str, m: u32) -> Result<usize, ServeError> {
     match m {
-        0 => Ok(dims.default_guidance as usize),
+        0 => Ok(dims.default_guidance),
         m if m as usize <= dims.n_candidates => Ok(m as usize),
         m => Err(ServeError::invalid(
             field,
