@@ -131,6 +131,18 @@ struct Shared {
     last_done: Instant,
 }
 
+impl Shared {
+    /// Latencies in microseconds, 1 us to 120 s, 3 significant digits.
+    fn new() -> Self {
+        Shared {
+            hist: Histogram::new_with_bounds(1, 120_000_000, 3).unwrap(),
+            ok: 0,
+            errors: BTreeMap::new(),
+            last_done: Instant::now(),
+        }
+    }
+}
+
 type Clients = Arc<Vec<ec::Planner>>;
 
 fn record(shared: &Mutex<Shared>, from: Instant, res: Result<(), tonic::Code>) {
@@ -196,12 +208,7 @@ impl Load {
         measure: bool,
         duration: f64,
     ) -> (Shared, u64, f64) {
-        let shared = Arc::new(Mutex::new(Shared {
-            hist: Histogram::new_with_bounds(1, 120_000_000, 3).unwrap(),
-            ok: 0,
-            errors: BTreeMap::new(),
-            last_done: Instant::now(),
-        }));
+        let shared = Arc::new(Mutex::new(Shared::new()));
         let mut rng = rand::rngs::StdRng::seed_from_u64(a.seed ^ (k as u64) << 32 ^ rate.to_bits());
         let exp = rand_distr::Exp::new(rate).expect("rate > 0");
         let start = Instant::now() + Duration::from_millis(20);
@@ -245,12 +252,7 @@ impl Load {
         measure: bool,
         duration: f64,
     ) -> (Shared, u64, f64) {
-        let shared = Arc::new(Mutex::new(Shared {
-            hist: Histogram::new_with_bounds(1, 120_000_000, 3).unwrap(),
-            ok: 0,
-            errors: BTreeMap::new(),
-            last_done: Instant::now(),
-        }));
+        let shared = Arc::new(Mutex::new(Shared::new()));
         let start = Instant::now();
         let end = start + Duration::from_secs_f64(duration);
         let max = if measure { a.max_requests } else { u64::MAX };

@@ -83,8 +83,8 @@ class AnchorInit(nn.Module):
         return self.mlp(torch.cat([pe, ee], dim=-1)) + self.time_embed
 
 
-class Stage1Layer(nn.Module):
-    """X <- X + MHA(norm1(X), [A0[n]; H'; F'], causal), X <- X + FFN(norm2(X))."""
+class PreNormLayer(nn.Module):
+    """The parameters of a pre-norm attention + FFN layer (norm1, attn, norm2, ffn)."""
 
     def __init__(self, cfg: Config):
         super().__init__()
@@ -93,6 +93,10 @@ class Stage1Layer(nn.Module):
         self.attn = Attention(d, cfg.n_heads)
         self.norm2 = nn.LayerNorm(d, eps=cfg.layer_norm_eps)
         self.ffn = ffn(d, cfg.d_ffn)
+
+
+class Stage1Layer(PreNormLayer):
+    """X <- X + MHA(norm1(X), [A0[n]; H'; F'], causal), X <- X + FFN(norm2(X))."""
 
     def scene_kv(self, scene: torch.Tensor):
         """Keys/values of the shared memory rows [H'; F'] -> 2 x [B, h, M_h + L, d_h]."""
@@ -156,16 +160,8 @@ class CrossBlock(nn.Module):
         return z + self.attn.o(merge_heads(w @ vs).reshape(B, N, P, d))
 
 
-class DecoderLayer(nn.Module):
+class DecoderLayer(PreNormLayer):
     """Self-attention over one candidate's P tokens, then FFN."""
-
-    def __init__(self, cfg: Config):
-        super().__init__()
-        d = cfg.d_model
-        self.norm1 = nn.LayerNorm(d, eps=cfg.layer_norm_eps)
-        self.attn = Attention(d, cfg.n_heads)
-        self.norm2 = nn.LayerNorm(d, eps=cfg.layer_norm_eps)
-        self.ffn = ffn(d, cfg.d_ffn)
 
     def forward(self, z):
         u = self.norm1(z)
