@@ -69,7 +69,7 @@ pub fn plan(engine: &Engine, scenes: Vec<Scene>) -> Vec<Result<Answer, ServeErro
 }
 
 /// A realistic scene for the warm-up batch: moving forward at 8 m/s, non-negative features.
-pub fn warmup_scene(d: &ModelDims) -> Scene {
+pub fn warmup_scene(d: &ModelDims, seed: u64) -> Scene {
     let mut ego = vec![0.0; d.d_ego];
     ego[1] = 1.0;
     ego[4] = 8.0;
@@ -86,6 +86,6 @@ pub fn warmup_scene(d: &ModelDims) -> Scene {
         preference: [0.2; 5],
         iterations: d.max_iterations,
         guidance: d.default_guidance,
-        seed: 0,
+        seed,
     }
 }

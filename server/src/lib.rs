@@ -174,13 +174,17 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     let listener = tokio::net::TcpListener::bind(args.addr).await?;
     tracing::info!(addr = %listener.local_addr()?, metrics = %args.metrics_addr, "listening");
 
-    // Warm up before reporting SERVING: one real batch through the engine.
-    let warm = engine_adapter::warmup_scene(&dims);
+    // Warm up before reporting SERVING: one real batch of the largest size the queue forms,
+    // at the most rounds, so the first callers meet no first-use costs.
+    let warm_size = limits.max_batch.min(limits.max_queue);
+    let warm: Vec<_> = (0..warm_size as u64)
+        .map(|seed| engine_adapter::warmup_scene(&dims, seed))
+        .collect();
     let warm_core = core.clone();
     let health_for_warm = health.clone();
     let ready_for_warm = ready.clone();
     tokio::spawn(async move {
-        match warm_core.plan("warmup", vec![warm], None).await {
+        match warm_core.plan("warmup", warm, None).await {
             Ok(_) => {
                 ready_for_warm.store(true, Ordering::Release);
                 set_health(&health_for_warm, true).await;

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from harness import planner_pb2
 from scenes import golden, request, scene_arrays, trajectory
 
 
@@ -37,7 +38,8 @@ def test_tritonclient_model_infer_matches_the_native_api(server):
     outputs = [tc.InferRequestedOutput(n) for n in ["trajectory", "final_index", "pareto_rank", "crowding_distance"]]
     res = client.infer("evadrive", inputs, outputs=outputs)
     traj = res.as_numpy("trajectory")
-    assert traj.shape == (3, ego.shape[0] and traj.shape[1], 3)
+    n_poses = server.planner.ModelInfo(planner_pb2.ModelInfoRequest()).n_poses
+    assert traj.shape == (3, n_poses, 3)
     ranks = res.as_numpy("pareto_rank")
     assert ranks.min() == 1
     for i in range(3):

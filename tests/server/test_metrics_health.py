@@ -52,8 +52,8 @@ def test_health_goes_serving_after_warmup_and_not_serving_on_shutdown():
     s.proc.send_signal(signal.SIGTERM)
     assert next(watch).status == health_pb2.HealthCheckResponse.NOT_SERVING
     assert s.proc.wait(timeout=60) == 0
-    if len(seen) > 1:
-        assert seen[0] == health_pb2.HealthCheckResponse.NOT_SERVING
+    # The warm-up batch (32 paper scenes at K = 4, seconds here) is long enough to be seen.
+    assert seen[0] == health_pb2.HealthCheckResponse.NOT_SERVING, seen
 
 
 def test_bearer_token_guards_the_planning_apis():
