@@ -322,7 +322,9 @@ pub fn outputs(
 ) -> Vec<(&'static str, &'static str, Vec<i64>, Vec<u8>)> {
     let b = answers.len() as i64;
     let (n, p) = (dims.n_candidates, dims.n_poses);
-    let last = |a: &crate::model::Answer| a.rounds.last().expect("K >= 1").clone();
+    fn last(a: &crate::model::Answer) -> &evadrive_engine::RoundResult {
+        a.rounds.last().expect("K >= 1")
+    }
     let mut crowd = Vec::with_capacity(answers.len() * n);
     for a in answers {
         let r = last(a);
@@ -337,7 +339,7 @@ pub fn outputs(
             name: "trajectory",
             datatype: "FP32",
             shape: vec![b, p as i64, 3],
-            bytes: f32_bytes(answers.iter().flat_map(|a| a.trajectory.clone())),
+            bytes: f32_bytes(answers.iter().flat_map(|a| a.trajectory.iter().copied())),
         },
         Out {
             name: "final_index",
@@ -350,22 +352,25 @@ pub fn outputs(
             datatype: "FP32",
             shape: vec![b, 5],
             bytes: f32_bytes(answers.iter().flat_map(|a| {
-                let r = last(a);
                 let i = a.final_index;
-                r.rewards[i * 5..i * 5 + 5].to_vec()
+                last(a).rewards[i * 5..i * 5 + 5].iter().copied()
             })),
         },
         Out {
             name: "candidates",
             datatype: "FP32",
             shape: vec![b, n as i64, p as i64, 3],
-            bytes: f32_bytes(answers.iter().flat_map(|a| last(a).candidates)),
+            bytes: f32_bytes(
+                answers
+                    .iter()
+                    .flat_map(|a| last(a).candidates.iter().copied()),
+            ),
         },
         Out {
             name: "rewards",
             datatype: "FP32",
             shape: vec![b, n as i64, 5],
-            bytes: f32_bytes(answers.iter().flat_map(|a| last(a).rewards)),
+            bytes: f32_bytes(answers.iter().flat_map(|a| last(a).rewards.iter().copied())),
         },
         Out {
             name: "pareto_rank",
@@ -374,7 +379,7 @@ pub fn outputs(
             bytes: i32_bytes(
                 answers
                     .iter()
-                    .flat_map(|a| last(a).ranks.into_iter().map(|r| r as i32)),
+                    .flat_map(|a| last(a).ranks.iter().map(|&r| r as i32)),
             ),
         },
         Out {
