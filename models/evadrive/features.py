@@ -1,0 +1,92 @@
+"""The feature encoder: a world.Scene -> the inputs of one gRPC scene (README §1, §16), numpy only.
+
+Public API:
+- `encode(scene) -> {"ego_status": [8], "history": [4, 3], "image_features": [L, D_f]}`, float32,
+  with L = 32 tokens of D_f = 32 (the `demo` config's sizes).
+- `bev(scene) -> [C, H, W]` the rasterised bird's-eye view the tokens are cut from (C = 8,
+  H = 128 rows along x, W = 64 columns along y), for pictures and tests.
+- `CHANNELS`, `EXTENT`, `RES`: the raster's documented layout.
+
+The fixed projection (README §16): the raster covers x in [-8, 56) m, y in [-16, 16) m at 0.5 m
+per pixel. It is cut into 8 x 4 patches of 8 m x 8 m (token l = 4 ix + iy, ix = 0..7 from
+the rear, iy = 0..3 from the right); each patch is average-pooled to 2 x 2 cells of 4 m x 4 m,
+and token feature f = 4 c + 2 sx + sy holds channel c's mean over cell (sx along x, sy along y),
+a value in [0, 1].
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .world import TIME_GRID, Scene, project
+
+CHANNELS = ("drivable", "route", "lane_centres", "oncoming_lanes", "vehicles_t0", "vehicles_t1",
+            "vehicles_t2", "static")
+EXTENT = ((-8.0, 56.0), (-16.0, 16.0))     # (x range, y range), m
+RES = 0.5                                  # m per pixel
+PATCHES = (8, 4)                           # along x, along y
+CELLS = (2, 2)                             # pooled cells per patch
+N_TOKENS = PATCHES[0] * PATCHES[1]
+D_FEATURE = len(CHANNELS) * CELLS[0] * CELLS[1]
+
+
+def _grid():
+    xs = np.arange(EXTENT[0][0], EXTENT[0][1], RES) + RES / 2
+    ys = np.arange(EXTENT[1][0], EXTENT[1][1], RES) + RES / 2
+    return np.stack(np.meshgrid(xs, ys, indexing="ij"), -1)     # [H, W, 2]
+
+
+_GRID = _grid()
+
+
+def _in_boxes(pts: np.ndarray, xyh: np.ndarray, size: np.ndarray) -> np.ndarray:
+    """Whether pts [H, W, 2] lie in any of the boxes xyh [A, 3] with (length, width) size [A, 2]."""
+    if len(xyh) == 0:
+        return np.zeros(pts.shape[:-1], dtype=bool)
+    rel = pts[None] - xyh[:, None, None, :2]
+    c, s = np.cos(xyh[:, 2])[:, None, None], np.sin(xyh[:, 2])[:, None, None]
+    lon = rel[..., 0] * c + rel[..., 1] * s
+    lat = -rel[..., 0] * s + rel[..., 1] * c
+    inside = (np.abs(lon) <= size[:, 0, None, None] / 2) & (np.abs(lat) <= size[:, 1, None, None] / 2)
+    return inside.any(0)
+
+
+def _crop(line, cum, lo=-30.0, hi=100.0):
+    """The part of a polyline within arc length [lo, hi] (the raster is at most ~70 m away)."""
+    k = (cum >= lo) & (cum <= hi)
+    return line[k], cum[k]
+
+
+def bev(scene: Scene) -> np.ndarray:
+    g = _GRID
+    s, d = project(*_crop(scene.ref, scene.ref_cum), g)
+    on_road = (d >= scene.road_d[0]) & (d <= scene.road_d[1])
+    rline, rcum = _crop(scene.route, scene.route_cum)
+    rs, rd = project(rline, rcum, g)
+    route = (np.abs(rd) <= 1.75) & (rs >= -2.0)
+    off = scene.lane_offsets
+    same = off[scene.lane_dirs > 0]
+    onc = off[scene.lane_dirs < 0]
+    centres = on_road & (np.abs(d[..., None] - same).min(-1) <= 0.5)
+    oncoming = on_road & (np.abs(d[..., None] - onc).min(-1) <= 1.75) if len(onc) else np.zeros_like(on_road)
+    movers = ~scene.agent_static
+    layers = [on_road, route, centres, oncoming]
+    for t in (0.0, 1.0, 2.0):
+        i = int(round(t / (TIME_GRID[1] - TIME_GRID[0])))
+        layers.append(_in_boxes(g, scene.agents[movers, i], scene.agent_size[movers]))
+    layers.append(_in_boxes(g, scene.agents[scene.agent_static, 0], scene.agent_size[scene.agent_static]))
+    return np.stack(layers).astype(np.float32)
+
+
+def tokens(raster: np.ndarray) -> np.ndarray:
+    """[C, H, W] raster -> [L, D_f] tokens by the fixed projection of the module docstring."""
+    C, H, W = raster.shape
+    px, py = PATCHES
+    cx, cy = CELLS
+    r = raster.reshape(C, px, cx, H // (px * cx), py, cy, W // (py * cy)).mean((3, 6))   # [C, px, cx, py, cy]
+    return r.transpose(1, 3, 0, 2, 4).reshape(px * py, C * cx * cy).astype(np.float32)
+
+
+def encode(scene: Scene) -> dict:
+    return {"ego_status": scene.ego_status.astype(np.float32),
+            "history": scene.history.astype(np.float32),
+            "image_features": tokens(bev(scene))}
