@@ -1,6 +1,7 @@
 """gRPC stubs compiled from the repository's proto/ with grpcio-tools, on first import and
 again whenever a .proto is newer than them, so they never drift from the API (nothing
 generated is committed). `EVADRIVE_PROTO` points at another proto/ folder."""
+import importlib.util
 import os
 import sys
 from pathlib import Path
@@ -34,7 +35,14 @@ def _generate():
 
 if _stale():
     _generate()
-if str(GEN) not in sys.path:
+# The proto package `evadrive.v1` shares its top name with the reference package `evadrive`
+# (models/): when that one is importable, graft the stubs onto it rather than shadow it.
+if "evadrive" in sys.modules or importlib.util.find_spec("evadrive") is not None:
+    import evadrive
+
+    if str(GEN / "evadrive") not in evadrive.__path__:
+        evadrive.__path__.append(str(GEN / "evadrive"))
+elif str(GEN) not in sys.path:
     sys.path.insert(0, str(GEN))
 
 from evadrive.v1 import planner_pb2, planner_pb2_grpc  # noqa: E402,F401
