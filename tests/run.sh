@@ -4,6 +4,8 @@
 # (tests/server; tests/record: recording, clients, replay, load generator).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# Where lavapipe (or a GPU) is installed the wgpu tests must run, not skip.
+if ls /usr/share/vulkan/icd.d/*.json >/dev/null 2>&1; then export EVADRIVE_REQUIRE_WGPU="${EVADRIVE_REQUIRE_WGPU:-1}"; fi
 bash tests/setup-python.sh
 cargo build --release --workspace --all-targets
 .venv/bin/python -m pytest -q models/tests

@@ -8,13 +8,16 @@ use crate::errors::ServeError;
 use crate::model::{Answer, Limits, ModelDims};
 use crate::validate::Scene;
 
-/// Loads `folder`, or the embedded default model when there is none.
-pub fn load(folder: Option<&Path>, choice: BackendChoice) -> anyhow::Result<(Engine, String)> {
+/// Loads `folder`, or the embedded default model when there is none; returns the engine, the
+/// backend's name and the adapter it runs on.
+pub fn load(
+    folder: Option<&Path>,
+    choice: BackendChoice,
+) -> anyhow::Result<(Engine, String, String)> {
     let kind = match choice {
-        BackendChoice::Auto | BackendChoice::Cpu => BackendKind::Cpu,
-        BackendChoice::Wgpu => {
-            anyhow::bail!("--backend wgpu: the wgpu backend is not built yet; use cpu or auto")
-        }
+        BackendChoice::Auto => BackendKind::Auto,
+        BackendChoice::Cpu => BackendKind::Cpu,
+        BackendChoice::Wgpu => BackendKind::Wgpu,
     };
     let model = match folder {
         Some(f) => Model::load(f),
@@ -25,9 +28,11 @@ pub fn load(folder: Option<&Path>, choice: BackendChoice) -> anyhow::Result<(Eng
         }
     }
     .map_err(|e| anyhow::anyhow!("loading the model: {e}"))?;
-    let engine = Engine::from_model(&model, kind);
+    let engine = Engine::from_model(&model, kind)
+        .map_err(|e| anyhow::anyhow!("--backend {choice:?}: {e}"))?;
     let name = engine.backend_name().to_string();
-    Ok((engine, name))
+    let adapter = engine.adapter();
+    Ok((engine, name, adapter))
 }
 
 pub fn dims(engine: &Engine, limits: Limits) -> ModelDims {

@@ -36,7 +36,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
             .build_global()?;
     }
     let metrics = Arc::new(Metrics::new());
-    let (engine, backend) = engine_adapter::load(args.model.as_deref(), args.backend)?;
+    let (engine, backend, adapter) = engine_adapter::load(args.model.as_deref(), args.backend)?;
     let limits = Limits {
         max_batch: args.max_batch.max(1),
         max_queue: args.max_queue.max(1),
@@ -47,14 +47,14 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         .model
         .as_ref()
         .map_or("<embedded>".into(), |p| p.display().to_string());
-    tracing::info!(model = %dims.name, %source, backend = %backend, "model loaded");
+    tracing::info!(model = %dims.name, %source, backend = %backend, %adapter, "model loaded");
     metrics
         .model_info
         .with_label_values(&[
             &dims.name,
             &dims.format_version.to_string(),
             &backend,
-            &backend,
+            &adapter,
         ])
         .set(1);
 

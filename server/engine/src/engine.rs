@@ -17,15 +17,40 @@ pub struct Engine {
 impl Engine {
     /// Reads and verifies the model folder, then builds the backend's weights.
     pub fn load(folder: impl AsRef<Path>, kind: BackendKind) -> Result<Engine, LoadError> {
-        Ok(Engine::from_model(&Model::load(folder)?, kind))
+        Engine::from_model(&Model::load(folder)?, kind)
     }
 
     /// An engine over a verified model (see [`Model::from_bytes`] for one held in memory).
-    pub fn from_model(model: &Model, kind: BackendKind) -> Engine {
+    /// Fails only for a GPU backend (no adapter, or a model the adapter cannot hold).
+    pub fn from_model(model: &Model, kind: BackendKind) -> Result<Engine, LoadError> {
         let backend: Box<dyn Backend> = match kind {
             BackendKind::Cpu => Box::new(CpuBackend::new(model)),
+            #[cfg(feature = "wgpu")]
+            BackendKind::Wgpu | BackendKind::Auto => {
+                use crate::backend::wgpu::{context, WgpuBackend};
+                let policy = match kind {
+                    BackendKind::Wgpu => context::AdapterPolicy::Any,
+                    _ => context::AdapterPolicy::Hardware,
+                };
+                if kind == BackendKind::Auto && context::probe(policy).is_none() {
+                    Box::new(CpuBackend::new(model))
+                } else {
+                    Box::new(
+                        WgpuBackend::new(model, policy)
+                            .map_err(|e| LoadError::Backend(e.to_string()))?,
+                    )
+                }
+            }
+            #[cfg(not(feature = "wgpu"))]
+            BackendKind::Wgpu => {
+                return Err(LoadError::Backend(
+                    "the engine was built without the wgpu feature".into(),
+                ))
+            }
+            #[cfg(not(feature = "wgpu"))]
+            BackendKind::Auto => Box::new(CpuBackend::new(model)),
         };
-        Engine::with_backend(model, backend)
+        Ok(Engine::with_backend(model, backend))
     }
 
     /// An engine over a backend built elsewhere (from the same model).
@@ -49,6 +74,11 @@ impl Engine {
 
     pub fn backend_name(&self) -> &'static str {
         self.backend.name()
+    }
+
+    /// The device the backend runs on (`cpu` for the CPU backend, else the adapter).
+    pub fn adapter(&self) -> String {
+        self.backend.adapter()
     }
 
     /// Checks every scene's shapes and ranges; the first problem is returned.
@@ -105,6 +135,23 @@ impl Engine {
 
     /// Plans every scene; a scene's answer never depends on the rest of the batch.
     pub fn plan(&self, requests: &[SceneRequest]) -> Result<Vec<SceneResult>, RequestError> {
+        self.validate(requests)?;
+        if let Some(results) = self.backend.plan_batch(&self.params, requests) {
+            return Ok(results);
+        }
+        Ok(multi_round::run(
+            self.backend.as_ref(),
+            &self.params,
+            requests,
+        ))
+    }
+
+    /// Plans with the host-side loop of [`multi_round`] even where the backend runs the whole
+    /// loop itself (tests compare the two).
+    pub fn plan_stepwise(
+        &self,
+        requests: &[SceneRequest],
+    ) -> Result<Vec<SceneResult>, RequestError> {
         self.validate(requests)?;
         Ok(multi_round::run(
             self.backend.as_ref(),

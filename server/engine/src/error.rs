@@ -5,6 +5,8 @@ use std::path::PathBuf;
 /// Why a model folder was refused; every variant names the file (and the tensor where there is one).
 #[derive(Debug, thiserror::Error)]
 pub enum LoadError {
+    #[error("{0}")]
+    Backend(String),
     #[error("{file}: missing file")]
     MissingFile { file: PathBuf },
     #[error("{file}: cannot read: {source}")]

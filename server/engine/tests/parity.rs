@@ -1,115 +1,27 @@
-//! Parity with the float64 golden vectors (models/README.md §9): per round, continuous
-//! tensors within `1e-4` relative-to-max, crowding within `1e-3` (infinities exact), and
-//! identical ranks, front, guidance and final index, up to the first near-tie round.
+//! The CPU backend against the float64 golden vectors (tests/common/golden_check.rs).
 
 mod common;
 
-use common::Golden;
+use common::{golden_check, Golden};
 use evadrive_engine::{BackendKind, Engine};
-
-/// `max|x - ref| / max(max|ref|, 1)`.
-fn rel_err(x: &[f32], reference: &[f64]) -> f64 {
-    assert_eq!(x.len(), reference.len());
-    let scale = reference.iter().fold(1.0f64, |m, v| m.max(v.abs()));
-    x.iter()
-        .zip(reference)
-        .map(|(&a, &b)| (a as f64 - b).abs())
-        .fold(0.0, f64::max)
-        / scale
-}
-
-fn as_usize(v: &[i64]) -> Vec<usize> {
-    v.iter().map(|&x| x as usize).collect()
-}
 
 fn parity(config: &str) {
     let engine = Engine::load(common::model_dir(config), BackendKind::Cpu).expect("model");
     let golden = Golden::open(config);
     let n_cases = golden.meta_usize("n_cases");
-    let requests: Vec<_> = (0..n_cases).map(|c| golden.request(c)).collect();
+    let cases: Vec<usize> = (0..n_cases).collect();
+    let requests: Vec<_> = cases.iter().map(|&c| golden.request(c)).collect();
     // All cases in one batch: parity and mixed batches at once.
     let results = engine.plan(&requests).expect("valid requests");
-
-    let (mut rounds_total, mut rounds_compared, mut finals_compared) = (0, 0, 0);
-    let mut worst = [0.0f64; 5];
-    for (c, res) in results.iter().enumerate() {
-        let k = requests[c].iterations;
-        assert_eq!(res.rounds.len(), k, "case {c}: rounds");
-        rounds_total += k;
-        let mut tied = false;
-        for (t, r) in res.rounds.iter().enumerate() {
-            let g = |x: &str| format!("case.{c}.round.{t}.{x}");
-            let ctx = format!("{config} case {c} round {t}");
-            // Continuous outputs of the round are compared even when its choices are a near-tie.
-            let errs = [
-                rel_err(&r.anchors, &golden.f64s(&g("anchors"))),
-                rel_err(&r.noise, &golden.f64s(&g("noise"))),
-                rel_err(&r.stage1_poses, &golden.f64s(&g("stage1_poses"))),
-                rel_err(&r.candidates, &golden.f64s(&g("candidates"))),
-                rel_err(&r.rewards, &golden.f64s(&g("rewards"))),
-            ];
-            let names = ["anchors", "noise", "stage1_poses", "candidates", "rewards"];
-            for (i, e) in errs.iter().enumerate() {
-                worst[i] = worst[i].max(*e);
-                let tol = if names[i] == "noise" { 1e-6 } else { 1e-4 };
-                assert!(*e <= tol, "{ctx}: {} relative error {e:e}", names[i]);
-            }
-            if golden.i64s(&g("tie"))[0] != 0 {
-                tied = true;
-                break;
-            }
-            let ranks: Vec<u32> = golden.i64s(&g("ranks")).iter().map(|&x| x as u32).collect();
-            assert_eq!(r.ranks, ranks, "{ctx}: ranks");
-            assert_eq!(r.front, as_usize(&golden.i64s(&g("front"))), "{ctx}: front");
-            let crowd = golden.f64s(&g("crowding"));
-            assert_eq!(r.crowding.len(), crowd.len(), "{ctx}: crowding length");
-            for (i, (&a, &b)) in r.crowding.iter().zip(&crowd).enumerate() {
-                let ok = if b.is_infinite() {
-                    a == b
-                } else {
-                    (a - b).abs() <= 1e-3
-                };
-                assert!(ok, "{ctx}: crowding[{i}] {a} vs {b}");
-            }
-            if t + 1 < k {
-                assert_eq!(
-                    r.guidance,
-                    as_usize(&golden.i64s(&g("guidance"))),
-                    "{ctx}: guidance"
-                );
-            } else {
-                assert!(r.guidance.is_empty());
-            }
-            rounds_compared += 1;
-        }
-        if !tied {
-            let want = golden.i64s(&format!("case.{c}.final_index"))[0] as usize;
-            assert_eq!(res.final_index, want, "{config} case {c}: final index");
-            let e = rel_err(
-                &res.trajectory,
-                &golden.f64s(&format!("case.{c}.trajectory")),
-            );
-            assert!(
-                e <= 1e-4,
-                "{config} case {c}: trajectory relative error {e:e}"
-            );
-            finals_compared += 1;
-        }
-    }
-    eprintln!(
-        "{config}: {rounds_compared}/{rounds_total} rounds and {finals_compared}/{n_cases} answers \
-         compared; worst relative errors anchors {:.1e} noise {:.1e} stage1 {:.1e} candidates \
-         {:.1e} rewards {:.1e}",
-        worst[0], worst[1], worst[2], worst[3], worst[4]
-    );
+    let (compared, total, finals) = golden_check::check(config, &golden, &cases, &results);
     // The test must be able to fail: near-ties may excuse only a few rounds.
     assert!(
-        rounds_compared * 4 >= rounds_total * 3,
-        "{config}: only {rounds_compared} of {rounds_total} rounds compared"
+        compared * 4 >= total * 3,
+        "{config}: only {compared} of {total} rounds compared"
     );
     assert!(
-        finals_compared * 2 > n_cases,
-        "{config}: only {finals_compared} answers compared"
+        finals * 2 > n_cases,
+        "{config}: only {finals} answers compared"
     );
 }
 

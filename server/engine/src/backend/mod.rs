@@ -2,7 +2,11 @@
 //! kernels; the loop (`multi_round`) owns the RNG, the Pareto machinery and the anchors.
 
 pub mod cpu;
+#[cfg(feature = "wgpu")]
+pub mod wgpu;
 
+use crate::multi_round::LoopParams;
+use crate::types::{SceneRequest, SceneResult};
 use std::any::Any;
 
 /// One scene's inputs, already validated against the manifest.
@@ -43,6 +47,19 @@ pub trait Backend: Send + Sync {
     fn encode_scenes(&self, scenes: &[SceneInput<'_>]) -> Vec<EncodedScene>;
     /// One round for the scenes still active: fills each job's outputs.
     fn round(&self, jobs: &mut [RoundJob<'_>]);
+    /// The device the backend runs on, for logs and metric labels.
+    fn adapter(&self) -> String {
+        "cpu".into()
+    }
+    /// The whole multi-round loop of validated requests, where the backend runs it itself
+    /// (the GPU: K rounds in one submission); `None` leaves it to `multi_round`.
+    fn plan_batch(
+        &self,
+        _params: &LoopParams,
+        _requests: &[SceneRequest],
+    ) -> Option<Vec<SceneResult>> {
+        None
+    }
 }
 
 /// Which backend `Engine::load` builds.
@@ -51,4 +68,8 @@ pub enum BackendKind {
     /// faer on the CPU, rayon's global pool.
     #[default]
     Cpu,
+    /// wgpu on any Vulkan adapter (lavapipe where there is no GPU); an error without one.
+    Wgpu,
+    /// wgpu on a hardware adapter when there is one, else the CPU backend.
+    Auto,
 }

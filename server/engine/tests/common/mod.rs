@@ -1,6 +1,8 @@
 //! Shared test helpers: repository paths, the golden-vector reader, scene requests.
 #![allow(dead_code)]
 
+pub mod golden_check;
+
 use evadrive_engine::SceneRequest;
 use safetensors::{Dtype, SafeTensors};
 use std::collections::HashMap;
@@ -132,4 +134,25 @@ pub fn synthetic_request(
         guidance: g,
         seed: salt.wrapping_mul(0xD1B5_4A32_D192_ED03),
     }
+}
+
+/// The wgpu engine of `config`, or `None` (loudly) where this machine has no Vulkan adapter at
+/// all; `EVADRIVE_REQUIRE_WGPU=1` (CI, which installs lavapipe) turns that skip into a failure.
+#[cfg(feature = "wgpu")]
+pub fn wgpu_engine(config: &str) -> Option<evadrive_engine::Engine> {
+    use evadrive_engine::backend::wgpu::context::{probe, AdapterPolicy};
+    if probe(AdapterPolicy::Any).is_none() {
+        let required = std::env::var("EVADRIVE_REQUIRE_WGPU").is_ok_and(|v| v == "1");
+        assert!(
+            !required,
+            "EVADRIVE_REQUIRE_WGPU=1 but no Vulkan adapter was found"
+        );
+        eprintln!("\n*** SKIPPED: no Vulkan adapter (install mesa-vulkan-drivers) ***\n");
+        return None;
+    }
+    let engine =
+        evadrive_engine::Engine::load(model_dir(config), evadrive_engine::BackendKind::Wgpu)
+            .expect("wgpu engine");
+    eprintln!("wgpu adapter: {}", engine.adapter());
+    Some(engine)
 }

@@ -1,0 +1,57 @@
+//! Anchor initialisation (models/README.md §4): `A0 = mlp.2(relu(fold(norm(a)) + ego half)) +
+//! time_embed[p]`, the pose half of `mlp.0` folded with `pose_embed` at load.
+
+use super::ops::{gemm, pointwise, Extra, Mat, RELU};
+use super::pipelines::{Kernel, Recorder};
+use super::pool::Set;
+use super::Net;
+
+/// `A0` of `jobs` jobs into `set.a0` (and a copy in `set.x`, stage I's running state).
+pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
+    let (d, w, wb) = (&net.dims, &net.w, &net.w.buf);
+    let rows = jobs * d.n * d.p;
+    pointwise(
+        rec,
+        Kernel::NormPose,
+        rows * 3,
+        (&set.anchors, 0),
+        (&set.anchors, 0),
+        (&set.anchn, 0),
+        [0, 0],
+        d.pose_offset,
+        d.pose_scale,
+    );
+    gemm(
+        rec,
+        wb,
+        &set.rowmap,
+        w.anchor_fold,
+        rows,
+        Mat::at(&set.anchn, 0, 3),
+        Mat::at(&set.o, 0, d.d),
+        RELU,
+        Extra::PerScene {
+            buf: &set.sbias,
+            off: 0,
+            div: (d.n * d.p) as u32,
+        },
+    );
+    gemm(
+        rec,
+        wb,
+        &set.rowmap,
+        w.mlp2,
+        rows,
+        Mat::at(&set.o, 0, d.d),
+        Mat::at(&set.a0, 0, d.d),
+        0,
+        Extra::Cyclic {
+            buf: wb,
+            off: w.time_embed,
+            div: 1,
+            modulo: d.p as u32,
+        },
+    );
+    let bytes = (rows * d.d * 4) as u64;
+    rec.copy(&set.a0, 0, &set.x, 0, bytes);
+}

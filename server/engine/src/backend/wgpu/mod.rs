@@ -1,0 +1,282 @@
+//! The wgpu backend: every network operation of the head as WGSL compute kernels (see
+//! `kernels/`), weights uploaded once, pipelines built once, buffers pooled per batch size.
+//!
+//! A scene's rows never interact with another scene's inside a kernel, and every reduction
+//! runs in a fixed order, so a scene's bits do not depend on its batch.
+
+mod anchor_init;
+pub mod context;
+mod critic;
+pub mod ops;
+pub mod pipelines;
+mod pool;
+mod scene;
+mod stage1;
+mod stage2;
+mod weights;
+
+use crate::backend::{Backend, EncodedScene, RoundJob, SceneInput};
+use crate::manifest::{Manifest, O};
+use crate::weights::Model;
+use context::{AdapterPolicy, Gpu, GpuError};
+use pipelines::{f32s, submit_and_read, Pipelines, Recorder};
+use pool::{Lease, Pool};
+use std::sync::Arc;
+use weights::DevWeights;
+
+/// Sizes and constants the kernels read.
+#[derive(Debug, Clone)]
+pub struct Dims {
+    pub d: usize,
+    pub heads: usize,
+    pub dh: usize,
+    pub f: usize,
+    pub n: usize,
+    pub p: usize,
+    pub mh: usize,
+    pub l: usize,
+    pub df: usize,
+    pub e: usize,
+    pub n1: usize,
+    pub dc: usize,
+    pub k_max: usize,
+    pub eps: f32,
+    pub c_a: f32,
+    pub c_s: f32,
+    pub tau: f32,
+    pub pose_offset: [f32; 4],
+    pub pose_scale: [f32; 4],
+}
+
+impl Dims {
+    fn new(m: &Manifest) -> Dims {
+        let v4 = |v: [f64; 3]| [v[0] as f32, v[1] as f32, v[2] as f32, 0.0];
+        Dims {
+            d: m.d_model,
+            heads: m.n_heads,
+            dh: m.d_head(),
+            f: m.d_ffn,
+            n: m.n_candidates,
+            p: m.n_poses,
+            mh: m.n_history,
+            l: m.n_image_tokens,
+            df: m.d_image,
+            e: m.d_ego,
+            n1: m.n_stage1_layers,
+            dc: m.d_critic,
+            k_max: m.max_iterations,
+            eps: m.layer_norm_eps as f32,
+            c_a: m.diffusion.c_a as f32,
+            c_s: m.diffusion.c_s as f32,
+            tau: m.tau as f32,
+            pose_offset: v4(m.pose_offset),
+            pose_scale: v4(m.pose_scale),
+        }
+    }
+}
+
+/// The device, its pipelines and the model's weights on it.
+pub struct Net {
+    pub gpu: Gpu,
+    pub pipes: Pipelines,
+    pub w: DevWeights,
+    pub dims: Dims,
+    pool: Arc<Pool>,
+    /// Most scenes per buffer set (the adapter's storage-binding limit decides).
+    chunk: usize,
+}
+
+pub struct WgpuBackend {
+    net: Net,
+    adapter: String,
+}
+
+/// A scene encoded on the device: its index in a pooled set that holds its tokens.
+struct WgpuScene {
+    set: Arc<Lease>,
+    index: usize,
+}
+
+/// Workgroup-memory bounds of the kernels (`kernels/attention.wgsl`, `gemm.wgsl`).
+const MAX_KEYS: usize = 1024;
+const MAX_DH: usize = 256;
+const WORKGROUP_BYTES: u32 = (MAX_KEYS + MAX_DH + 64) as u32 * 4;
+
+impl WgpuBackend {
+    pub fn new(model: &Model, policy: AdapterPolicy) -> Result<WgpuBackend, GpuError> {
+        let gpu = Gpu::new(policy)?;
+        let dims = Dims::new(&model.manifest);
+        let adapter = context::describe(&gpu.info);
+        let lim = &gpu.limits;
+        let need = |ok: bool, what: String| {
+            if ok {
+                Ok(())
+            } else {
+                Err(GpuError(format!("{adapter}: {what}")))
+            }
+        };
+        need(
+            lim.max_compute_workgroup_storage_size >= WORKGROUP_BYTES.max(8192),
+            format!(
+                "{} bytes of workgroup memory, the kernels need {}",
+                lim.max_compute_workgroup_storage_size,
+                WORKGROUP_BYTES.max(8192)
+            ),
+        )?;
+        need(
+            lim.max_compute_invocations_per_workgroup >= 256
+                && lim.max_storage_buffers_per_shader_stage >= 6,
+            "fewer than 256 invocations or 6 storage buffers per workgroup".into(),
+        )?;
+        let keys = dims.p + dims.mh + dims.l;
+        need(
+            keys <= MAX_KEYS && dims.dh <= MAX_DH,
+            format!("the model does not fit: {keys} attention keys (at most {MAX_KEYS}), head width {} (at most {MAX_DH})", dims.dh),
+        )?;
+        let chunk = pool::max_chunk(&gpu, &dims)?;
+        let w = DevWeights::upload(&gpu, model)?;
+        let pipes = Pipelines::new(&gpu);
+        Ok(WgpuBackend {
+            net: Net {
+                gpu,
+                pipes,
+                w,
+                dims,
+                pool: Arc::default(),
+                chunk,
+            },
+            adapter,
+        })
+    }
+
+    /// The adapter in use, e.g. `llvmpipe (LLVM 15.0.6, 256 bits) (Cpu, Vulkan)`.
+    pub fn adapter(&self) -> &str {
+        &self.adapter
+    }
+
+    pub fn net(&self) -> &Net {
+        &self.net
+    }
+}
+
+fn write<T: bytemuck::Pod>(gpu: &Gpu, buf: &wgpu::Buffer, data: &[T]) {
+    if !data.is_empty() {
+        gpu.queue.write_buffer(buf, 0, bytemuck::cast_slice(data));
+    }
+}
+
+fn wgpu_scene(s: &EncodedScene) -> &WgpuScene {
+    s.downcast_ref::<WgpuScene>()
+        .expect("a scene encoded by another backend")
+}
+
+impl Backend for WgpuBackend {
+    fn name(&self) -> &'static str {
+        "wgpu"
+    }
+
+    fn adapter(&self) -> String {
+        self.adapter.clone()
+    }
+
+    fn encode_scenes(&self, scenes: &[SceneInput<'_>]) -> Vec<EncodedScene> {
+        let net = &self.net;
+        let mut out: Vec<EncodedScene> = Vec::with_capacity(scenes.len());
+        for chunk in scenes.chunks(net.chunk) {
+            let set = Arc::new(Pool::take(
+                &net.pool,
+                &net.gpu,
+                &net.dims,
+                chunk.len(),
+                net.chunk,
+            ));
+            let ego: Vec<f32> = chunk
+                .iter()
+                .flat_map(|s| s.ego_status.iter().copied())
+                .collect();
+            let hist: Vec<f32> = chunk
+                .iter()
+                .flat_map(|s| s.history.iter().copied())
+                .collect();
+            let image: Vec<f32> = chunk
+                .iter()
+                .flat_map(|s| s.image_features.iter().copied())
+                .collect();
+            write(&net.gpu, &set.ego, &ego);
+            write(&net.gpu, &set.hist, &hist);
+            write(&net.gpu, &set.image, &image);
+            let mut rec = Recorder::default();
+            scene::encode(&mut rec, net, &set, chunk.len());
+            let mut encoder = net
+                .gpu
+                .device
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+            rec.encode(&net.gpu, &net.pipes, &mut encoder);
+            net.gpu.queue.submit([encoder.finish()]);
+            for index in 0..chunk.len() {
+                out.push(Box::new(WgpuScene {
+                    set: set.clone(),
+                    index,
+                }));
+            }
+        }
+        out
+    }
+
+    fn round(&self, jobs: &mut [RoundJob<'_>]) {
+        let net = &self.net;
+        let d = &net.dims;
+        // Jobs of one set run together; a set holds at most `chunk` scenes, so they fit.
+        let mut start = 0;
+        while start < jobs.len() {
+            let set = wgpu_scene(jobs[start].scene).set.clone();
+            let mut end = start + 1;
+            while end < jobs.len() && Arc::ptr_eq(&wgpu_scene(jobs[end].scene).set, &set) {
+                end += 1;
+            }
+            let group = &mut jobs[start..end];
+            let n = group.len();
+            let map: Vec<u32> = group
+                .iter()
+                .map(|j| wgpu_scene(j.scene).index as u32)
+                .collect();
+            let anchors: Vec<f32> = group
+                .iter()
+                .flat_map(|j| j.anchors.iter().copied())
+                .collect();
+            let noise: Vec<f32> = group.iter().flat_map(|j| j.noise.iter().copied()).collect();
+            write(&net.gpu, &set.rowmap, &map);
+            write(&net.gpu, &set.anchors, &anchors);
+            write(&net.gpu, &set.eps, &noise);
+            let mut rec = Recorder::default();
+            record_round(&mut rec, net, &set, n);
+            let len = (n * d.n * d.p * 3 * 4) as u64;
+            let out = submit_and_read(
+                &net.gpu,
+                &net.pipes,
+                rec,
+                &[
+                    (&set.y1, 0, len),
+                    (&set.cand, 0, len),
+                    (&set.rewards, 0, (n * d.n * O * 4) as u64),
+                ],
+            );
+            let (y1, cand, rew) = (f32s(&out[0]), f32s(&out[1]), f32s(&out[2]));
+            let span = d.n * d.p * 3;
+            for (i, job) in group.iter_mut().enumerate() {
+                job.stage1_poses = y1[i * span..(i + 1) * span].to_vec();
+                job.candidates = cand[i * span..(i + 1) * span].to_vec();
+                job.rewards = rew[i * d.n * O..(i + 1) * d.n * O].to_vec();
+            }
+            start = end;
+        }
+    }
+}
+
+/// Actor and critic of one round for `jobs` jobs whose anchors, noise and scene map are in `set`.
+fn record_round(rec: &mut Recorder, net: &Net, set: &pool::Set, jobs: usize) {
+    anchor_init::record(rec, net, set, jobs);
+    stage1::record(rec, net, set, jobs);
+    stage2::record(rec, net, set, jobs);
+    critic::record(rec, net, set, jobs);
+}

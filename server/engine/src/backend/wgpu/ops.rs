@@ -1,0 +1,251 @@
+//! One recorded dispatch per network operation: the parameter layouts of the WGSL kernels.
+
+use super::pipelines::{Kernel, Recorder};
+use super::weights::{Lin, Ln};
+use wgpu::Buffer;
+
+pub const RELU: u32 = 1;
+pub const ACCUMULATE: u32 = 2;
+pub const SIGMOID: u32 = 4;
+/// A group size no row index reaches: rows are contiguous.
+const FLAT: u32 = u32::MAX;
+
+/// A row-major operand: logical row `r` lives at row `(r / grp) gs + r % grp` from `off`.
+#[derive(Clone, Copy)]
+pub struct Mat<'a> {
+    pub buf: &'a Buffer,
+    pub off: u32,
+    pub ld: u32,
+    pub grp: u32,
+    pub gs: u32,
+}
+
+impl<'a> Mat<'a> {
+    pub fn at(buf: &'a Buffer, off: usize, ld: usize) -> Mat<'a> {
+        Mat {
+            buf,
+            off: off as u32,
+            ld: ld as u32,
+            grp: FLAT,
+            gs: 0,
+        }
+    }
+    /// Groups of `grp` logical rows, `gs` physical rows apart.
+    pub fn grouped(self, grp: usize, gs: usize) -> Mat<'a> {
+        Mat {
+            grp: grp as u32,
+            gs: gs as u32,
+            ..self
+        }
+    }
+}
+
+/// A vector added to each output row before the activation.
+#[derive(Clone, Copy)]
+pub enum Extra<'a> {
+    None,
+    /// `buf[off + ((r / div) % modulo) n + j]` (positional tables).
+    Cyclic {
+        buf: &'a Buffer,
+        off: u32,
+        div: u32,
+        modulo: u32,
+    },
+    /// `buf[off + rowmap[r / div] n + j]` (one vector per scene).
+    PerScene {
+        buf: &'a Buffer,
+        off: u32,
+        div: u32,
+    },
+}
+
+/// `c = epilogue(a W^T + b)` over `rows` rows.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm(
+    rec: &mut Recorder,
+    weights: &Buffer,
+    rowmap: &Buffer,
+    lin: Lin,
+    rows: usize,
+    a: Mat<'_>,
+    c: Mat<'_>,
+    flags: u32,
+    extra: Extra<'_>,
+) {
+    let tiles_n = lin.n_out.div_ceil(64);
+    let tiles_m = (rows as u32).div_ceil(64);
+    let (mode, xb, x_off, x_div, x_mod) = match extra {
+        Extra::None => (0, weights, 0, 1, 1),
+        Extra::Cyclic {
+            buf,
+            off,
+            div,
+            modulo,
+        } => (1, buf, off, div, modulo),
+        Extra::PerScene { buf, off, div } => (2, buf, off, div, 1),
+    };
+    let params = vec![
+        rows as u32,
+        lin.n_in,
+        lin.n_out,
+        flags | (mode << 4),
+        a.off,
+        a.ld,
+        a.grp,
+        a.gs,
+        c.off,
+        c.ld,
+        c.grp,
+        c.gs,
+        lin.w,
+        lin.b,
+        x_off,
+        x_div,
+        x_mod,
+        tiles_n,
+        0,
+        0,
+    ];
+    rec.dispatch(
+        Kernel::Gemm,
+        params,
+        &[a.buf, weights, xb, rowmap, c.buf],
+        tiles_m * tiles_n,
+    );
+}
+
+/// `y[y_off..] = LN(x[x_off..])` over `rows` rows of width `d`.
+#[allow(clippy::too_many_arguments)]
+pub fn layer_norm(
+    rec: &mut Recorder,
+    weights: &Buffer,
+    ln: Ln,
+    rows: usize,
+    d: usize,
+    eps: f32,
+    (x, x_off): (&Buffer, usize),
+    (y, y_off): (&Buffer, usize),
+) {
+    let params = vec![
+        rows as u32,
+        d as u32,
+        x_off as u32,
+        y_off as u32,
+        ln.g,
+        ln.b,
+        eps.to_bits(),
+        0,
+    ];
+    rec.dispatch(Kernel::LayerNorm, params, &[x, weights, y], rows as u32);
+}
+
+/// Keys and values: `buf` with row stride `ld`, keys at `k_off`, values at `v_off`.
+#[derive(Clone, Copy)]
+pub struct Kv<'a> {
+    pub buf: &'a Buffer,
+    pub k_off: usize,
+    pub v_off: usize,
+    pub ld: usize,
+}
+
+/// Shared keys: `len` rows per scene, `scene` floats apart, scene from `rowmap[row / div]`.
+#[derive(Clone, Copy)]
+pub struct SharedKv<'a> {
+    pub kv: Kv<'a>,
+    pub len: usize,
+    pub scene: usize,
+    pub div: usize,
+}
+
+pub struct AttnShape {
+    pub rows: usize,
+    pub poses: usize,
+    pub heads: usize,
+    pub dh: usize,
+}
+
+/// `o = concat_j softmax(Q_j K_j^T / sqrt(d_h)) V_j` with local (own `P` rows, optionally
+/// causal) and shared keys in one softmax.
+#[allow(clippy::too_many_arguments)]
+pub fn attention(
+    rec: &mut Recorder,
+    rowmap: &Buffer,
+    s: &AttnShape,
+    q: Mat<'_>,
+    local: Option<(Kv<'_>, bool)>,
+    shared: Option<SharedKv<'_>>,
+    o: Mat<'_>,
+) {
+    let (l_on, lk, causal) = match local {
+        Some((kv, c)) => (1, kv, c as u32),
+        None => (
+            0,
+            Kv {
+                buf: q.buf,
+                k_off: 0,
+                v_off: 0,
+                ld: 0,
+            },
+            0,
+        ),
+    };
+    let (sk, len, scene, div) = match shared {
+        Some(s) => (s.kv, s.len, s.scene, s.div),
+        None => (lk, 0, 0, 1),
+    };
+    let params = vec![
+        s.rows as u32,
+        s.poses as u32,
+        s.heads as u32,
+        s.dh as u32,
+        q.off,
+        q.ld,
+        o.off,
+        o.ld,
+        l_on,
+        lk.k_off as u32,
+        lk.v_off as u32,
+        lk.ld as u32,
+        causal,
+        len as u32,
+        sk.k_off as u32,
+        sk.v_off as u32,
+        sk.ld as u32,
+        scene as u32,
+        div as u32,
+        (1.0 / (s.dh as f32).sqrt()).to_bits(),
+    ];
+    rec.dispatch(
+        Kernel::Attention,
+        params,
+        &[q.buf, lk.buf, sk.buf, rowmap, o.buf],
+        (s.rows * s.heads) as u32,
+    );
+}
+
+/// An element-wise kernel over `n` outputs: `y[y_off + i] = f(a[a_off + ..], b[b_off + ..])`.
+#[allow(clippy::too_many_arguments)]
+pub fn pointwise(
+    rec: &mut Recorder,
+    kernel: Kernel,
+    n: usize,
+    (a, a_off): (&Buffer, usize),
+    (b, b_off): (&Buffer, usize),
+    (y, y_off): (&Buffer, usize),
+    ints: [u32; 2],
+    f0: [f32; 4],
+    f1: [f32; 4],
+) {
+    let mut params = vec![
+        n as u32,
+        a_off as u32,
+        b_off as u32,
+        y_off as u32,
+        ints[0],
+        ints[1],
+        0,
+        0,
+    ];
+    params.extend(f0.iter().chain(&f1).map(|v| v.to_bits()));
+    rec.dispatch(kernel, params, &[a, b, y], (n as u32).div_ceil(256));
+}

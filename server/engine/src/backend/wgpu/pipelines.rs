@@ -1,0 +1,296 @@
+//! Compute pipelines (built once at start) and the recorder that turns a list of dispatches
+//! into one command encoder: parameters go into one uniform buffer per submission.
+
+use super::context::Gpu;
+use wgpu::util::DeviceExt;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kernel {
+    Gemm,
+    LayerNorm,
+    Attention,
+    NormPose,
+    NoiseMix,
+    Decode,
+    MaxPool,
+}
+
+const ALL: [Kernel; 7] = [
+    Kernel::Gemm,
+    Kernel::LayerNorm,
+    Kernel::Attention,
+    Kernel::NormPose,
+    Kernel::NoiseMix,
+    Kernel::Decode,
+    Kernel::MaxPool,
+];
+
+impl Kernel {
+    fn source(self) -> (&'static str, &'static str) {
+        match self {
+            Kernel::Gemm => (include_str!("kernels/gemm.wgsl"), "main"),
+            Kernel::LayerNorm => (include_str!("kernels/layernorm.wgsl"), "main"),
+            Kernel::Attention => (include_str!("kernels/attention.wgsl"), "main"),
+            Kernel::NormPose => (include_str!("kernels/pointwise.wgsl"), "norm_pose"),
+            Kernel::NoiseMix => (include_str!("kernels/pointwise.wgsl"), "noise_mix"),
+            Kernel::Decode => (include_str!("kernels/pointwise.wgsl"), "decode"),
+            Kernel::MaxPool => (include_str!("kernels/pointwise.wgsl"), "maxpool"),
+        }
+    }
+}
+
+pub struct Pipelines {
+    pipes: Vec<wgpu::ComputePipeline>,
+}
+
+impl Pipelines {
+    pub fn new(gpu: &Gpu) -> Pipelines {
+        let pipes = ALL
+            .iter()
+            .map(|&k| {
+                let (src, entry) = k.source();
+                let module = gpu
+                    .device
+                    .create_shader_module(wgpu::ShaderModuleDescriptor {
+                        label: Some(entry),
+                        source: wgpu::ShaderSource::Wgsl(src.into()),
+                    });
+                gpu.device
+                    .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                        label: Some(entry),
+                        layout: None,
+                        module: &module,
+                        entry_point: Some(entry),
+                        compilation_options: Default::default(),
+                        cache: None,
+                    })
+            })
+            .collect();
+        Pipelines { pipes }
+    }
+
+    fn get(&self, k: Kernel) -> &wgpu::ComputePipeline {
+        &self.pipes[ALL.iter().position(|&x| x == k).expect("kernel")]
+    }
+}
+
+enum Op {
+    Dispatch {
+        kernel: Kernel,
+        params: Vec<u32>,
+        bufs: Vec<wgpu::Buffer>,
+        groups: u32,
+    },
+    Copy {
+        src: wgpu::Buffer,
+        src_off: u64,
+        dst: wgpu::Buffer,
+        dst_off: u64,
+        size: u64,
+    },
+}
+
+/// Dispatches and copies in submission order.
+#[derive(Default)]
+pub struct Recorder {
+    ops: Vec<Op>,
+}
+
+/// `groups` workgroups as a 2-D grid within the 65535-per-dimension limit; kernels read
+/// their linear index as `x + y * num_workgroups.x`.
+fn grid(groups: u32) -> (u32, u32) {
+    let x = groups.clamp(1, 65535);
+    (x, groups.div_ceil(x).max(1))
+}
+
+impl Recorder {
+    /// `bufs` bind to 1.. in order; `params` to binding 0.
+    pub fn dispatch(
+        &mut self,
+        kernel: Kernel,
+        params: Vec<u32>,
+        bufs: &[&wgpu::Buffer],
+        groups: u32,
+    ) {
+        if groups == 0 {
+            return;
+        }
+        self.ops.push(Op::Dispatch {
+            kernel,
+            params,
+            bufs: bufs.iter().map(|&b| b.clone()).collect(),
+            groups,
+        });
+    }
+
+    /// Bytes `[src_off, src_off + size)` of `src` to `dst_off` of `dst`.
+    pub fn copy(
+        &mut self,
+        src: &wgpu::Buffer,
+        src_off: u64,
+        dst: &wgpu::Buffer,
+        dst_off: u64,
+        size: u64,
+    ) {
+        if size > 0 {
+            self.ops.push(Op::Copy {
+                src: src.clone(),
+                src_off,
+                dst: dst.clone(),
+                dst_off,
+                size,
+            });
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.ops.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.ops.is_empty()
+    }
+
+    /// Everything recorded, encoded into `encoder`.
+    pub fn encode(self, gpu: &Gpu, pipes: &Pipelines, encoder: &mut wgpu::CommandEncoder) {
+        let align = gpu.limits.min_uniform_buffer_offset_alignment.max(16) as usize;
+        let mut blob: Vec<u8> = Vec::new();
+        let mut offsets = Vec::new();
+        for op in &self.ops {
+            if let Op::Dispatch { params, .. } = op {
+                offsets.push(blob.len());
+                let mut p = params.clone();
+                p.resize(p.len().div_ceil(4) * 4, 0);
+                blob.extend(p.iter().flat_map(|v| v.to_le_bytes()));
+                blob.resize(blob.len().div_ceil(align) * align, 0);
+            }
+        }
+        if blob.is_empty() {
+            blob.resize(align, 0);
+        }
+        let ubuf = gpu
+            .device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("params"),
+                contents: &blob,
+                usage: wgpu::BufferUsages::UNIFORM,
+            });
+        let mut groups = Vec::new();
+        let mut di = 0;
+        for op in &self.ops {
+            if let Op::Dispatch {
+                kernel,
+                params,
+                bufs,
+                ..
+            } = op
+            {
+                let size = (params.len().div_ceil(4) * 16) as u64;
+                let mut entries = vec![wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                        buffer: &ubuf,
+                        offset: offsets[di] as u64,
+                        size: wgpu::BufferSize::new(size),
+                    }),
+                }];
+                for (i, b) in bufs.iter().enumerate() {
+                    entries.push(wgpu::BindGroupEntry {
+                        binding: i as u32 + 1,
+                        resource: b.as_entire_binding(),
+                    });
+                }
+                let layout = pipes.get(*kernel).get_bind_group_layout(0);
+                groups.push(gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: None,
+                    layout: &layout,
+                    entries: &entries,
+                }));
+                di += 1;
+            }
+        }
+        let mut gi = 0;
+        let mut i = 0;
+        while i < self.ops.len() {
+            match &self.ops[i] {
+                Op::Copy {
+                    src,
+                    src_off,
+                    dst,
+                    dst_off,
+                    size,
+                } => {
+                    encoder.copy_buffer_to_buffer(src, *src_off, dst, *dst_off, *size);
+                    i += 1;
+                }
+                Op::Dispatch { .. } => {
+                    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                        label: None,
+                        timestamp_writes: None,
+                    });
+                    while let Some(Op::Dispatch {
+                        kernel, groups: n, ..
+                    }) = self.ops.get(i)
+                    {
+                        pass.set_pipeline(pipes.get(*kernel));
+                        pass.set_bind_group(0, &groups[gi], &[]);
+                        let (x, y) = grid(*n);
+                        pass.dispatch_workgroups(x, y, 1);
+                        gi += 1;
+                        i += 1;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Submits what `rec` holds and reads `reads` (buffer, byte offset, bytes) back, in one
+/// staging buffer and one wait.
+pub fn submit_and_read(
+    gpu: &Gpu,
+    pipes: &Pipelines,
+    mut rec: Recorder,
+    reads: &[(&wgpu::Buffer, u64, u64)],
+) -> Vec<Vec<u8>> {
+    let total: u64 = reads.iter().map(|r| r.2.div_ceil(4) * 4).sum();
+    let staging = gpu.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("readback"),
+        size: total.max(4),
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    let mut at = 0;
+    let mut spans = Vec::new();
+    for &(buf, off, size) in reads {
+        rec.copy(buf, off, &staging, at, size.div_ceil(4) * 4);
+        spans.push((at as usize, size as usize));
+        at += size.div_ceil(4) * 4;
+    }
+    let mut encoder = gpu
+        .device
+        .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+    rec.encode(gpu, pipes, &mut encoder);
+    gpu.queue.submit([encoder.finish()]);
+    let slice = staging.slice(..);
+    slice.map_async(wgpu::MapMode::Read, |r| r.expect("map readback"));
+    gpu.device
+        .poll(wgpu::PollType::wait_indefinitely())
+        .expect("device poll");
+    let view = slice.get_mapped_range().expect("mapped readback");
+    let out = spans
+        .iter()
+        .map(|&(a, n)| view[a..a + n].to_vec())
+        .collect();
+    drop(view);
+    staging.unmap();
+    out
+}
+
+pub fn f32s(bytes: &[u8]) -> Vec<f32> {
+    bytemuck::pod_collect_to_vec(bytes)
+}
+
+pub fn u32s(bytes: &[u8]) -> Vec<u32> {
+    bytemuck::pod_collect_to_vec(bytes)
+}

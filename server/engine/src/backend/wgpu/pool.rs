@@ -1,0 +1,173 @@
+//! Device buffers for a chunk of scenes, pooled by capacity: a batch takes one set per chunk
+//! and gives it back when its results are read (or its encoded scenes are dropped).
+
+use super::context::{Gpu, GpuError};
+use super::Dims;
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+/// Every buffer one chunk of `cap` scenes needs (sizes in floats unless noted).
+pub struct Set {
+    pub cap: usize,
+    // Scene inputs and tokens.
+    pub ego: wgpu::Buffer,
+    pub hist: wgpu::Buffer,
+    pub histn: wgpu::Buffer,
+    pub image: wgpu::Buffer,
+    /// `[H'; F']` per scene, `[cap (M_h + L), d]`.
+    pub mem: wgpu::Buffer,
+    /// Stage-I layers' `[k; v]` of the memory, then MHCA_S's of the image rows.
+    pub skv: wgpu::Buffer,
+    pub egoe: wgpu::Buffer,
+    /// The ego half of `anchor_init.mlp.0` per scene `[cap, d]`.
+    pub sbias: wgpu::Buffer,
+    /// Job -> scene of this set (u32), for the round's jobs.
+    pub rowmap: wgpu::Buffer,
+    // One round's activations, `R = cap N P` rows.
+    pub anchors: wgpu::Buffer,
+    pub anchn: wgpu::Buffer,
+    pub eps: wgpu::Buffer,
+    pub x: wgpu::Buffer,
+    pub u: wgpu::Buffer,
+    pub o: wgpu::Buffer,
+    pub a0: wgpu::Buffer,
+    pub aar: wgpu::Buffer,
+    pub z: wgpu::Buffer,
+    pub q: wgpu::Buffer,
+    pub kva: wgpu::Buffer,
+    pub h: wgpu::Buffer,
+    pub y1: wgpu::Buffer,
+    pub xt: wgpu::Buffer,
+    pub oo: wgpu::Buffer,
+    pub cand: wgpu::Buffer,
+    pub pooled: wgpu::Buffer,
+    pub ch: wgpu::Buffer,
+    pub rewards: wgpu::Buffer,
+}
+
+/// Floats per scene of each buffer, with the name a "does not fit" error reports.
+pub fn per_scene(d: &Dims) -> Vec<(&'static str, usize)> {
+    let rows = d.n * d.p;
+    let mem = d.mh + d.l;
+    vec![
+        ("image features", d.l * d.df),
+        ("memory tokens", mem * d.d),
+        ("scene keys/values", (d.n1 * mem + d.l) * 2 * d.d),
+        ("activations", rows * d.d),
+        ("fused q/k/v", rows * 3 * d.d),
+        ("FFN hidden", rows * d.f.max(d.d)),
+        ("Gumbel noise", d.k_max * d.n * d.n),
+        ("round history", d.k_max * rows * 3),
+        ("Pareto outputs", d.k_max * (3 * d.n + 1)),
+    ]
+}
+
+/// The most scenes one set may hold under the adapter's binding limit.
+pub fn max_chunk(gpu: &Gpu, d: &Dims) -> Result<usize, GpuError> {
+    let limit = gpu.max_binding();
+    let (name, floats) = per_scene(d)
+        .into_iter()
+        .max_by_key(|x| x.1)
+        .expect("buffers");
+    let chunk = limit / (floats as u64 * 4);
+    if chunk == 0 {
+        return Err(GpuError(format!(
+            "the model does not fit: one scene's {name} take {} bytes, the adapter {} binds at \
+             most {limit} bytes per storage buffer",
+            floats * 4,
+            super::context::describe(&gpu.info)
+        )));
+    }
+    Ok(chunk.min(128) as usize)
+}
+
+impl Set {
+    fn new(gpu: &Gpu, d: &Dims, cap: usize) -> Set {
+        let buf = |floats: usize| {
+            gpu.device.create_buffer(&wgpu::BufferDescriptor {
+                label: None,
+                size: (floats.max(1) * 4) as u64,
+                usage: wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::COPY_SRC
+                    | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            })
+        };
+        let (rows, mem) = (cap * d.n * d.p, d.mh + d.l);
+        Set {
+            cap,
+            ego: buf(cap * d.e),
+            hist: buf(cap * d.mh * 3),
+            histn: buf(cap * d.mh * 3),
+            image: buf(cap * d.l * d.df),
+            mem: buf(cap * mem * d.d),
+            skv: buf(cap * (d.n1 * mem + d.l) * 2 * d.d),
+            egoe: buf(cap * d.d),
+            sbias: buf(cap * d.d),
+            rowmap: buf(cap),
+            anchors: buf(rows * 3),
+            anchn: buf(rows * 3),
+            eps: buf(rows * 3),
+            x: buf(rows * d.d),
+            u: buf(rows * d.d),
+            o: buf(rows * d.d),
+            a0: buf(rows * d.d),
+            aar: buf(rows * d.d),
+            z: buf(rows * d.d),
+            q: buf(rows * 3 * d.d),
+            kva: buf(rows * 2 * d.d),
+            h: buf(rows * d.f.max(d.d)),
+            y1: buf(rows * 3),
+            xt: buf(rows * 3),
+            oo: buf(rows * 3),
+            cand: buf(rows * 3),
+            pooled: buf(cap * d.n * d.d),
+            ch: buf(cap * d.n * d.dc),
+            rewards: buf(cap * d.n * 5),
+        }
+    }
+}
+
+#[derive(Default)]
+pub struct Pool {
+    free: Mutex<HashMap<usize, Vec<Set>>>,
+}
+
+/// A set on loan; it goes back to the pool when dropped.
+pub struct Lease {
+    set: Option<Set>,
+    pool: Arc<Pool>,
+}
+
+impl std::ops::Deref for Lease {
+    type Target = Set;
+    fn deref(&self) -> &Set {
+        self.set.as_ref().expect("leased set")
+    }
+}
+
+impl Drop for Lease {
+    fn drop(&mut self) {
+        if let Some(set) = self.set.take() {
+            let mut free = self.pool.free.lock().expect("pool lock");
+            free.entry(set.cap).or_default().push(set);
+        }
+    }
+}
+
+impl Pool {
+    /// A set for `scenes` scenes; capacities are powers of two up to `max` so few sizes exist.
+    pub fn take(pool: &Arc<Pool>, gpu: &Gpu, d: &Dims, scenes: usize, max: usize) -> Lease {
+        let cap = scenes.next_power_of_two().min(max).max(scenes);
+        let reused = pool
+            .free
+            .lock()
+            .expect("pool lock")
+            .get_mut(&cap)
+            .and_then(|v| v.pop());
+        Lease {
+            set: Some(reused.unwrap_or_else(|| Set::new(gpu, d, cap))),
+            pool: pool.clone(),
+        }
+    }
+}

@@ -1,0 +1,168 @@
+//! Stage I, autoregressive intent (models/README.md §4, MHCA_T): per layer
+//! `X += MHA(norm1(X), [A0 (causal); H'; F'])`, `X += FFN(norm2(X))`; then `A_AR = norm(X)`
+//! and `Y1 = pose_head(A_AR)`.
+
+use super::ops::{
+    attention, gemm, layer_norm, AttnShape, Extra, Kv, Mat, SharedKv, ACCUMULATE, RELU,
+};
+use super::pipelines::Recorder;
+use super::pool::Set;
+use super::scene::stage1_kv_off;
+use super::weights::{Layer, Lin};
+use super::Net;
+
+/// `x += o W_o + b` (the attention's output projection into the residual stream).
+pub fn project_add(
+    rec: &mut Recorder,
+    net: &Net,
+    set: &Set,
+    lin: Lin,
+    rows: usize,
+    x: &wgpu::Buffer,
+) {
+    let d = net.dims.d;
+    gemm(
+        rec,
+        &net.w.buf,
+        &set.rowmap,
+        lin,
+        rows,
+        Mat::at(&set.o, 0, d),
+        Mat::at(x, 0, d),
+        ACCUMULATE,
+        Extra::None,
+    );
+}
+
+/// `x += FFN(norm2(x))`.
+pub fn ffn_add(
+    rec: &mut Recorder,
+    net: &Net,
+    set: &Set,
+    layer: &Layer,
+    rows: usize,
+    x: &wgpu::Buffer,
+) {
+    let (d, wb) = (&net.dims, &net.w.buf);
+    layer_norm(rec, wb, layer.norm2, rows, d.d, d.eps, (x, 0), (&set.u, 0));
+    gemm(
+        rec,
+        wb,
+        &set.rowmap,
+        layer.up,
+        rows,
+        Mat::at(&set.u, 0, d.d),
+        Mat::at(&set.h, 0, d.f),
+        RELU,
+        Extra::None,
+    );
+    gemm(
+        rec,
+        wb,
+        &set.rowmap,
+        layer.down,
+        rows,
+        Mat::at(&set.h, 0, d.f),
+        Mat::at(x, 0, d.d),
+        ACCUMULATE,
+        Extra::None,
+    );
+}
+
+/// Stage I of `jobs` jobs: `set.x` holds `A0` on entry; `A_AR` ends in `set.aar`, `Y1` in `set.y1`.
+pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
+    let (d, w, wb) = (&net.dims, &net.w, &net.w.buf);
+    let rows = jobs * d.n * d.p;
+    let shape = AttnShape {
+        rows,
+        poses: d.p,
+        heads: d.heads,
+        dh: d.dh,
+    };
+    for (i, layer) in w.stage1.iter().enumerate() {
+        layer_norm(
+            rec,
+            wb,
+            layer.norm1,
+            rows,
+            d.d,
+            d.eps,
+            (&set.x, 0),
+            (&set.u, 0),
+        );
+        gemm(
+            rec,
+            wb,
+            &set.rowmap,
+            layer.attn.q,
+            rows,
+            Mat::at(&set.u, 0, d.d),
+            Mat::at(&set.q, 0, d.d),
+            0,
+            Extra::None,
+        );
+        // The anchor part of the memory is A0 itself (not normalised).
+        gemm(
+            rec,
+            wb,
+            &set.rowmap,
+            layer.attn.kv,
+            rows,
+            Mat::at(&set.a0, 0, d.d),
+            Mat::at(&set.kva, 0, 2 * d.d),
+            0,
+            Extra::None,
+        );
+        let off = stage1_kv_off(net, set, i);
+        attention(
+            rec,
+            &set.rowmap,
+            &shape,
+            Mat::at(&set.q, 0, d.d),
+            Some((
+                Kv {
+                    buf: &set.kva,
+                    k_off: 0,
+                    v_off: d.d,
+                    ld: 2 * d.d,
+                },
+                true,
+            )),
+            Some(SharedKv {
+                kv: Kv {
+                    buf: &set.skv,
+                    k_off: off,
+                    v_off: off + d.d,
+                    ld: 2 * d.d,
+                },
+                len: d.mh + d.l,
+                scene: (d.mh + d.l) * 2 * d.d,
+                div: d.n * d.p,
+            }),
+            Mat::at(&set.o, 0, d.d),
+        );
+        project_add(rec, net, set, layer.attn.o, rows, &set.x);
+        ffn_add(rec, net, set, layer, rows, &set.x);
+    }
+    layer_norm(
+        rec,
+        wb,
+        w.s1_norm,
+        rows,
+        d.d,
+        d.eps,
+        (&set.x, 0),
+        (&set.aar, 0),
+    );
+    gemm(
+        rec,
+        wb,
+        &set.rowmap,
+        w.pose_head,
+        rows,
+        Mat::at(&set.aar, 0, d.d),
+        Mat::at(&set.y1, 0, 3),
+        0,
+        Extra::None,
+    );
+}

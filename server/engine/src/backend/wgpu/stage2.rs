@@ -1,0 +1,182 @@
+//! Stage II, one-step diffusion refinement (models/README.md §4): `x_t = c_a Y1 + c_s eps`,
+//! `Z = pose_embed(x_t) + tvec + pose_pos[p] + A_AR`, MHCA_S over the image tokens, the
+//! decoder's self-attention layers, `A_hat = norm(Z)` and the output MLP to `T_pred`.
+
+use super::ops::{
+    attention, gemm, layer_norm, pointwise, AttnShape, Extra, Kv, Mat, SharedKv, ACCUMULATE, RELU,
+};
+use super::pipelines::{Kernel, Recorder};
+use super::pool::Set;
+use super::scene::cross_kv_off;
+use super::stage1::{ffn_add, project_add};
+use super::Net;
+
+/// Stage II of `jobs` jobs: `A_hat` ends in `set.u`, `T_pred` in `set.cand`.
+pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
+    let (d, w, wb) = (&net.dims, &net.w, &net.w.buf);
+    let rows = jobs * d.n * d.p;
+    let shape = AttnShape {
+        rows,
+        poses: d.p,
+        heads: d.heads,
+        dh: d.dh,
+    };
+    pointwise(
+        rec,
+        Kernel::NoiseMix,
+        rows * 3,
+        (&set.y1, 0),
+        (&set.eps, 0),
+        (&set.xt, 0),
+        [0, 0],
+        [d.c_a, d.c_s, 0.0, 0.0],
+        [0.0; 4],
+    );
+    rec.copy(&set.aar, 0, &set.z, 0, (rows * d.d * 4) as u64);
+    gemm(
+        rec,
+        wb,
+        &set.rowmap,
+        w.pose_embed,
+        rows,
+        Mat::at(&set.xt, 0, 3),
+        Mat::at(&set.z, 0, d.d),
+        ACCUMULATE,
+        Extra::Cyclic {
+            buf: wb,
+            off: w.pose_const,
+            div: 1,
+            modulo: d.p as u32,
+        },
+    );
+
+    // MHCA_S: every candidate reads its scene's image keys.
+    layer_norm(
+        rec,
+        wb,
+        w.cross_norm,
+        rows,
+        d.d,
+        d.eps,
+        (&set.z, 0),
+        (&set.u, 0),
+    );
+    gemm(
+        rec,
+        wb,
+        &set.rowmap,
+        w.cross.q,
+        rows,
+        Mat::at(&set.u, 0, d.d),
+        Mat::at(&set.q, 0, d.d),
+        0,
+        Extra::None,
+    );
+    let off = cross_kv_off(net, set);
+    attention(
+        rec,
+        &set.rowmap,
+        &shape,
+        Mat::at(&set.q, 0, d.d),
+        None,
+        Some(SharedKv {
+            kv: Kv {
+                buf: &set.skv,
+                k_off: off,
+                v_off: off + d.d,
+                ld: 2 * d.d,
+            },
+            len: d.l,
+            scene: d.l * 2 * d.d,
+            div: d.n * d.p,
+        }),
+        Mat::at(&set.o, 0, d.d),
+    );
+    project_add(rec, net, set, w.cross.o, rows, &set.z);
+
+    for layer in &w.decoder {
+        layer_norm(
+            rec,
+            wb,
+            layer.norm1,
+            rows,
+            d.d,
+            d.eps,
+            (&set.z, 0),
+            (&set.u, 0),
+        );
+        gemm(
+            rec,
+            wb,
+            &set.rowmap,
+            layer.attn.qkv,
+            rows,
+            Mat::at(&set.u, 0, d.d),
+            Mat::at(&set.q, 0, 3 * d.d),
+            0,
+            Extra::None,
+        );
+        attention(
+            rec,
+            &set.rowmap,
+            &shape,
+            Mat::at(&set.q, 0, 3 * d.d),
+            Some((
+                Kv {
+                    buf: &set.q,
+                    k_off: d.d,
+                    v_off: 2 * d.d,
+                    ld: 3 * d.d,
+                },
+                false,
+            )),
+            None,
+            Mat::at(&set.o, 0, d.d),
+        );
+        project_add(rec, net, set, layer.attn.o, rows, &set.z);
+        ffn_add(rec, net, set, layer, rows, &set.z);
+    }
+    layer_norm(
+        rec,
+        wb,
+        w.s2_norm,
+        rows,
+        d.d,
+        d.eps,
+        (&set.z, 0),
+        (&set.u, 0),
+    );
+    gemm(
+        rec,
+        wb,
+        &set.rowmap,
+        w.head0,
+        rows,
+        Mat::at(&set.u, 0, d.d),
+        Mat::at(&set.o, 0, d.d),
+        RELU,
+        Extra::None,
+    );
+    gemm(
+        rec,
+        wb,
+        &set.rowmap,
+        w.head2,
+        rows,
+        Mat::at(&set.o, 0, d.d),
+        Mat::at(&set.oo, 0, 3),
+        0,
+        Extra::None,
+    );
+    pointwise(
+        rec,
+        Kernel::Decode,
+        rows * 3,
+        (&set.oo, 0),
+        (&set.oo, 0),
+        (&set.cand, 0),
+        [0, 0],
+        d.pose_offset,
+        d.pose_scale,
+    );
+}
