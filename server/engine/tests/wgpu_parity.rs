@@ -91,3 +91,13 @@ fn tiny_stepwise() {
 fn paper_k2_stepwise() {
     run("paper", &paper_case(), true);
 }
+
+#[test]
+fn tiny_device_loop() {
+    run("tiny", &tiny_cases(), false);
+}
+
+#[test]
+fn paper_k2_device_loop() {
+    run("paper", &paper_case(), false);
+}

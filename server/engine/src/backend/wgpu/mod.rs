@@ -7,7 +7,9 @@
 mod anchor_init;
 pub mod context;
 mod critic;
+mod device_loop;
 pub mod ops;
+mod pareto;
 pub mod pipelines;
 mod pool;
 mod scene;
@@ -17,6 +19,8 @@ mod weights;
 
 use crate::backend::{Backend, EncodedScene, RoundJob, SceneInput};
 use crate::manifest::{Manifest, O};
+use crate::multi_round::LoopParams;
+use crate::types::{SceneRequest, SceneResult};
 use crate::weights::Model;
 use context::{AdapterPolicy, Gpu, GpuError};
 use pipelines::{f32s, submit_and_read, Pipelines, Recorder};
@@ -104,6 +108,15 @@ const WORKGROUP_BYTES: u32 = (MAX_KEYS + MAX_DH + 64) as u32 * 4;
 
 impl WgpuBackend {
     pub fn new(model: &Model, policy: AdapterPolicy) -> Result<WgpuBackend, GpuError> {
+        WgpuBackend::with_chunk(model, policy, None)
+    }
+
+    /// As `new`, with at most `chunk` scenes per buffer set (tests split batches with it).
+    pub fn with_chunk(
+        model: &Model,
+        policy: AdapterPolicy,
+        chunk: Option<usize>,
+    ) -> Result<WgpuBackend, GpuError> {
         let gpu = Gpu::new(policy)?;
         let dims = Dims::new(&model.manifest);
         let adapter = context::describe(&gpu.info);
@@ -133,7 +146,8 @@ impl WgpuBackend {
             keys <= MAX_KEYS && dims.dh <= MAX_DH,
             format!("the model does not fit: {keys} attention keys (at most {MAX_KEYS}), head width {} (at most {MAX_DH})", dims.dh),
         )?;
-        let chunk = pool::max_chunk(&gpu, &dims)?;
+        let limit = pool::max_chunk(&gpu, &dims)?;
+        let chunk = chunk.map_or(limit, |c| c.clamp(1, limit));
         let w = DevWeights::upload(&gpu, model)?;
         let pipes = Pipelines::new(&gpu);
         Ok(WgpuBackend {
@@ -177,6 +191,14 @@ impl Backend for WgpuBackend {
 
     fn adapter(&self) -> String {
         self.adapter.clone()
+    }
+
+    fn plan_batch(
+        &self,
+        params: &LoopParams,
+        requests: &[SceneRequest],
+    ) -> Option<Vec<SceneResult>> {
+        Some(device_loop::plan(&self.net, params, requests, 0))
     }
 
     fn encode_scenes(&self, scenes: &[SceneInput<'_>]) -> Vec<EncodedScene> {
@@ -249,7 +271,7 @@ impl Backend for WgpuBackend {
             write(&net.gpu, &set.anchors, &anchors);
             write(&net.gpu, &set.eps, &noise);
             let mut rec = Recorder::default();
-            record_round(&mut rec, net, &set, n);
+            record_round(&mut rec, net, &set, n, 0);
             let len = (n * d.n * d.p * 3 * 4) as u64;
             let out = submit_and_read(
                 &net.gpu,
@@ -274,9 +296,9 @@ impl Backend for WgpuBackend {
 }
 
 /// Actor and critic of one round for `jobs` jobs whose anchors, noise and scene map are in `set`.
-fn record_round(rec: &mut Recorder, net: &Net, set: &pool::Set, jobs: usize) {
+fn record_round(rec: &mut Recorder, net: &Net, set: &pool::Set, jobs: usize, eps_off: usize) {
     anchor_init::record(rec, net, set, jobs);
     stage1::record(rec, net, set, jobs);
-    stage2::record(rec, net, set, jobs);
+    stage2::record(rec, net, set, jobs, eps_off);
     critic::record(rec, net, set, jobs);
 }

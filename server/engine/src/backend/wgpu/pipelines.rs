@@ -13,9 +13,10 @@ pub enum Kernel {
     NoiseMix,
     Decode,
     MaxPool,
+    Pareto,
 }
 
-const ALL: [Kernel; 7] = [
+const ALL: [Kernel; 8] = [
     Kernel::Gemm,
     Kernel::LayerNorm,
     Kernel::Attention,
@@ -23,6 +24,7 @@ const ALL: [Kernel; 7] = [
     Kernel::NoiseMix,
     Kernel::Decode,
     Kernel::MaxPool,
+    Kernel::Pareto,
 ];
 
 impl Kernel {
@@ -35,6 +37,7 @@ impl Kernel {
             Kernel::NoiseMix => (include_str!("kernels/pointwise.wgsl"), "noise_mix"),
             Kernel::Decode => (include_str!("kernels/pointwise.wgsl"), "decode"),
             Kernel::MaxPool => (include_str!("kernels/pointwise.wgsl"), "maxpool"),
+            Kernel::Pareto => (include_str!("kernels/pareto.wgsl"), "main"),
         }
     }
 }

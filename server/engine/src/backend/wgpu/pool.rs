@@ -43,6 +43,14 @@ pub struct Set {
     pub pooled: wgpu::Buffer,
     pub ch: wgpu::Buffer,
     pub rewards: wgpu::Buffer,
+    // The device loop: Gumbel noise, per-scene settings, Pareto outputs and round history.
+    pub gumbel: wgpu::Buffer,
+    pub info: wgpu::Buffer,
+    pub pout: wgpu::Buffer,
+    pub hist_y1: wgpu::Buffer,
+    pub hist_cand: wgpu::Buffer,
+    pub hist_anchors: wgpu::Buffer,
+    pub hist_rewards: wgpu::Buffer,
 }
 
 /// Floats per scene of each buffer, with the name a "does not fit" error reports.
@@ -57,7 +65,7 @@ pub fn per_scene(d: &Dims) -> Vec<(&'static str, usize)> {
         ("fused q/k/v", rows * 3 * d.d),
         ("FFN hidden", rows * d.f.max(d.d)),
         ("Gumbel noise", d.k_max * d.n * d.n),
-        ("round history", d.k_max * rows * 3),
+        ("round history and noise", d.k_max * rows * 3),
         ("Pareto outputs", d.k_max * (3 * d.n + 1)),
     ]
 }
@@ -107,7 +115,7 @@ impl Set {
             rowmap: buf(cap),
             anchors: buf(rows * 3),
             anchn: buf(rows * 3),
-            eps: buf(rows * 3),
+            eps: buf(d.k_max * rows * 3),
             x: buf(rows * d.d),
             u: buf(rows * d.d),
             o: buf(rows * d.d),
@@ -124,6 +132,13 @@ impl Set {
             pooled: buf(cap * d.n * d.d),
             ch: buf(cap * d.n * d.dc),
             rewards: buf(cap * d.n * 5),
+            gumbel: buf(cap * d.k_max * d.n * d.n),
+            info: buf(cap * 8),
+            pout: buf(cap * d.k_max * (3 * d.n + 1)),
+            hist_y1: buf(d.k_max * rows * 3),
+            hist_cand: buf(d.k_max * rows * 3),
+            hist_anchors: buf(d.k_max * rows * 3),
+            hist_rewards: buf(d.k_max * cap * d.n * 5),
         }
     }
 }

@@ -11,8 +11,9 @@ use super::scene::cross_kv_off;
 use super::stage1::{ffn_add, project_add};
 use super::Net;
 
-/// Stage II of `jobs` jobs: `A_hat` ends in `set.u`, `T_pred` in `set.cand`.
-pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
+/// Stage II of `jobs` jobs with the noise at float `eps_off` of `set.eps`: `A_hat` ends in
+/// `set.u`, `T_pred` in `set.cand`.
+pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, eps_off: usize) {
     let (d, w, wb) = (&net.dims, &net.w, &net.w.buf);
     let rows = jobs * d.n * d.p;
     let shape = AttnShape {
@@ -26,7 +27,7 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
         Kernel::NoiseMix,
         rows * 3,
         (&set.y1, 0),
-        (&set.eps, 0),
+        (&set.eps, eps_off),
         (&set.xt, 0),
         [0, 0],
         [d.c_a, d.c_s, 0.0, 0.0],

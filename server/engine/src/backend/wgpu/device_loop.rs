@@ -1,0 +1,183 @@
+//! The whole multi-round loop on the device: per chunk of scenes, encoding, then K rounds of
+//! network + Pareto step, each round's tensors copied into history buffers on the device. All
+//! chunks go into one submission with one readback at the end. Diffusion noise (float64
+//! Box-Muller) and Gumbel noise come from the contract's Philox generator on the host and are
+//! uploaded once per batch.
+
+use super::pipelines::{f32s, submit_and_read, u32s, Recorder};
+use super::pool::{Lease, Pool};
+use super::{pareto, record_round, scene, write, Net};
+use crate::manifest::O;
+use crate::multi_round::LoopParams;
+use crate::rng;
+use crate::types::{RoundResult, SceneRequest, SceneResult};
+use rayon::prelude::*;
+
+struct Chunk {
+    set: Lease,
+    start: usize,
+    scenes: usize,
+    rounds: usize,
+}
+
+/// Plans validated requests; `pareto_repeat` extra copies of each Pareto dispatch (0 in
+/// service) let the benchmark measure the Pareto step's share of the time.
+pub fn plan(
+    net: &Net,
+    params: &LoopParams,
+    requests: &[SceneRequest],
+    pareto_repeat: usize,
+) -> Vec<SceneResult> {
+    let d = &net.dims;
+    let (n, span) = (d.n, d.n * d.p * 3);
+    let noise: Vec<Vec<Vec<f32>>> = requests
+        .par_iter()
+        .map(|r| {
+            (0..r.iterations)
+                .map(|t| rng::diffusion_noise(r.seed, t as u32, n, d.p))
+                .collect()
+        })
+        .collect();
+    let mut rec = Recorder::default();
+    let mut chunks = Vec::new();
+    for (ci, reqs) in requests.chunks(net.chunk).enumerate() {
+        let s = reqs.len();
+        let set = Pool::take(&net.pool, &net.gpu, &net.dims, s, net.chunk);
+        let start = ci * net.chunk;
+        let rounds = reqs.iter().map(|r| r.iterations).max().unwrap_or(0);
+        let cat = |f: &dyn Fn(&SceneRequest) -> &[f32]| -> Vec<f32> {
+            reqs.iter().flat_map(|r| f(r).iter().copied()).collect()
+        };
+        write(&net.gpu, &set.ego, &cat(&|r| &r.ego_status));
+        write(&net.gpu, &set.hist, &cat(&|r| &r.history));
+        write(&net.gpu, &set.image, &cat(&|r| &r.image_features));
+        write(&net.gpu, &set.rowmap, &(0..s as u32).collect::<Vec<u32>>());
+        let anchors: Vec<f32> = (0..s)
+            .flat_map(|_| params.vocabulary.iter().copied())
+            .collect();
+        write(&net.gpu, &set.anchors, &anchors);
+        let mut eps = vec![0.0f32; rounds * s * span];
+        for (i, _) in reqs.iter().enumerate() {
+            for (t, e) in noise[start + i].iter().enumerate() {
+                eps[(t * s + i) * span..(t * s + i + 1) * span].copy_from_slice(e);
+            }
+        }
+        write(&net.gpu, &set.eps, &eps);
+        let gumbel: Vec<f32> = reqs
+            .par_iter()
+            .flat_map_iter(|r| {
+                (0..d.k_max * n * n).map(move |i| {
+                    let (t, m, c) = (i / (n * n), i / n % n, i % n);
+                    if t + 1 < r.iterations && m < r.guidance {
+                        rng::gumbel(r.seed, t as u32, (m * n + c) as u32) as f32
+                    } else {
+                        0.0
+                    }
+                })
+            })
+            .collect();
+        write(&net.gpu, &set.gumbel, &gumbel);
+        let info: Vec<u32> = reqs
+            .iter()
+            .flat_map(|r| {
+                let mut v = vec![r.iterations as u32, r.guidance as u32];
+                v.extend(r.preference.iter().map(|w| w.to_bits()));
+                v.push(0);
+                v
+            })
+            .collect();
+        write(&net.gpu, &set.info, &info);
+
+        scene::encode(&mut rec, net, &set, s);
+        let (rb, cb) = ((s * span * 4) as u64, (s * n * O * 4) as u64);
+        for t in 0..rounds {
+            let t64 = t as u64;
+            rec.copy(&set.anchors, 0, &set.hist_anchors, t64 * rb, rb);
+            record_round(&mut rec, net, &set, s, t * s * span);
+            rec.copy(&set.y1, 0, &set.hist_y1, t64 * rb, rb);
+            rec.copy(&set.cand, 0, &set.hist_cand, t64 * rb, rb);
+            rec.copy(&set.rewards, 0, &set.hist_rewards, t64 * cb, cb);
+            for _ in 0..=pareto_repeat {
+                pareto::record(&mut rec, net, &set, s, t);
+            }
+        }
+        chunks.push(Chunk {
+            set,
+            start,
+            scenes: s,
+            rounds,
+        });
+    }
+
+    let mut reads = Vec::new();
+    for c in &chunks {
+        let rb = (c.rounds * c.scenes * span * 4) as u64;
+        let cb = (c.rounds * c.scenes * n * O * 4) as u64;
+        let ob = (c.rounds * c.scenes * pareto::out_len(n) * 4) as u64;
+        reads.push((&c.set.hist_anchors, 0, rb));
+        reads.push((&c.set.hist_y1, 0, rb));
+        reads.push((&c.set.hist_cand, 0, rb));
+        reads.push((&c.set.hist_rewards, 0, cb));
+        reads.push((&c.set.pout, 0, ob));
+    }
+    let bytes = submit_and_read(&net.gpu, &net.pipes, rec, &reads);
+
+    let mut results = Vec::with_capacity(requests.len());
+    for (ci, c) in chunks.iter().enumerate() {
+        let b = &bytes[ci * 5..ci * 5 + 5];
+        let (anch, y1, cand, rew, pout) = (
+            f32s(&b[0]),
+            f32s(&b[1]),
+            f32s(&b[2]),
+            f32s(&b[3]),
+            u32s(&b[4]),
+        );
+        for i in 0..c.scenes {
+            let req = &requests[c.start + i];
+            let ol = pareto::out_len(n);
+            let rounds: Vec<RoundResult> = (0..req.iterations)
+                .map(|t| {
+                    let at = (t * c.scenes + i) * span;
+                    let po = &pout[(t * c.scenes + i) * ol..(t * c.scenes + i + 1) * ol];
+                    let ranks = po[..n].to_vec();
+                    let front: Vec<usize> = (0..n).filter(|&k| ranks[k] == 1).collect();
+                    let crowding = front
+                        .iter()
+                        .map(|&k| f64::from(f32::from_bits(po[n + k])))
+                        .collect();
+                    let guidance = if t + 1 < req.iterations {
+                        po[2 * n..2 * n + req.guidance]
+                            .iter()
+                            .map(|&g| g as usize)
+                            .collect()
+                    } else {
+                        Vec::new()
+                    };
+                    let ra = (t * c.scenes + i) * n * O;
+                    RoundResult {
+                        anchors: anch[at..at + span].to_vec(),
+                        noise: noise[c.start + i][t].clone(),
+                        stage1_poses: y1[at..at + span].to_vec(),
+                        candidates: cand[at..at + span].to_vec(),
+                        rewards: rew[ra..ra + n * O].to_vec(),
+                        ranks,
+                        front,
+                        crowding,
+                        guidance,
+                    }
+                })
+                .collect();
+            let last = req.iterations - 1;
+            let final_index = pout[(last * c.scenes + i) * ol + 3 * n] as usize;
+            let len = d.p * 3;
+            let trajectory =
+                rounds[last].candidates[final_index * len..(final_index + 1) * len].to_vec();
+            results.push(SceneResult {
+                rounds,
+                final_index,
+                trajectory,
+            });
+        }
+    }
+    results
+}

@@ -1,0 +1,79 @@
+//! The wgpu backend's batches: a scene's answer is bit-identical alone and inside a batch of
+//! 17 scenes with mixed K and M (other seeds, preferences, a twin with another seed), whether
+//! the batch is one buffer set or split into several; and the device loop agrees with the
+//! host loop over the same kernels (crowding aside: float32 on the device, float64 on the host).
+#![cfg(feature = "wgpu")]
+
+mod common;
+
+use evadrive_engine::backend::wgpu::{context::AdapterPolicy, WgpuBackend};
+use evadrive_engine::{Engine, Model, SceneRequest, SceneResult};
+
+fn batch(m: &evadrive_engine::Manifest) -> (SceneRequest, Vec<SceneRequest>) {
+    let target = common::synthetic_request(m, 7, 3, m.default_guidance);
+    let mut batch: Vec<SceneRequest> = (0..17u64)
+        .map(|i| {
+            let k = 1 + (i as usize * 5) % m.max_iterations;
+            let g = 1 + (i as usize * 11) % m.n_candidates;
+            common::synthetic_request(m, 100 + i, k, g)
+        })
+        .collect();
+    batch[6] = target.clone();
+    let mut twin = target.clone();
+    twin.seed ^= 1;
+    batch[11] = twin;
+    (target, batch)
+}
+
+fn same_but_crowding(a: &SceneResult, b: &SceneResult, ctx: &str) {
+    assert_eq!(a.final_index, b.final_index, "{ctx}: final index");
+    assert_eq!(a.trajectory, b.trajectory, "{ctx}: trajectory");
+    assert_eq!(a.rounds.len(), b.rounds.len(), "{ctx}: rounds");
+    for (t, (x, y)) in a.rounds.iter().zip(&b.rounds).enumerate() {
+        assert_eq!(x.anchors, y.anchors, "{ctx} round {t}: anchors");
+        assert_eq!(x.candidates, y.candidates, "{ctx} round {t}: candidates");
+        assert_eq!(x.rewards, y.rewards, "{ctx} round {t}: rewards");
+        assert_eq!(x.ranks, y.ranks, "{ctx} round {t}: ranks");
+        assert_eq!(x.front, y.front, "{ctx} round {t}: front");
+        assert_eq!(x.guidance, y.guidance, "{ctx} round {t}: guidance");
+        for (c, d) in x.crowding.iter().zip(&y.crowding) {
+            let ok = if d.is_infinite() {
+                c == d
+            } else {
+                (c - d).abs() <= 1e-5
+            };
+            assert!(ok, "{ctx} round {t}: crowding {c} vs {d}");
+        }
+    }
+}
+
+#[test]
+fn batch_invariance_and_mixed_k_m_tiny() {
+    let Some(engine) = common::wgpu_engine("tiny") else {
+        return;
+    };
+    let m = engine.manifest().clone();
+    let (target, batch) = batch(&m);
+    let alone = engine.plan(std::slice::from_ref(&target)).unwrap();
+    let mixed = engine.plan(&batch).unwrap();
+    assert_eq!(alone[0], mixed[6], "alone vs. in a batch of 17");
+    assert_eq!(alone[0].rounds.len(), 3);
+    for (r, res) in batch.iter().zip(&mixed) {
+        assert_eq!(res.rounds.len(), r.iterations, "per-scene K");
+        for (t, round) in res.rounds.iter().enumerate() {
+            let want = if t + 1 < r.iterations { r.guidance } else { 0 };
+            assert_eq!(round.guidance.len(), want, "per-scene M");
+        }
+    }
+
+    // Five scenes per buffer set: four sets in one submission.
+    let model = Model::load(common::model_dir("tiny")).unwrap();
+    let small = WgpuBackend::with_chunk(&model, AdapterPolicy::Any, Some(5)).unwrap();
+    let split = Engine::with_backend(&model, Box::new(small));
+    assert_eq!(split.plan(&batch).unwrap(), mixed, "one set vs. four sets");
+
+    let stepwise = engine.plan_stepwise(&batch).unwrap();
+    for (i, (a, b)) in mixed.iter().zip(&stepwise).enumerate() {
+        same_but_crowding(a, b, &format!("scene {i}: device loop vs host loop"));
+    }
+}
