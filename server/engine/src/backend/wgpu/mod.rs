@@ -8,6 +8,7 @@ mod anchor_init;
 pub mod context;
 mod critic;
 mod device_loop;
+pub mod lab;
 pub mod ops;
 mod pareto;
 pub mod pipelines;

@@ -105,9 +105,10 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
                 }
             }
         }
-        if (split == 1u) {
+        // Threads past split * dh (when dh does not divide 64) hold nothing.
+        if (split == 1u && part == 0u) {
             o[p.o_off + row * p.o_ld + hc + i] = acc * inv;
-        } else {
+        } else if (split > 1u) {
             red[li] = acc;
         }
     }

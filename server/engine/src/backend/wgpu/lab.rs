@@ -1,0 +1,255 @@
+//! Single kernels on host data, for the per-kernel tests (`tests/wgpu_kernels.rs`) and the
+//! benchmark's FP32 GEMM rate: each call uploads, runs one dispatch and reads the result.
+
+use super::context::{AdapterPolicy, Gpu, GpuError};
+use super::ops::{self, AttnShape, Extra, Kv, Mat, SharedKv};
+use super::pipelines::{f32s, submit_and_read, u32s, Kernel, Pipelines, Recorder};
+use super::weights::{Lin, Ln};
+use wgpu::util::DeviceExt;
+
+pub struct KernelLab {
+    pub gpu: Gpu,
+    pipes: Pipelines,
+}
+
+/// An operand: data, float offset of element 0, row stride.
+pub struct Operand<'a> {
+    pub data: &'a [f32],
+    pub off: usize,
+    pub ld: usize,
+}
+
+impl KernelLab {
+    pub fn new() -> Result<KernelLab, GpuError> {
+        let gpu = Gpu::new(AdapterPolicy::Any)?;
+        let pipes = Pipelines::new(&gpu);
+        Ok(KernelLab { gpu, pipes })
+    }
+
+    pub fn buffer<T: bytemuck::Pod>(&self, data: &[T]) -> wgpu::Buffer {
+        let bytes: &[u8] = bytemuck::cast_slice(data);
+        let mut v = bytes.to_vec();
+        v.resize(v.len().max(4), 0);
+        self.gpu
+            .device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: None,
+                contents: &v,
+                usage: wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::COPY_SRC
+                    | wgpu::BufferUsages::COPY_DST,
+            })
+    }
+
+    fn run(&self, rec: Recorder, out: &wgpu::Buffer) -> Vec<f32> {
+        let size = out.size();
+        f32s(&submit_and_read(&self.gpu, &self.pipes, rec, &[(out, 0, size)])[0])
+    }
+
+    /// `c = epilogue(a W^T + b)`, `W [n, k]` as PyTorch stores it; `c` holds the initial
+    /// output (read when `flags` has ACCUMULATE); `extra` = (table, div, modulo).
+    #[allow(clippy::too_many_arguments)]
+    pub fn gemm(
+        &self,
+        rows: usize,
+        a: Operand<'_>,
+        w: &[f32],
+        bias: &[f32],
+        c: Operand<'_>,
+        flags: u32,
+        extra: Option<(&[f32], usize, usize)>,
+    ) -> Vec<f32> {
+        let (n, k) = (bias.len(), w.len() / bias.len());
+        let mut blob: Vec<f32> = (0..k * n).map(|x| w[(x % n) * k + x / n]).collect();
+        blob.extend_from_slice(bias);
+        let wb = self.buffer(&blob);
+        let lin = Lin {
+            w: 0,
+            b: (k * n) as u32,
+            n_in: k as u32,
+            n_out: n as u32,
+        };
+        let (ab, cb) = (self.buffer(a.data), self.buffer(c.data));
+        let xb = extra.map(|x| self.buffer(x.0));
+        let ex = match (&xb, extra) {
+            (Some(buf), Some((_, div, modulo))) => Extra::Cyclic {
+                buf,
+                off: 0,
+                div: div as u32,
+                modulo: modulo as u32,
+            },
+            _ => Extra::None,
+        };
+        let map = self.buffer(&[0u32]);
+        let mut rec = Recorder::default();
+        ops::gemm(
+            &mut rec,
+            &wb,
+            &map,
+            lin,
+            rows,
+            Mat::at(&ab, a.off, a.ld),
+            Mat::at(&cb, c.off, c.ld),
+            flags,
+            ex,
+        );
+        self.run(rec, &cb)
+    }
+
+    pub fn layer_norm(&self, x: &[f32], d: usize, g: &[f32], b: &[f32], eps: f32) -> Vec<f32> {
+        let mut blob = g.to_vec();
+        blob.extend_from_slice(b);
+        let wb = self.buffer(&blob);
+        let (xb, yb) = (self.buffer(x), self.buffer(&vec![0.0f32; x.len()]));
+        let mut rec = Recorder::default();
+        let ln = Ln { g: 0, b: d as u32 };
+        ops::layer_norm(&mut rec, &wb, ln, x.len() / d, d, eps, (&xb, 0), (&yb, 0));
+        self.run(rec, &yb)
+    }
+
+    /// Attention with `q [rows, heads dh]`, local `[k; v]` rows `[rows, 2 d]` (own `poses`
+    /// rows per candidate, optionally causal) and shared `[k; v]` `[scenes len, 2 d]`, scene of
+    /// candidate block `b` = `rowmap[b]` (blocks of `div` rows).
+    #[allow(clippy::too_many_arguments)]
+    pub fn attention(
+        &self,
+        shape: AttnShape,
+        q: &[f32],
+        local: Option<(&[f32], bool)>,
+        shared: Option<(&[f32], usize)>,
+        rowmap: &[u32],
+        div: usize,
+    ) -> Vec<f32> {
+        let d = shape.heads * shape.dh;
+        let qb = self.buffer(q);
+        let lb = local.map(|l| self.buffer(l.0));
+        let sb = shared.map(|s| self.buffer(s.0));
+        let map = self.buffer(rowmap);
+        let ob = self.buffer(&vec![0.0f32; shape.rows * d]);
+        let kv = |buf| Kv {
+            buf,
+            k_off: 0,
+            v_off: d,
+            ld: 2 * d,
+        };
+        let mut rec = Recorder::default();
+        ops::attention(
+            &mut rec,
+            &map,
+            &shape,
+            Mat::at(&qb, 0, d),
+            lb.as_ref().map(|b| (kv(b), local.unwrap().1)),
+            sb.as_ref().map(|b| SharedKv {
+                kv: kv(b),
+                len: shared.unwrap().1,
+                scene: shared.unwrap().1 * 2 * d,
+                div,
+            }),
+            Mat::at(&ob, 0, d),
+        );
+        self.run(rec, &ob)
+    }
+
+    /// `v[c, j] = max_p a[c, p, j]`.
+    pub fn maxpool(&self, a: &[f32], poses: usize, d: usize) -> Vec<f32> {
+        let ab = self.buffer(a);
+        let yb = self.buffer(&vec![0.0f32; a.len() / poses]);
+        let mut rec = Recorder::default();
+        let n = a.len() / poses;
+        ops::pointwise(
+            &mut rec,
+            Kernel::MaxPool,
+            n,
+            (&ab, 0),
+            (&ab, 0),
+            (&yb, 0),
+            [poses as u32, d as u32],
+            [0.0; 4],
+            [0.0; 4],
+        );
+        self.run(rec, &yb)
+    }
+
+    /// The Pareto kernel on rewards `[scenes, n, 5]` for the last round of K = 1 (no guidance):
+    /// per scene (ranks, crowding by candidate index, final index for weights `w`).
+    pub fn pareto(&self, rewards: &[f32], n: usize, w: [f32; 5]) -> Vec<(Vec<u32>, Vec<f32>, u32)> {
+        let scenes = rewards.len() / (n * 5);
+        let info: Vec<u32> = (0..scenes)
+            .flat_map(|_| {
+                let mut v = vec![1u32, 1];
+                v.extend(w.iter().map(|x| x.to_bits()));
+                v.push(0);
+                v
+            })
+            .collect();
+        let (rb, ib) = (self.buffer(rewards), self.buffer(&info));
+        let dummy = self.buffer(&vec![0.0f32; n * n]);
+        let anchors = self.buffer(&[0.0f32]);
+        let ol = super::pareto::out_len(n);
+        let pout = self.buffer(&vec![0u32; scenes * ol]);
+        let params = vec![
+            n as u32,
+            1,
+            0,
+            1,
+            scenes as u32,
+            1.0f32.to_bits(),
+            f32::INFINITY.to_bits(),
+            0,
+        ];
+        let mut rec = Recorder::default();
+        rec.dispatch(
+            Kernel::Pareto,
+            params,
+            &[&rb, &dummy, &dummy, &ib, &anchors, &pout],
+            scenes as u32,
+        );
+        let out =
+            u32s(&submit_and_read(&self.gpu, &self.pipes, rec, &[(&pout, 0, pout.size())])[0]);
+        out.chunks_exact(ol)
+            .map(|o| {
+                let crowd = o[n..2 * n].iter().map(|&b| f32::from_bits(b)).collect();
+                (o[..n].to_vec(), crowd, o[3 * n])
+            })
+            .collect()
+    }
+
+    /// Seconds per `a [m, k] W^T [k, n]` (best of `reps` after one warm-up, all `reps` in one
+    /// submission each): the adapter's measured FP32 GEMM rate is `2 m n k / t`.
+    pub fn time_gemm(&self, m: usize, k: usize, n: usize, reps: usize) -> f64 {
+        let wb = self.buffer(&vec![0.01f32; k * n + n]);
+        let ab = self.buffer(&vec![0.5f32; m * k]);
+        let cb = self.buffer(&vec![0.0f32; m * n]);
+        let map = self.buffer(&[0u32]);
+        let lin = Lin {
+            w: 0,
+            b: (k * n) as u32,
+            n_in: k as u32,
+            n_out: n as u32,
+        };
+        let mut best = f64::INFINITY;
+        for round in 0..3 {
+            let mut rec = Recorder::default();
+            let count = if round == 0 { 1 } else { reps };
+            for _ in 0..count {
+                ops::gemm(
+                    &mut rec,
+                    &wb,
+                    &map,
+                    lin,
+                    m,
+                    Mat::at(&ab, 0, k),
+                    Mat::at(&cb, 0, n),
+                    0,
+                    Extra::None,
+                );
+            }
+            let t = std::time::Instant::now();
+            submit_and_read(&self.gpu, &self.pipes, rec, &[(&cb, 0, 4)]);
+            if round > 0 {
+                best = best.min(t.elapsed().as_secs_f64() / count as f64);
+            }
+        }
+        best
+    }
+}

@@ -1,0 +1,304 @@
+//! Every WGSL kernel against a float64 CPU reference on random shapes that are not multiples
+//! of the tile sizes (64 x 64 GEMM tiles, 64-thread workgroups), with strided and offset
+//! operands, every epilogue, causal and shared attention, and Pareto fronts with duplicates.
+#![cfg(feature = "wgpu")]
+
+mod common;
+
+use evadrive_engine::backend::wgpu::lab::{KernelLab, Operand};
+use evadrive_engine::backend::wgpu::ops::{AttnShape, ACCUMULATE, RELU, SIGMOID};
+use evadrive_engine::pareto;
+
+fn lab() -> Option<KernelLab> {
+    common::wgpu_engine("tiny")?;
+    Some(KernelLab::new().expect("kernel lab"))
+}
+
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> f32 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+    }
+    fn vec(&mut self, n: usize) -> Vec<f32> {
+        (0..n).map(|_| self.next()).collect()
+    }
+}
+
+fn close(got: &[f32], want: &[f64], tol: f64, ctx: &str) {
+    assert_eq!(got.len(), want.len(), "{ctx}: length");
+    let scale = want.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+    for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
+        assert!(
+            (g as f64 - w).abs() <= tol * scale,
+            "{ctx}: [{i}] {g} vs {w}"
+        );
+    }
+}
+
+#[test]
+fn gemm_shapes_strides_epilogues() {
+    let Some(lab) = lab() else { return };
+    let mut rng = Rng(0x5eed);
+    let shapes = [
+        (1, 1, 1),
+        (3, 5, 7),
+        (65, 17, 63),
+        (130, 3, 129),
+        (77, 100, 5),
+        (200, 33, 70),
+    ];
+    let flag_sets = [0, RELU, ACCUMULATE, SIGMOID, ACCUMULATE | RELU];
+    for (si, &(rows, k, n)) in shapes.iter().enumerate() {
+        for (fi, &flags) in flag_sets.iter().enumerate() {
+            let (a_ld, a_off, c_ld, c_off) = (k + 3, 2, n + 1, 5);
+            let a = rng.vec(a_off + rows * a_ld);
+            let w = rng.vec(n * k);
+            let b = rng.vec(n);
+            let c0 = rng.vec(c_off + rows * c_ld);
+            let modulo = 1 + si % 4;
+            let table = rng.vec(modulo * n);
+            let extra = (fi % 2 == 1).then_some((&table[..], 1usize, modulo));
+            let got = lab.gemm(
+                rows,
+                Operand {
+                    data: &a,
+                    off: a_off,
+                    ld: a_ld,
+                },
+                &w,
+                &b,
+                Operand {
+                    data: &c0,
+                    off: c_off,
+                    ld: c_ld,
+                },
+                flags,
+                extra,
+            );
+            let mut want: Vec<f64> = c0.iter().map(|&v| v as f64).collect();
+            for r in 0..rows {
+                for j in 0..n {
+                    let mut v = b[j] as f64;
+                    for kk in 0..k {
+                        v += a[a_off + r * a_ld + kk] as f64 * w[j * k + kk] as f64;
+                    }
+                    if let Some((t, _, m)) = extra {
+                        v += t[(r % m) * n + j] as f64;
+                    }
+                    let ci = c_off + r * c_ld + j;
+                    if flags & ACCUMULATE != 0 {
+                        v += c0[ci] as f64;
+                    }
+                    if flags & RELU != 0 {
+                        v = v.max(0.0);
+                    }
+                    if flags & SIGMOID != 0 {
+                        v = 1.0 / (1.0 + (-v).exp());
+                    }
+                    want[ci] = v;
+                }
+            }
+            close(
+                &got,
+                &want,
+                1e-5,
+                &format!("gemm {rows}x{k}x{n} flags {flags}"),
+            );
+        }
+    }
+}
+
+#[test]
+fn layer_norm_widths() {
+    let Some(lab) = lab() else { return };
+    let mut rng = Rng(11);
+    for d in [1, 5, 63, 100, 257] {
+        let rows = 37;
+        let x: Vec<f32> = rng.vec(rows * d).iter().map(|v| v * 3.0 + 0.5).collect();
+        let (g, b) = (rng.vec(d), rng.vec(d));
+        let got = lab.layer_norm(&x, d, &g, &b, 1e-5);
+        let mut want = vec![0.0f64; rows * d];
+        for r in 0..rows {
+            let row = &x[r * d..(r + 1) * d];
+            let mean = row.iter().map(|&v| v as f64).sum::<f64>() / d as f64;
+            let var = row.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / d as f64;
+            for i in 0..d {
+                want[r * d + i] =
+                    (row[i] as f64 - mean) / (var + 1e-5).sqrt() * g[i] as f64 + b[i] as f64;
+            }
+        }
+        close(&got, &want, 1e-4, &format!("layer norm d={d}"));
+    }
+}
+
+/// Reference attention: per row and head, local keys (own block, causal) then shared keys.
+#[allow(clippy::too_many_arguments)]
+fn attention_ref(
+    s: &AttnShape,
+    q: &[f32],
+    local: Option<(&[f32], bool)>,
+    shared: Option<(&[f32], usize)>,
+    rowmap: &[u32],
+    div: usize,
+) -> Vec<f64> {
+    let d = s.heads * s.dh;
+    let mut out = vec![0.0f64; s.rows * d];
+    for r in 0..s.rows {
+        let (p, base) = (r % s.poses, r - r % s.poses);
+        for j in 0..s.heads {
+            let hc = j * s.dh;
+            let dot = |kv: &[f32], row: usize| -> f64 {
+                (0..s.dh)
+                    .map(|i| q[r * d + hc + i] as f64 * kv[row * 2 * d + hc + i] as f64)
+                    .sum::<f64>()
+                    / (s.dh as f64).sqrt()
+            };
+            let mut keys: Vec<(f64, &[f32], usize)> = Vec::new();
+            if let Some((kv, causal)) = local {
+                for pp in 0..s.poses {
+                    if !causal || pp <= p {
+                        keys.push((dot(kv, base + pp), kv, base + pp));
+                    }
+                }
+            }
+            if let Some((kv, len)) = shared {
+                let sc = rowmap[r / div] as usize;
+                for key in 0..len {
+                    keys.push((dot(kv, sc * len + key), kv, sc * len + key));
+                }
+            }
+            let m = keys.iter().fold(f64::NEG_INFINITY, |m, k| m.max(k.0));
+            let z: f64 = keys.iter().map(|k| (k.0 - m).exp()).sum();
+            for (sv, kv, row) in keys {
+                let wgt = (sv - m).exp() / z;
+                for i in 0..s.dh {
+                    out[r * d + hc + i] += wgt * kv[row * 2 * d + d + hc + i] as f64;
+                }
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn attention_local_causal_shared_heads() {
+    let Some(lab) = lab() else { return };
+    let mut rng = Rng(99);
+    // (heads, dh, poses, candidates per scene, shared len): dh below, at and above 64 / threads.
+    for &(heads, dh, poses, cands, len) in &[(3, 7, 5, 4, 13), (2, 33, 3, 3, 70), (1, 70, 6, 2, 9)]
+    {
+        let d = heads * dh;
+        let scenes = 2;
+        let rows = scenes * cands * poses;
+        let q = rng.vec(rows * d);
+        let lkv = rng.vec(rows * 2 * d);
+        let skv = rng.vec(scenes * len * 2 * d);
+        let rowmap = [1u32, 0];
+        let div = cands * poses;
+        for (local, shared) in [(true, true), (true, false), (false, true)] {
+            for causal in [true, false] {
+                let shape = AttnShape {
+                    rows,
+                    poses,
+                    heads,
+                    dh,
+                };
+                let l = local.then_some((&lkv[..], causal));
+                let s = shared.then_some((&skv[..], len));
+                let got = lab.attention(
+                    AttnShape {
+                        rows,
+                        poses,
+                        heads,
+                        dh,
+                    },
+                    &q,
+                    l,
+                    s,
+                    &rowmap,
+                    div,
+                );
+                let want = attention_ref(&shape, &q, l, s, &rowmap, div);
+                close(
+                    &got,
+                    &want,
+                    1e-5,
+                    &format!("attention h{heads} dh{dh} P{poses} local {local} causal {causal} shared {shared}"),
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn maxpool_awkward() {
+    let Some(lab) = lab() else { return };
+    let mut rng = Rng(5);
+    let (cands, poses, d) = (7, 5, 19);
+    let a = rng.vec(cands * poses * d);
+    let got = lab.maxpool(&a, poses, d);
+    let want: Vec<f64> = (0..cands * d)
+        .map(|i| {
+            (0..poses)
+                .map(|p| a[((i / d) * poses + p) * d + i % d] as f64)
+                .fold(f64::NEG_INFINITY, f64::max)
+        })
+        .collect();
+    close(&got, &want, 0.0, "maxpool");
+}
+
+#[test]
+fn pareto_ranks_crowding_final_with_duplicates() {
+    let Some(lab) = lab() else { return };
+    let mut rng = Rng(1234);
+    let n = 37;
+    let w = [0.3f32, 0.1, 0.2, 0.3, 0.1];
+    // Coarse levels make ties and exact duplicates common; scene 4 is all one point, scene 5
+    // has two distinct points (a front of <= 2 is all infinite).
+    let mut rewards = Vec::new();
+    for s in 0..6 {
+        for c in 0..n {
+            for _ in 0..5 {
+                let v = match s {
+                    4 => 0.5,
+                    5 => [0.2, 0.7][c % 2],
+                    _ => ((rng.next() + 1.0) * 2.0).round() / 4.0,
+                };
+                rewards.push(v);
+            }
+        }
+        if s == 5 {
+            let base = rewards.len() - n * 5;
+            rewards[base + 5] = 0.9; // candidate 1 now differs from 0 on objective 0
+        }
+    }
+    let got = lab.pareto(&rewards, n, w);
+    for (s, (ranks, crowd, fin)) in got.iter().enumerate() {
+        let r: Vec<pareto::Reward> = (0..n)
+            .map(|c| std::array::from_fn(|k| rewards[(s * n + c) * 5 + k] as f64))
+            .collect();
+        let want_ranks = pareto::non_dominated_ranks(&r);
+        assert_eq!(ranks, &want_ranks, "scene {s}: ranks");
+        let front = pareto::front(&want_ranks);
+        let fr: Vec<pareto::Reward> = front.iter().map(|&c| r[c]).collect();
+        let want_crowd = pareto::crowding_distance(&fr);
+        for (i, &c) in front.iter().enumerate() {
+            let (g, wv) = (crowd[c] as f64, want_crowd[i]);
+            let ok = if wv.is_infinite() {
+                g == wv
+            } else {
+                (g - wv).abs() <= 1e-5
+            };
+            assert!(ok, "scene {s}: crowding of {c}: {g} vs {wv}");
+        }
+        let wf = w.map(f64::from);
+        assert_eq!(
+            *fin as usize,
+            pareto::select_final(&front, &r, &wf),
+            "scene {s}: final"
+        );
+    }
+}
