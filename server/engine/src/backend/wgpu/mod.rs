@@ -172,6 +172,16 @@ impl WgpuBackend {
     pub fn net(&self) -> &Net {
         &self.net
     }
+
+    /// The device loop with `extra` more copies of every Pareto dispatch (benchmark only).
+    pub fn plan_profiled(
+        &self,
+        params: &LoopParams,
+        requests: &[SceneRequest],
+        extra: usize,
+    ) -> Vec<SceneResult> {
+        device_loop::plan(&self.net, params, requests, extra)
+    }
 }
 
 fn write<T: bytemuck::Pod>(gpu: &Gpu, buf: &wgpu::Buffer, data: &[T]) {

@@ -11,7 +11,16 @@ struct Params {
     s_ld: u32, s_scene: u32, map_div: u32, scale: f32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+// Parameters are read through workgroup memory: lavapipe specialises (recompiles) a shader
+// on uniform values that steer control flow, which costs ~65 ms a dispatch.
+@group(0) @binding(0) var<uniform> pu: Params;
+var<workgroup> p_wg: Params;
+var<private> p: Params;
+
+fn load_params(li: u32) {
+    if (li == 0u) { p_wg = pu; }
+    p = workgroupUniformLoad(&p_wg);
+}
 @group(0) @binding(1) var<storage, read> q: array<f32>;
 @group(0) @binding(2) var<storage, read> lkv: array<f32>;
 @group(0) @binding(3) var<storage, read> skv: array<f32>;
@@ -28,6 +37,7 @@ var<workgroup> red: array<f32, 64>;
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) li: u32) {
+    load_params(li);
     let item = wid.x + wid.y * nwg.x;
     if (item >= p.rows * p.heads) { return; }
     let row = item / p.heads;

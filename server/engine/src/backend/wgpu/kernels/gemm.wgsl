@@ -11,7 +11,16 @@ struct Params {
     x_mod: u32, tiles_n: u32, _p0: u32, _p1: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+// Parameters are read through workgroup memory: lavapipe specialises (recompiles) a shader
+// on uniform values that steer control flow, which costs ~65 ms a dispatch.
+@group(0) @binding(0) var<uniform> pu: Params;
+var<workgroup> p_wg: Params;
+var<private> p: Params;
+
+fn load_params(li: u32) {
+    if (li == 0u) { p_wg = pu; }
+    p = workgroupUniformLoad(&p_wg);
+}
 @group(0) @binding(1) var<storage, read> a: array<f32>;
 // W^T [k, n] at w_off and bias [n] at b_off (the weights buffer).
 @group(0) @binding(2) var<storage, read> w: array<f32>;
@@ -42,6 +51,7 @@ fn c_index(r: u32, j: u32) -> u32 {
 @compute @workgroup_size(16, 16, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) li: u32, @builtin(local_invocation_id) lid: vec3<u32>) {
+    load_params(li);
     let tile = wid.x + wid.y * nwg.x;
     let m0 = (tile / p.tiles_n) * BM;
     let n0 = (tile % p.tiles_n) * BN;

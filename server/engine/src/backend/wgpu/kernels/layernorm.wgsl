@@ -6,7 +6,16 @@ struct Params {
     g_off: u32, b_off: u32, eps: f32, _p0: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+// Parameters are read through workgroup memory: lavapipe specialises (recompiles) a shader
+// on uniform values that steer control flow, which costs ~65 ms a dispatch.
+@group(0) @binding(0) var<uniform> pu: Params;
+var<workgroup> p_wg: Params;
+var<private> p: Params;
+
+fn load_params(li: u32) {
+    if (li == 0u) { p_wg = pu; }
+    p = workgroupUniformLoad(&p_wg);
+}
 @group(0) @binding(1) var<storage, read> x: array<f32>;
 @group(0) @binding(2) var<storage, read> w: array<f32>;
 @group(0) @binding(3) var<storage, read_write> y: array<f32>;
@@ -28,6 +37,7 @@ fn reduce(li: u32, v: f32) -> f32 {
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) li: u32) {
+    load_params(li);
     let row = wid.x + wid.y * nwg.x;
     if (row >= p.rows) { return; }
     let xb = p.x_off + row * p.d;

@@ -9,7 +9,16 @@ struct Params {
     jobs: u32, tau: f32, inf_bits: u32, _p1: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+// Parameters are read through workgroup memory: lavapipe specialises (recompiles) a shader
+// on uniform values that steer control flow, which costs ~65 ms a dispatch.
+@group(0) @binding(0) var<uniform> pu: Params;
+var<workgroup> p_wg: Params;
+var<private> p: Params;
+
+fn load_params(li: u32) {
+    if (li == 0u) { p_wg = pu; }
+    p = workgroupUniformLoad(&p_wg);
+}
 @group(0) @binding(1) var<storage, read> rewards: array<f32>;
 @group(0) @binding(2) var<storage, read> cand: array<f32>;
 // G(t, m, n) per scene: [k_max][N][N], rounded once from float64.
@@ -59,6 +68,7 @@ fn on_front(n: u32) -> bool {
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) li: u32) {
+    load_params(li);
     let j = wid.x + wid.y * nwg.x;
     if (j >= p.jobs) { return; }
     let inf = bitcast<f32>(p.inf_bits);

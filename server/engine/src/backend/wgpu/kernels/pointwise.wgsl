@@ -7,7 +7,16 @@ struct Params {
     f0: vec4<f32>, f1: vec4<f32>,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+// Parameters are read through workgroup memory: lavapipe specialises (recompiles) a shader
+// on uniform values that steer control flow, which costs ~65 ms a dispatch.
+@group(0) @binding(0) var<uniform> pu: Params;
+var<workgroup> p_wg: Params;
+var<private> p: Params;
+
+fn load_params(li: u32) {
+    if (li == 0u) { p_wg = pu; }
+    p = workgroupUniformLoad(&p_wg);
+}
 @group(0) @binding(1) var<storage, read> a: array<f32>;
 @group(0) @binding(2) var<storage, read> b: array<f32>;
 @group(0) @binding(3) var<storage, read_write> y: array<f32>;
@@ -18,7 +27,9 @@ fn index(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
 
 // norm(v)_c = 2 (v_c + offset_c) / scale_c - 1; f0 = offset, f1 = scale.
 @compute @workgroup_size(256, 1, 1)
-fn norm_pose(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+fn norm_pose(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+        @builtin(local_invocation_index) li: u32) {
+    load_params(li);
     _ = b[0]; // every entry point has the same bindings
     let i = index(gid, nwg);
     if (i >= p.n) { return; }
@@ -28,7 +39,9 @@ fn norm_pose(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
 
 // x_t = c_a Y1 + c_s eps; f0 = (c_a, c_s).
 @compute @workgroup_size(256, 1, 1)
-fn noise_mix(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+fn noise_mix(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+        @builtin(local_invocation_index) li: u32) {
+    load_params(li);
     let i = index(gid, nwg);
     if (i >= p.n) { return; }
     y[p.y_off + i] = p.f0.x * a[p.a_off + i] + p.f0.y * b[p.b_off + i];
@@ -36,7 +49,9 @@ fn noise_mix(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
 
 // (x, y) = denorm(o), heading = pi tanh(o_2); tanh from exp(-2|x|), which cannot overflow.
 @compute @workgroup_size(256, 1, 1)
-fn decode(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+fn decode(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+        @builtin(local_invocation_index) li: u32) {
+    load_params(li);
     _ = b[0]; // every entry point has the same bindings
     let i = index(gid, nwg);
     if (i >= p.n) { return; }
@@ -52,7 +67,9 @@ fn decode(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
 
 // v[n, j] = max_p A[n, p, j]; i0 = P, i1 = d.
 @compute @workgroup_size(256, 1, 1)
-fn maxpool(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+fn maxpool(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+        @builtin(local_invocation_index) li: u32) {
+    load_params(li);
     _ = b[0]; // every entry point has the same bindings
     let i = index(gid, nwg);
     if (i >= p.n) { return; }

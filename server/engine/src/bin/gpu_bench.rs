@@ -1,0 +1,161 @@
+//! gpu-bench: the wgpu backend's whole-batch planning time (K rounds in one submission), per
+//! configuration, K and batch size: ms per batch, scenes/s, achieved FLOP/s against the same
+//! adapter's measured FP32 GEMM rate (this backend's GEMM kernel on a large square product),
+//! and the Pareto step's share of the time (from extra copies of its dispatch, which is
+//! idempotent: share = (t_with_extra - t) / extra / t).
+//!
+//!     cargo run --release -p evadrive-engine --bin gpu-bench -- --model models/paper \
+//!         [--batches 1,8,32,64,128,256] [--iterations 1,2,3,4] [--min-time 1] [--cpu] \
+//!         [--markdown OUT.md]
+
+#[path = "shared/flops.rs"]
+mod flops;
+
+use evadrive_engine::backend::wgpu::{context::AdapterPolicy, lab::KernelLab, WgpuBackend};
+use evadrive_engine::multi_round::LoopParams;
+use evadrive_engine::{Backend, BackendKind, Engine, Manifest, Model, SceneRequest};
+use std::fmt::Write;
+use std::time::Instant;
+
+fn list(s: &str) -> Vec<usize> {
+    s.split(',')
+        .map(|x| x.parse().expect("integer list"))
+        .collect()
+}
+
+/// Fastest of at least 3 timed calls after a warm-up, up to `min_time` seconds.
+fn time_it(min_time: f64, mut f: impl FnMut()) -> f64 {
+    f();
+    let (mut best, mut n, start) = (f64::INFINITY, 0, Instant::now());
+    while n < 3 || (start.elapsed().as_secs_f64() < min_time && n < 100) {
+        let t = Instant::now();
+        f();
+        best = best.min(t.elapsed().as_secs_f64());
+        n += 1;
+    }
+    best
+}
+
+fn request(m: &Manifest, s: usize, k: usize) -> SceneRequest {
+    let mut x = (s as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    let mut next = move || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        (x >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+    };
+    let mut ego = vec![0.0; m.d_ego];
+    ego[1] = 1.0;
+    ego[4] = 5.0 + next();
+    SceneRequest {
+        ego_status: ego,
+        history: (0..m.n_history * 3).map(|_| next()).collect(),
+        image_features: (0..m.n_image_tokens * m.d_image).map(|_| next()).collect(),
+        preference: [0.2; 5],
+        iterations: k,
+        guidance: m.default_guidance,
+        seed: 1000 + s as u64,
+    }
+}
+
+fn main() {
+    let (mut model_dir, mut batches, mut ks) = (
+        "models/paper".to_string(),
+        list("1,8,32,64,128,256"),
+        list("1,2,3,4"),
+    );
+    let (mut min_time, mut cpu, mut markdown) = (1.0f64, false, None::<String>);
+    let mut it = std::env::args().skip(1);
+    while let Some(flag) = it.next() {
+        if flag == "--cpu" {
+            cpu = true;
+            continue;
+        }
+        let v = it.next().unwrap_or_else(|| panic!("{flag} needs a value"));
+        match flag.as_str() {
+            "--model" => model_dir = v,
+            "--batches" => batches = list(&v),
+            "--iterations" => ks = list(&v),
+            "--min-time" => min_time = v.parse().unwrap(),
+            "--markdown" => markdown = Some(v),
+            f => panic!("unknown flag {f}"),
+        }
+    }
+    let model = Model::load(&model_dir).expect("model");
+    let m = model.manifest.clone();
+    let gpu = WgpuBackend::new(&model, AdapterPolicy::Any).expect("wgpu backend");
+    let adapter = gpu.adapter().to_string();
+    let params = LoopParams {
+        n_candidates: m.n_candidates,
+        n_poses: m.n_poses,
+        tau: m.tau,
+        vocabulary: model.actor("anchors").to_vec(),
+    };
+    let cpu_engine = cpu.then(|| Engine::from_model(&model, BackendKind::Cpu).unwrap());
+
+    // The adapter's FP32 rate: this backend's GEMM on a product big enough to fill it.
+    let lab = KernelLab::new().expect("kernel lab");
+    let software = adapter.contains("(Cpu");
+    let (gm, gk, gn) = if software {
+        (512, 256, 256)
+    } else {
+        (8192, 1024, 1024)
+    };
+    let t = lab.time_gemm(gm, gk, gn, if software { 3 } else { 20 });
+    let peak = 2.0 * (gm * gk * gn) as f64 / t;
+    drop(lab);
+
+    let (once, per_round) = flops::flops(&m);
+    let mut out = String::new();
+    writeln!(out, "adapter: {adapter}; model {}; FP32 GEMM ({gm}x{gk}x{gn}, this backend's kernel): {:.1} GFLOP/s", m.name, peak / 1e9).unwrap();
+    writeln!(out).unwrap();
+    let cpu_col = if cpu { " cpu-faer ms |" } else { "" };
+    writeln!(
+        out,
+        "| K | batch | ms/batch | scenes/s | GFLOP/s | % of GEMM rate | Pareto share |{cpu_col}"
+    )
+    .unwrap();
+    writeln!(
+        out,
+        "|---|---|---|---|---|---|---|{}",
+        if cpu { "---|" } else { "" }
+    )
+    .unwrap();
+    print!("{out}");
+    for &k in &ks {
+        for &b in &batches {
+            let reqs: Vec<SceneRequest> = (0..b).map(|s| request(&m, s, k)).collect();
+            let t0 = time_it(min_time, || {
+                gpu.plan_batch(&params, &reqs).expect("device loop");
+            });
+            let extra = 8;
+            let t1 = time_it(min_time / 2.0, || {
+                gpu.plan_profiled(&params, &reqs, extra);
+            });
+            let share = ((t1 - t0) / extra as f64 / t0).clamp(0.0, 1.0);
+            let fl = b as f64 * (once + k as f64 * per_round);
+            let cpu_ms = cpu_engine.as_ref().map(|e| {
+                format!(
+                    " {:.2} |",
+                    1e3 * time_it(min_time, || {
+                        e.plan(&reqs).unwrap();
+                    })
+                )
+            });
+            let line = format!(
+                "| {k} | {b} | {:.2} | {:.0} | {:.1} | {:.0}% | {:.1}% |{}",
+                t0 * 1e3,
+                b as f64 / t0,
+                fl / t0 / 1e9,
+                100.0 * fl / t0 / peak,
+                100.0 * share,
+                cpu_ms.unwrap_or_default()
+            );
+            println!("{line}");
+            writeln!(out, "{line}").unwrap();
+        }
+    }
+    if let Some(path) = markdown {
+        std::fs::write(path, out).expect("markdown");
+    }
+}
