@@ -32,13 +32,11 @@ impl Engine {
                     BackendKind::Wgpu => context::AdapterPolicy::Any,
                     _ => context::AdapterPolicy::Hardware,
                 };
-                if kind == BackendKind::Auto && context::probe(policy).is_none() {
-                    Box::new(CpuBackend::new(model))
-                } else {
-                    Box::new(
-                        WgpuBackend::new(model, policy)
-                            .map_err(|e| LoadError::Backend(e.to_string()))?,
-                    )
+                match WgpuBackend::new(model, policy) {
+                    Ok(b) => Box::new(b),
+                    // Auto: no hardware adapter, or one the model does not fit: the CPU.
+                    Err(_) if kind == BackendKind::Auto => Box::new(CpuBackend::new(model)),
+                    Err(e) => return Err(LoadError::Backend(e.to_string())),
                 }
             }
             #[cfg(not(feature = "wgpu"))]

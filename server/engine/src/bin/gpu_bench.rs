@@ -107,7 +107,19 @@ fn main() {
 
     let (once, per_round) = flops::flops(&m);
     let mut out = String::new();
-    writeln!(out, "adapter: {adapter}; model {}; FP32 GEMM ({gm}x{gk}x{gn}, this backend's kernel): {:.1} GFLOP/s", m.name, peak / 1e9).unwrap();
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    writeln!(
+        out,
+        "adapter: {adapter}; model {}; FP32 GEMM ({gm}x{gk}x{gn}, this backend's kernel): {:.1} \
+         GFLOP/s; load average at start: {}",
+        m.name,
+        peak / 1e9,
+        load.split_whitespace()
+            .take(3)
+            .collect::<Vec<_>>()
+            .join(" ")
+    )
+    .unwrap();
     writeln!(out).unwrap();
     let cpu_col = if cpu { " cpu-faer ms |" } else { "" };
     writeln!(
