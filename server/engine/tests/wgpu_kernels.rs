@@ -188,8 +188,15 @@ fn attention_local_causal_shared_heads() {
     let Some(lab) = lab() else { return };
     let mut rng = Rng(99);
     // (heads, dh, poses, candidates per scene, shared len): dh below, at and above 64 / threads.
-    for &(heads, dh, poses, cands, len) in &[(3, 7, 5, 4, 13), (2, 33, 3, 3, 70), (1, 70, 6, 2, 9)]
-    {
+    // P = 11 and a width of 904 keys split a candidate's rows over workgroups (8 + 3, 3 + 1).
+    let shapes = [
+        (3, 7, 5, 4, 13),
+        (2, 33, 3, 3, 70),
+        (1, 70, 6, 2, 9),
+        (2, 9, 11, 2, 20),
+        (1, 16, 4, 2, 900),
+    ];
+    for &(heads, dh, poses, cands, len) in &shapes {
         let d = heads * dh;
         let scenes = 2;
         let rows = scenes * cands * poses;

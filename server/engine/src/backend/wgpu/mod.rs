@@ -102,10 +102,8 @@ struct WgpuScene {
     index: usize,
 }
 
-/// Workgroup-memory bounds of the kernels (`kernels/attention.wgsl`, `gemm.wgsl`).
-const MAX_KEYS: usize = 1024;
-const MAX_DH: usize = 256;
-const WORKGROUP_BYTES: u32 = (MAX_KEYS + MAX_DH + 64) as u32 * 4;
+/// Workgroup memory the largest kernel (`kernels/attention.wgsl`) declares, in bytes.
+const WORKGROUP_BYTES: u32 = 15_488;
 
 impl WgpuBackend {
     pub fn new(model: &Model, policy: AdapterPolicy) -> Result<WgpuBackend, GpuError> {
@@ -130,11 +128,10 @@ impl WgpuBackend {
             }
         };
         need(
-            lim.max_compute_workgroup_storage_size >= WORKGROUP_BYTES.max(8192),
+            lim.max_compute_workgroup_storage_size >= WORKGROUP_BYTES,
             format!(
                 "{} bytes of workgroup memory, the kernels need {}",
-                lim.max_compute_workgroup_storage_size,
-                WORKGROUP_BYTES.max(8192)
+                lim.max_compute_workgroup_storage_size, WORKGROUP_BYTES
             ),
         )?;
         need(
@@ -143,9 +140,14 @@ impl WgpuBackend {
             "fewer than 256 invocations or 6 storage buffers per workgroup".into(),
         )?;
         let keys = dims.p + dims.mh + dims.l;
+        let (max_keys, max_dh) = (ops::ATTN_SCORES, ops::ATTN_MAX_DH);
         need(
-            keys <= MAX_KEYS && dims.dh <= MAX_DH,
-            format!("the model does not fit: {keys} attention keys (at most {MAX_KEYS}), head width {} (at most {MAX_DH})", dims.dh),
+            keys <= max_keys && dims.dh <= max_dh && dims.n <= 256,
+            format!(
+                "the model does not fit: {keys} attention keys (at most {max_keys}), head width \
+                 {} (at most {max_dh}), {} candidates (at most 256)",
+                dims.dh, dims.n
+            ),
         )?;
         let limit = pool::max_chunk(&gpu, &dims)?;
         let chunk = chunk.map_or(limit, |c| c.clamp(1, limit));

@@ -157,6 +157,11 @@ pub struct SharedKv<'a> {
     pub div: usize,
 }
 
+/// Bounds of `kernels/attention.wgsl` (`QR`, `SCORES`, `QS / QR`).
+pub const ATTN_ROWS: usize = 8;
+pub const ATTN_SCORES: usize = 2816;
+pub const ATTN_MAX_DH: usize = 128;
+
 pub struct AttnShape {
     pub rows: usize,
     pub poses: usize,
@@ -165,7 +170,7 @@ pub struct AttnShape {
 }
 
 /// `o = concat_j softmax(Q_j K_j^T / sqrt(d_h)) V_j` with local (own `P` rows, optionally
-/// causal) and shared keys in one softmax.
+/// causal) and shared keys in one softmax; `rows` is a multiple of `poses`.
 #[allow(clippy::too_many_arguments)]
 pub fn attention(
     rec: &mut Recorder,
@@ -193,6 +198,13 @@ pub fn attention(
         Some(s) => (s.kv, s.len, s.scene, s.div),
         None => (lk, 0, 0, 1),
     };
+    // Query rows per workgroup: their scores must fit the kernel's workgroup memory.
+    let width = l_on as usize * s.poses + len;
+    let qr = s.poses.min(ATTN_ROWS).min(ATTN_SCORES / width.max(1));
+    assert!(
+        qr >= 1 && s.dh <= ATTN_MAX_DH,
+        "attention shape beyond the kernel's bounds"
+    );
     let params = vec![
         s.rows as u32,
         s.poses as u32,
@@ -214,12 +226,17 @@ pub fn attention(
         scene as u32,
         div as u32,
         (1.0 / (s.dh as f32).sqrt()).to_bits(),
+        qr as u32,
+        0,
+        0,
+        0,
     ];
+    let groups = (s.rows / s.poses) * s.poses.div_ceil(qr) * s.heads;
     rec.dispatch(
         Kernel::Attention,
         params,
         &[q.buf, lk.buf, sk.buf, rowmap, o.buf],
-        (s.rows * s.heads) as u32,
+        groups as u32,
     );
 }
 
