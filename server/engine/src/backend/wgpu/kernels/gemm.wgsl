@@ -37,7 +37,7 @@ const BM: u32 = 64u;
 const BN: u32 = 64u;
 const BK: u32 = 16u;
 
-var<workgroup> as_: array<f32, 1024>; // [BK][BM]
+var<workgroup> as_: array<vec4<f32>, 256>; // [BK][BM / 4]: a thread's 4 rows are one vec4
 var<workgroup> bs: array<vec4<f32>, 256>; // [BK][BN / 4]
 
 fn a_index(r: u32, kk: u32) -> u32 {
@@ -60,7 +60,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let ty = lid.y;
     var acc: array<vec4<f32>, 4>;
     for (var k0 = 0u; k0 < p.k; k0 += BK) {
-        // A tile: 1024 values, 4 per thread; stored k-major so a thread reads its 4 rows as one vec4.
+        // A tile: 1024 values, 4 per thread, read along k (coalesced); stored k-major.
         for (var i = 0u; i < 4u; i++) {
             let e = li + i * 256u;
             let mm = e / BK;
@@ -69,7 +69,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             let kg = k0 + kk;
             var v = 0.0;
             if (r < p.rows && kg < p.k) { v = a[a_index(r, kg)]; }
-            as_[kk * BM + mm] = v;
+            as_[kk * 16u + mm / 4u][mm % 4u] = v;
         }
         // B tile: 16 x 64, one vec4 (4 columns) per thread.
         {
@@ -87,8 +87,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         }
         workgroupBarrier();
         for (var kk = 0u; kk < BK; kk++) {
-            let av = vec4<f32>(as_[kk * BM + ty * 4u], as_[kk * BM + ty * 4u + 1u],
-                               as_[kk * BM + ty * 4u + 2u], as_[kk * BM + ty * 4u + 3u]);
+            let av = as_[kk * 16u + ty];
             let bv = bs[kk * 16u + tx];
             acc[0] = fma(vec4<f32>(av[0]), bv, acc[0]);
             acc[1] = fma(vec4<f32>(av[1]), bv, acc[1]);
