@@ -1,7 +1,9 @@
 //! `evadrive-engine`: batched multi-round EvaDrive inference (models/README.md is the contract).
 //!
-//! [`Engine::load`] reads a model folder onto a [`Backend`]; [`Engine::plan`] runs the
-//! multi-round Pareto loop of [`multi_round`] for a batch of [`SceneRequest`]s.
+//! [`Engine::load`] reads a model folder onto a [`Backend`] (faer on the CPU, or wgpu compute
+//! with the feature `wgpu`, on by default); [`Engine::plan`] runs the multi-round Pareto loop
+//! for a batch of [`SceneRequest`]s: [`multi_round`] on the host for the CPU, the whole loop in
+//! one device submission for wgpu.
 
 pub mod backend;
 pub mod engine;
