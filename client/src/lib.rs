@@ -90,22 +90,36 @@ pub struct NamedScene {
     pub scene: pb::Scene,
 }
 
-/// The folder of the default scene set: `$EVADRIVE_SCENES`, else `models/golden` under the
-/// current directory, else the one in this source tree.
-pub fn default_scene_dir() -> PathBuf {
+/// The folder of a model's default scene set: `$EVADRIVE_SCENES`, else, under `models/` in the
+/// current directory or else in this source tree, `models/scenes` where it holds
+/// `<model>.safetensors` (the demo model's held-out scenes), else `models/golden` (the golden
+/// scenes of `tiny` and `paper`).
+pub fn default_scene_dir(model: &str) -> PathBuf {
     if let Ok(d) = std::env::var("EVADRIVE_SCENES") {
         return PathBuf::from(d);
     }
-    let here = PathBuf::from("models/golden");
-    if here.is_dir() {
-        return here;
+    let file = format!("{model}.safetensors");
+    let roots = [
+        PathBuf::from("models"),
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models"),
+    ];
+    for root in roots.iter().filter(|r| r.is_dir()) {
+        for sub in ["scenes", "golden"] {
+            if root.join(sub).join(&file).is_file() {
+                return root.join(sub);
+            }
+        }
     }
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/golden")
+    roots
+        .into_iter()
+        .find(|r| r.is_dir())
+        .unwrap_or_else(|| PathBuf::from("models"))
+        .join("golden")
 }
 
 /// The default scenes for a model: `scene.{s}.{ego_status,history,image_features}` of
-/// `<dir>/<model>.safetensors` (today the golden scenes; the demo model's held-out scenes will
-/// replace them).
+/// `<dir>/<model>.safetensors` (models/scenes/demo.safetensors holds the demo model's held-out
+/// scenes; other tensors of the file, such as `scene.{s}.world_index`, are ignored).
 pub fn default_scenes(dir: &Path, model: &str) -> Result<Vec<NamedScene>> {
     let path = dir.join(format!("{model}.safetensors"));
     let bytes = std::fs::read(&path).with_context(|| {
@@ -401,6 +415,12 @@ mod tests {
         assert_eq!(img.data.len(), 10 * 20 * 4);
         assert_eq!(s[0].scene.ego_status.len(), 8);
         assert_eq!(s[0].scene.history.len(), 9);
+        let demo = default_scenes(&default_scene_dir("demo"), "demo").unwrap();
+        assert_eq!(demo.len(), 100);
+        let img = demo[0].scene.image_features.as_ref().unwrap();
+        assert_eq!((img.tokens, img.channels), (32, 32));
+        assert_eq!(demo[0].scene.history.len(), 12);
+        assert!(default_scene_dir("tiny").ends_with("golden"));
         let err = default_scenes(&golden(), "nope").unwrap_err().to_string();
         assert!(
             err.contains("no default scenes for model \"nope\""),

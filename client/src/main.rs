@@ -81,8 +81,8 @@ struct PlanArgs {
     /// Which scene of the recording or of the default set.
     #[arg(long, default_value_t = 0)]
     index: usize,
-    /// Folder of the default scene set (`<model>.safetensors`); default: models/golden
-    /// (the golden scenes, until the demo model's held-out scenes replace them).
+    /// Folder of the default scene set (`<model>.safetensors`); default: models/scenes for the
+    /// demo model (its held-out scenes), models/golden for tiny and paper.
     #[arg(long, env = "EVADRIVE_SCENES")]
     scenes: Option<PathBuf>,
     /// conservative, balanced, aggressive or comfort.
@@ -276,7 +276,10 @@ async fn plan(
             .ok_or_else(|| anyhow!("--index {} but the recording holds {n} scenes", a.index))?
     } else {
         let m = model_info(ch.clone(), token, timeout).await?;
-        let dir = a.scenes.clone().unwrap_or_else(ec::default_scene_dir);
+        let dir = a
+            .scenes
+            .clone()
+            .unwrap_or_else(|| ec::default_scene_dir(&m.name));
         let v = ec::default_scenes(&dir, &m.name)?;
         let n = v.len();
         v.into_iter()

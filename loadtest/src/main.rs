@@ -334,7 +334,9 @@ async fn run(a: Args) -> Result<()> {
     let scenes = match &a.recording {
         Some(r) => ec::recorded_scenes(r)?,
         None => ec::default_scenes(
-            &a.scenes.clone().unwrap_or_else(ec::default_scene_dir),
+            &a.scenes
+                .clone()
+                .unwrap_or_else(|| ec::default_scene_dir(&info.name)),
             &info.name,
         )?,
     };

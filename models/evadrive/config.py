@@ -1,4 +1,4 @@
-"""The model manifest (README §8) and the two configurations of README §13."""
+"""The model manifest (README §8) and the configurations of README §13."""
 from __future__ import annotations
 
 import dataclasses
@@ -114,4 +114,9 @@ TINY = Config(name="tiny", d_model=32, n_heads=4, d_ffn=48, n_candidates=16, n_p
 PAPER = Config(name="paper", d_model=256, n_heads=8, d_ffn=1024, n_candidates=64, n_poses=8,
                n_history=4, n_image_tokens=256, d_image=512, d_ego=8, n_stage1_layers=2,
                n_decoder_layers=2, d_critic=256, default_guidance=8)
-CONFIGS = {"tiny": TINY, "paper": PAPER}
+# Trained on the synthetic world (evadrive.train); sized for 2 CPU cores (README §13, §16).
+DEMO = Config(name="demo", d_model=64, n_heads=4, d_ffn=128, n_candidates=20, n_poses=8,
+              n_history=4, n_image_tokens=32, d_image=32, d_ego=8, n_stage1_layers=2,
+              n_decoder_layers=1, d_critic=64, default_guidance=4)
+CONFIGS = {"tiny": TINY, "paper": PAPER, "demo": DEMO}
+RANDOM_CONFIGS = ("tiny", "paper")   # seeded random weights (make_models) and golden vectors

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import CONFIGS, PRESETS, Config
+from .config import CONFIGS, PRESETS, RANDOM_CONFIGS, Config
 
 ROOT = Path(__file__).resolve().parent.parent   # models/
 GOLDEN_DIR = ROOT / "golden"
@@ -196,7 +196,7 @@ def tie_summary(tensors: dict):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--check", action="store_true")
-    ap.add_argument("configs", nargs="*", default=list(CONFIGS))
+    ap.add_argument("configs", nargs="*", default=list(RANDOM_CONFIGS))
     args = ap.parse_args(argv)
     ok = True
     for name in args.configs:

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .config import CONFIGS
+from .config import CONFIGS, RANDOM_CONFIGS
 from .export import save_state
 from .weights import random_state
 
@@ -27,7 +27,7 @@ def make(name: str, out: Path) -> Path:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", type=Path, default=ROOT)
-    ap.add_argument("configs", nargs="*", default=list(CONFIGS))
+    ap.add_argument("configs", nargs="*", default=list(RANDOM_CONFIGS))
     args = ap.parse_args(argv)
     for name in args.configs:
         print(make(name, args.out))

@@ -31,13 +31,14 @@ impl std::ops::Deref for ModelDims {
 /// One scene's answer, as the engine gives it.
 pub type Answer = evadrive_engine::SceneResult;
 
-/// The default model compiled into the binary, used when no `--model` is given. It is loaded
-/// from memory, so the server writes nothing (a read-only root filesystem is fine).
+/// The default model compiled into the binary, used when no `--model` is given: the `demo`
+/// model trained on the synthetic world (`python -m evadrive.train`, models/README.md §17). It is
+/// loaded from memory, so the server writes nothing (a read-only root filesystem is fine).
 pub mod embedded {
-    pub const NAME: &str = "tiny";
-    pub const MANIFEST: &[u8] = include_bytes!("../../models/tiny/manifest.json");
-    pub const ACTOR: &[u8] = include_bytes!("../../models/tiny/actor.safetensors");
-    pub const CRITIC: &[u8] = include_bytes!("../../models/tiny/critic.safetensors");
+    pub const NAME: &str = "demo";
+    pub const MANIFEST: &[u8] = include_bytes!("../../models/demo/manifest.json");
+    pub const ACTOR: &[u8] = include_bytes!("../../models/demo/actor.safetensors");
+    pub const CRITIC: &[u8] = include_bytes!("../../models/demo/critic.safetensors");
 }
 
 /// The engine behind the queue.

@@ -103,7 +103,7 @@ def test_dockerignore_keeps_what_the_build_needs():
     rules = [l.strip() for l in (ROOT / ".dockerignore").read_text().splitlines() if l.strip() and not l.startswith("#")]
     for excluded in ("target", ".venv", ".git"):
         assert excluded in rules, excluded
-    for needed in ("server", "proto", "models", "Cargo.toml", "Cargo.lock", "models/tiny"):
+    for needed in ("server", "proto", "models", "Cargo.toml", "Cargo.lock", "models/tiny", "models/demo"):
         assert needed not in rules and f"{needed}/" not in rules, needed
     assert "!deploy/docker" in rules, "the healthcheck script is copied from deploy/docker"
     for copied in re.findall(r"^COPY (?!--from)(?:--\S+ )*(\S+) ", DOCKERFILE.read_text(), re.M):

@@ -13,6 +13,11 @@ def golden(config="tiny"):
     return load_file(str(ROOT / "models" / "golden" / f"{config}.safetensors"))
 
 
+def demo_scenes():
+    """The demo model's held-out scenes (models/scenes/demo.safetensors, the same layout)."""
+    return load_file(str(ROOT / "models" / "scenes" / "demo.safetensors"))
+
+
 def scene_arrays(g, s):
     return (g[f"scene.{s}.ego_status"], g[f"scene.{s}.history"], g[f"scene.{s}.image_features"])
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from harness import planner_pb2
-from scenes import golden, request, scene_arrays, trajectory
+from scenes import demo_scenes, golden, request, scene_arrays, trajectory
 
 PRESETS = ["conservative", "balanced", "aggressive", "comfort"]
 
@@ -25,14 +25,15 @@ def test_model_info(server):
 
 
 def test_embedded_default_model_needs_no_files():
-    """No --model: the model compiled into the binary, loaded from memory (no temp files)."""
+    """No --model: the model compiled into the binary (the trained demo model), loaded from
+    memory (no temp files)."""
     from harness import Server
     s = Server(model=None, env={"TMPDIR": "/nonexistent"})
     try:
-        assert s.planner.ModelInfo(planner_pb2.ModelInfoRequest()).name == "tiny"
-        g = golden("tiny")
-        ego, hist, img = scene_arrays(g, 0)
-        assert len(s.planner.Plan(request(ego, hist, img)).trajectory.poses) == 6
+        info = s.planner.ModelInfo(planner_pb2.ModelInfoRequest())
+        assert info.name == "demo" and info.n_poses == 8 and info.n_candidates == 20
+        ego, hist, img = scene_arrays(demo_scenes(), 0)
+        assert len(s.planner.Plan(request(ego, hist, img)).trajectory.poses) == 8
     finally:
         assert s.stop() == 0, s.logs()
 

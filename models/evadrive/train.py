@@ -1,0 +1,346 @@
+"""APO training of the actor and critic on the synthetic world (paper appendix; README §16, §17).
+
+    python -m evadrive.train --config demo --out models/demo
+
+Data: `--train` / `--val` scenes of world.py with their expert plans and features, generated
+once and cached under models/.cache (ignored by git). Anchors: k-means of the training experts
+(as DiffusionDrive's vocabulary). Every step runs the multi-round loop of README §6 in the graph
+(`--rounds` rounds: round t >= 1 starts from guidance drawn from round t-1's Pareto front under
+the critic, and the loss of later rounds back-propagates through the earlier ones).
+
+Generator (actor) and critic alternate in cycles of `--cycle` epochs (paper: 5), actor first:
+- actor: L_imitation (L1 of the candidate nearest to the expert, on T_pred and on the stage-I
+  poses Y1, plus classification of that candidate by the critic's preference-weighted logits;
+  in rounds t >= 1 also the mean L1 of all candidates, which start from guidance trajectories,
+  so that a round refines its front towards the expert)
+  + L_diversity (mean pairwise similarity exp(-dist / 2 m) of a scene's candidates, the
+  mutual-information proxy) + L_adv = -E[sum_i w_i r_i] + lambda KL(pi || pi_ref), with pi a
+  Gaussian of fixed 1 m scale around T_pred and pi_ref the actor frozen at the start of the cycle.
+  The first actor cycle is imitation only (the critic has not been trained yet).
+- critic: BCE of r against the scorer's sub-scores of the generated candidates of every round,
+  + the adversarial alignment E_gen[w . r] - E_expert[w . r] (expert-anchored candidates up,
+  generated ones down), with w a random preset per scene.
+Outputs: the model folder (export.save) of the epoch with the best validation PDMS (the README §6
+planner, K = 2, balanced, on the validation split), `models/train/<config>_log.csv` (one row per
+epoch) and `models/train/<config>_curve.png`.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import math
+import pickle
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import expert as _expert  # noqa: F401  (world.generate needs it)
+from . import features, pareto, scorer, world
+from .config import CONFIGS, PRESETS
+
+ROOT = Path(__file__).resolve().parent.parent
+SUB = scorer.SUBSCORES
+W = {"traj": 1.0, "heading": 5.0, "y1": 0.5, "refine": 0.5, "cls": 0.1, "div": 0.05, "adv": 0.1, "kl": 0.05,
+     "adv_critic": 0.05}
+
+
+# --- data ---------------------------------------------------------------------------------
+
+def _make(args):
+    split, i = args
+    sc = world.generate(split, i)
+    f = features.encode(sc)
+    return sc, f
+
+
+def dataset(split: str, n: int, workers: int, cache: Path):
+    """(scenes, arrays) for scenes 0..n-1 of split, cached as a pickle."""
+    path = cache / f"{split}_{n}.pkl"
+    if path.is_file():
+        return pickle.loads(path.read_bytes())
+    from multiprocessing import Pool
+
+    from tqdm import tqdm
+    jobs = [(split, i) for i in range(n)]
+    with Pool(workers) as pool:
+        out = list(tqdm(pool.imap(_make, jobs, chunksize=16), total=n, desc=f"scenes {split}"))
+    scenes = [s for s, _ in out]
+    arrays = {k: np.stack([f[k] for _, f in out]) for k in ("ego_status", "history", "image_features")}
+    arrays["expert"] = np.stack([s.expert for s in scenes]).astype(np.float32)
+    data = (scenes, arrays)
+    cache.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(pickle.dumps(data))
+    return data
+
+
+def kmeans_anchors(expert: np.ndarray, k: int, seed: int, iters: int = 50) -> np.ndarray:
+    """k-means over expert trajectories [S, P, 3] (x, y and 5 x heading) -> [k, P, 3]."""
+    g = np.random.default_rng(seed)
+    X = (expert * np.array([1, 1, 5.0])).reshape(len(expert), -1)
+    C = X[g.choice(len(X), k, replace=False)]
+    for _ in range(iters):
+        lab = ((X[:, None] - C[None]) ** 2).sum(-1).argmin(1)
+        for j in range(k):
+            if (lab == j).any():
+                C[j] = X[lab == j].mean(0)
+            else:                                   # an empty cluster takes the worst-fit point
+                C[j] = X[((X - C[lab]) ** 2).sum(-1).argmax()]
+    return (C.reshape(k, -1, 3) / np.array([1, 1, 5.0])).astype(np.float32)
+
+
+# --- the multi-round loop in the graph ----------------------------------------------------
+
+def rollout(actor, critic, cache, vocab, rounds: int, M: int, tau: float, gen, seeds):
+    """Rounds of README §6 with torch noise; returns [(Y1, T_pred, A_hat, r, anchors, eps)] per round."""
+    import torch
+    B = cache.ego.shape[0]
+    N, P = actor.cfg.n_candidates, actor.cfg.n_poses
+    anchors = vocab.expand(B, N, P, 3)
+    out = []
+    for t in range(rounds):
+        eps = torch.randn(B, N, P, 3, generator=gen)
+        y1, traj, a_hat = actor.propose(cache, anchors, eps)
+        r = critic(a_hat)
+        out.append((y1, traj, a_hat, r, anchors, eps))
+        if t < rounds - 1:
+            rn = r.detach().double().numpy()
+            idx = np.zeros((B, N), dtype=np.int64)
+            for b in range(B):
+                front = pareto.pareto_front(pareto.non_dominated_sort(rn[b]))
+                g, _ = pareto.sample_guidance(front, pareto.crowding_distance(rn[b][front]), M, N,
+                                              int(seeds[b]), t, tau)
+                idx[b] = g[np.arange(N) % M]                  # slot n takes g[n mod M]
+            anchors = torch.gather(traj, 1, torch.from_numpy(idx)[:, :, None, None].expand(B, N, P, 3))
+    return out
+
+
+def traj_l1(a, b):
+    """Mean L1 over poses of x, y and 5 x heading (metric), broadcast -> [...]."""
+    d = (a - b).abs()
+    return (d[..., 0] + d[..., 1] + W["heading"] * d[..., 2]).mean(-1)
+
+
+def weighted_logit(r, w):
+    """sum_i w_i logit(r_i): the critic's preference score before the sigmoid."""
+    import torch
+    return (torch.logit(r.clamp(1e-6, 1 - 1e-6)) * w[:, None, :]).sum(-1)
+
+
+def actor_loss(actor, critic, ref, cache, batch, vocab, args, gen, full: bool):
+    import torch
+    expert = batch["expert"]
+    seeds = batch["seed"]
+    rounds = rollout(actor, critic, cache, vocab, args.rounds, args.guidance, actor.cfg.tau, gen, seeds)
+    w = batch["w"]
+    terms = {"imit": 0.0, "cls": 0.0, "div": 0.0, "adv": 0.0, "kl": 0.0}
+    for t, (y1, traj, a_hat, r, anchors, _) in enumerate(rounds):
+        # the positive: nearest anchor in round 0 (each anchor learns a mode), nearest candidate later
+        key = anchors if t == 0 else traj
+        n_star = traj_l1(key.detach(), expert[:, None]).argmin(1)
+        pick = lambda x: x[torch.arange(len(x)), n_star]  # noqa: E731
+        terms["imit"] = terms["imit"] + traj_l1(pick(traj), expert).mean() \
+            + W["y1"] * traj_l1(actor.poses.denorm(pick(y1)), expert).mean()
+        if t > 0:   # refinement: every candidate started from a front member moves towards the expert
+            terms["imit"] = terms["imit"] + W["refine"] * traj_l1(traj, expert[:, None]).mean()
+        if full:
+            terms["cls"] = terms["cls"] + torch.nn.functional.cross_entropy(weighted_logit(r, w), n_star)
+            terms["adv"] = terms["adv"] - (r * w[:, None, :]).sum(-1).mean()
+    traj0 = rounds[0][1]
+    dist = (traj0[:, :, None, :, :2] - traj0[:, None, :, :, :2]).norm(dim=-1).mean(-1)   # [B, N, N]
+    N = dist.shape[1]
+    off = ~torch.eye(N, dtype=torch.bool)
+    terms["div"] = torch.exp(-dist[:, off] / 2.0).mean()
+    if full and ref is not None:
+        with torch.no_grad():                       # the reference on round 0's anchors and noise
+            _, theirs, _ = ref.propose(ref.encode_scene(batch["ego"], batch["hist"], batch["img"]),
+                                       rounds[0][4], rounds[0][5])
+        terms["kl"] = ((traj0 - theirs) ** 2).sum(-1).mean() / 2            # Gaussians of scale 1 m
+    loss = (W["traj"] * terms["imit"] + W["cls"] * terms["cls"] + W["div"] * terms["div"]
+            + W["adv"] * terms["adv"] + W["kl"] * terms["kl"])
+    return loss, {k: float(v) for k, v in terms.items()}
+
+
+def critic_loss(actor, critic, scenes, cache, batch, vocab, args, gen):
+    import torch
+    with torch.no_grad():
+        rounds = rollout(actor, critic, cache, vocab, args.rounds, args.guidance, actor.cfg.tau, gen, batch["seed"])
+    w = batch["w"]
+    a_hat = torch.cat([x[2] for x in rounds], 1)                       # [B, rounds N, P, d]
+    traj = torch.cat([x[1] for x in rounds], 1).double().numpy()
+    scores = [scorer.score(sc, traj[b]) for b, sc in enumerate(scenes)]
+    target = np.stack([np.stack([s[k] for k in SUB], -1) for s in scores])   # [B, rounds N, 5]
+    r = critic(a_hat.detach())
+    bce = torch.nn.functional.binary_cross_entropy(r, torch.from_numpy(target).float())
+    with torch.no_grad():
+        eps = torch.randn(len(scenes), 1, actor.cfg.n_poses, 3, generator=gen)
+        _, _, a_exp = actor.propose(cache, batch["expert"][:, None], eps)
+    r_exp = critic(a_exp)
+    adv = (r * w[:, None]).sum(-1).mean() - (r_exp * w[:, None]).sum(-1).mean()
+    return bce + W["adv_critic"] * adv, {"bce": float(bce), "adv_critic": float(adv),
+                                          "target_pdms": float(np.mean([s["PDMS"] for s in scores]))}
+
+
+# --- evaluation through the contract's planner ---------------------------------------------
+
+def evaluate(actor, critic, scenes, arrays, K: int = 2, M: int = 4, preset: str = "balanced") -> dict:
+    """The README §6 planner (float32, seed = scene index) on scenes; mean sub-scores of its answers."""
+    import torch
+
+    from .planner import Request, plan
+    reqs = [Request(arrays["ego_status"][i], arrays["history"][i], arrays["image_features"][i],
+                    np.array(PRESETS[preset], np.float32), K, M, i) for i in range(len(scenes))]
+    res = plan(actor, critic, reqs, dtype=torch.float32, trace=False)
+    s = [scorer.score(sc, r.trajectory) for sc, r in zip(scenes, res)]
+    return {k: float(np.mean([x[k] for x in s])) for k in SUB + ("PDMS",)}
+
+
+def constant_velocity(scene) -> np.ndarray:
+    t = world.DT * np.arange(1, 9)
+    return np.stack([scene.ego_speed * t, 0 * t, 0 * t], -1)
+
+
+def plot(rows, path: Path, ref_lines: dict):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    ep = [r["epoch"] for r in rows]
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4))
+    ax[0].plot(ep, [r["imit"] for r in rows], "o-", label="imitation (actor)")
+    ax[0].plot(ep, [r["div"] for r in rows], "o-", label="diversity (actor)")
+    ax[0].set_xlabel("epoch"), ax[0].set_title("actor losses (actor epochs)"), ax[0].legend()
+    ax[1].plot(ep, [r["bce"] for r in rows], "o-", label="BCE (critic)")
+    ax[1].plot(ep, [r["adv"] for r in rows], "o-", label="-E[w.r] (actor)")
+    ax[1].set_xlabel("epoch"), ax[1].set_title("critic / adversarial"), ax[1].legend()
+    ax[2].plot(ep, [r["val_PDMS"] for r in rows], "o-", label="trained, K=2 (planner)")
+    for name, v in ref_lines.items():
+        ax[2].axhline(v, ls="--", color="gray" if name == "constant velocity" else "green", label=name)
+    ax[2].set_xlabel("epoch"), ax[2].set_title("validation PDMS"), ax[2].legend(), ax[2].set_ylim(0, 1)
+    for a in ax:
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", default="demo")
+    ap.add_argument("--out", type=Path, default=ROOT / "demo")
+    ap.add_argument("--log-dir", type=Path, default=ROOT / "train")
+    ap.add_argument("--cache", type=Path, default=ROOT / ".cache")
+    ap.add_argument("--train", type=int, default=6000)
+    ap.add_argument("--val", type=int, default=200)
+    ap.add_argument("--epochs", type=int, default=30)
+    ap.add_argument("--cycle", type=int, default=5, help="epochs per generator/critic cycle (paper: 5)")
+    ap.add_argument("--steps", type=int, default=0, help="steps per epoch (0: one pass over --train)")
+    ap.add_argument("--batch", type=int, default=32)
+    ap.add_argument("--rounds", type=int, default=2, help="rounds of the multi-round loop in training")
+    ap.add_argument("--guidance", type=int, default=4)
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+
+    import torch
+    from tqdm import tqdm
+
+    from . import export
+    from .actor import Actor
+    from .critic import Critic
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    cfg = CONFIGS[args.config]
+    assert (cfg.n_image_tokens, cfg.d_image) == (features.N_TOKENS, features.D_FEATURE)
+
+    t0 = time.time()
+    train_scenes, tr = dataset("train", args.train, args.workers, args.cache)
+    val_scenes, va = dataset("val", args.val, args.workers, args.cache)
+    cv = np.mean([scorer.score(s, constant_velocity(s))["PDMS"] for s in val_scenes])
+    ex = np.mean([scorer.score(s, s.expert)["PDMS"] for s in val_scenes])
+    print(f"data ready in {time.time() - t0:.0f} s; val PDMS: expert {ex:.3f}, constant velocity {cv:.3f}")
+
+    actor, critic = Actor(cfg), Critic(cfg)
+    vocab_np = kmeans_anchors(tr["expert"], cfg.n_candidates, args.seed)
+    actor.anchors.copy_(torch.from_numpy(vocab_np))
+    vocab = actor.anchors[None]
+    opt_a = torch.optim.AdamW(actor.parameters(), lr=args.lr, weight_decay=1e-4)
+    opt_c = torch.optim.AdamW(critic.parameters(), lr=args.lr, weight_decay=1e-4)
+    steps = args.steps or len(train_scenes) // args.batch
+    total = {"actor": 0, "critic": 0}
+    for e in range(args.epochs):
+        total["actor" if (e // args.cycle) % 2 == 0 else "critic"] += steps
+    sched = {k: torch.optim.lr_scheduler.LambdaLR(o, lambda i, n=max(total[k], 1): 0.5 * (1 + math.cos(math.pi * min(i / n, 1))))
+             for k, o in (("actor", opt_a), ("critic", opt_c))}
+    presets = torch.tensor([PRESETS[k] for k in ("conservative", "balanced", "aggressive", "comfort")])
+    gen = torch.Generator().manual_seed(args.seed)
+    order_rng = np.random.default_rng(args.seed)
+    tensors = {"ego": torch.from_numpy(tr["ego_status"]), "hist": torch.from_numpy(tr["history"]),
+               "img": torch.from_numpy(tr["image_features"]), "expert": torch.from_numpy(tr["expert"])}
+    args.log_dir.mkdir(parents=True, exist_ok=True)
+    log_path = args.log_dir / f"{cfg.name}_log.csv"
+    rows, ref, best = [], None, (-1.0, 0)
+    for epoch in range(args.epochs):
+        cycle = epoch // args.cycle
+        phase = "actor" if cycle % 2 == 0 else "critic"
+        full = cycle > 0
+        if phase == "actor" and epoch % args.cycle == 0 and full:
+            ref = copy.deepcopy(actor).eval()                 # pi_ref: the actor at the cycle's start
+            for p in ref.parameters():
+                p.requires_grad_(False)
+        actor.train(phase == "actor"), critic.train(phase == "critic")
+        for p in actor.parameters():
+            p.requires_grad_(phase == "actor")
+        for p in critic.parameters():
+            p.requires_grad_(phase == "critic")
+        perm = order_rng.permutation(len(train_scenes))
+        sums, t_ep = {}, time.time()
+        bar = tqdm(range(steps), desc=f"epoch {epoch + 1}/{args.epochs} {phase}", leave=False)
+        for step in bar:
+            idx = perm[(step * args.batch) % len(perm):][:args.batch]
+            if len(idx) < args.batch:
+                idx = order_rng.choice(len(perm), args.batch, replace=False)
+            batch = {k: v[idx] for k, v in tensors.items()}
+            batch["seed"] = order_rng.integers(0, 2 ** 63, len(idx), dtype=np.uint64)
+            batch["w"] = presets[torch.from_numpy(order_rng.integers(0, 4, len(idx)))]
+            if phase == "actor":
+                cache = actor.encode_scene(batch["ego"], batch["hist"], batch["img"])
+                loss, terms = actor_loss(actor, critic, ref, cache, batch, vocab, args, gen, full)
+                opt_a.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(actor.parameters(), 1.0)
+                opt_a.step(), sched["actor"].step()
+            else:
+                with torch.no_grad():
+                    cache = actor.encode_scene(batch["ego"], batch["hist"], batch["img"])
+                loss, terms = critic_loss(actor, critic, [train_scenes[i] for i in idx], cache, batch, vocab, args, gen)
+                opt_c.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(critic.parameters(), 1.0)
+                opt_c.step(), sched["critic"].step()
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + v
+            bar.set_postfix(loss=f"{float(loss):.3f}")
+        actor.eval(), critic.eval()
+        val = evaluate(actor, critic, val_scenes, va)
+        row = {"epoch": epoch + 1, "phase": phase, "seconds": round(time.time() - t_ep, 1),
+               **{k: "" for k in ("imit", "cls", "div", "adv", "kl", "bce", "adv_critic", "target_pdms")},
+               **{k: round(v / steps, 5) for k, v in sums.items()},
+               **{f"val_{k}": round(v, 4) for k, v in val.items()}}
+        rows.append(row)
+        print(f"epoch {epoch + 1} {phase}: " + " ".join(f"{k}={v}" for k, v in row.items() if k not in ("epoch", "phase") and v != ""), flush=True)
+        with open(log_path, "w", newline="") as f:
+            wr = csv.DictWriter(f, fieldnames=list(rows[0]))
+            wr.writeheader()
+            wr.writerows(rows)
+        if val["PDMS"] >= best[0]:                             # keep the best validation epoch
+            best = (val["PDMS"], epoch + 1)
+            export.save(actor, critic, cfg, args.out)
+        plot([{k: (v if v != "" else np.nan) for k, v in r.items()} for r in rows],
+             args.log_dir / f"{cfg.name}_curve.png", {"expert": ex, "constant velocity": cv})
+    print(f"done in {time.time() - t0:.0f} s: {args.out} (epoch {best[1]}, val PDMS {best[0]:.4f}), {log_path}")
+
+
+if __name__ == "__main__":
+    main()
