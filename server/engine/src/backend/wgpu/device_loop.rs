@@ -22,7 +22,30 @@ struct Chunk {
 
 /// Plans validated requests; `pareto_repeat` extra copies of each Pareto dispatch (0 in
 /// service) let the benchmark measure the Pareto step's share of the time.
+///
+/// Scenes are ordered by descending K (stably) so that the scenes still running in round `t`
+/// are a prefix of their chunk and each round computes only those; answers return in request
+/// order. A scene's rows never meet another's, so the order changes no bits.
 pub fn plan(
+    net: &Net,
+    params: &LoopParams,
+    requests: &[SceneRequest],
+    pareto_repeat: usize,
+) -> Vec<SceneResult> {
+    let mut order: Vec<usize> = (0..requests.len()).collect();
+    order.sort_by_key(|&i| std::cmp::Reverse(requests[i].iterations));
+    let sorted: Vec<SceneRequest> = order.iter().map(|&i| requests[i].clone()).collect();
+    let planned = plan_sorted(net, params, &sorted, pareto_repeat);
+    let mut out: Vec<Option<SceneResult>> = (0..requests.len()).map(|_| None).collect();
+    for (res, &i) in planned.into_iter().zip(&order) {
+        out[i] = Some(res);
+    }
+    out.into_iter()
+        .map(|r| r.expect("every scene planned"))
+        .collect()
+}
+
+fn plan_sorted(
     net: &Net,
     params: &LoopParams,
     requests: &[SceneRequest],
@@ -91,14 +114,16 @@ pub fn plan(
         scene::encode(&mut rec, net, &set, s);
         let (rb, cb) = ((s * span * 4) as u64, (s * n * O * 4) as u64);
         for t in 0..rounds {
-            let t64 = t as u64;
-            rec.copy(&set.anchors, 0, &set.hist_anchors, t64 * rb, rb);
-            record_round(&mut rec, net, &set, s, t * s * span);
-            rec.copy(&set.y1, 0, &set.hist_y1, t64 * rb, rb);
-            rec.copy(&set.cand, 0, &set.hist_cand, t64 * rb, rb);
-            rec.copy(&set.rewards, 0, &set.hist_rewards, t64 * cb, cb);
+            // The first `a` scenes (K > t) run this round; round t's history keeps stride `s`.
+            let a = reqs.iter().filter(|r| r.iterations > t).count();
+            let (t64, ra, ca) = (t as u64, (a * span * 4) as u64, (a * n * O * 4) as u64);
+            rec.copy(&set.anchors, 0, &set.hist_anchors, t64 * rb, ra);
+            record_round(&mut rec, net, &set, a, t * s * span);
+            rec.copy(&set.y1, 0, &set.hist_y1, t64 * rb, ra);
+            rec.copy(&set.cand, 0, &set.hist_cand, t64 * rb, ra);
+            rec.copy(&set.rewards, 0, &set.hist_rewards, t64 * cb, ca);
             for _ in 0..=pareto_repeat {
-                pareto::record(&mut rec, net, &set, s, t);
+                pareto::record(&mut rec, net, &set, a, s, t);
             }
         }
         chunks.push(Chunk {

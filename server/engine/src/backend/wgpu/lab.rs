@@ -195,7 +195,7 @@ impl KernelLab {
             scenes as u32,
             1.0f32.to_bits(),
             f32::INFINITY.to_bits(),
-            0,
+            scenes as u32,
         ];
         let mut rec = Recorder::default();
         rec.dispatch(

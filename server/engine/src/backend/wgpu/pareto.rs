@@ -5,8 +5,9 @@ use super::pool::Set;
 use super::Net;
 
 /// Ranks, front, crowding, guidance, next anchors and (last round) the final pick of round `t`
-/// for `jobs` scenes; results land in `set.pout`, the next anchors in `set.anchors`.
-pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, t: usize) {
+/// for the first `jobs` scenes; results land in `set.pout` (`stride` scenes per round), the next
+/// anchors in `set.anchors`.
+pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, stride: usize, t: usize) {
     let d = &net.dims;
     let params = vec![
         d.n as u32,
@@ -16,7 +17,7 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, t: usize) {
         jobs as u32,
         d.tau.to_bits(),
         f32::INFINITY.to_bits(),
-        0,
+        stride as u32,
     ];
     rec.dispatch(
         Kernel::Pareto,

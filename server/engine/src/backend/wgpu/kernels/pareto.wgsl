@@ -6,7 +6,8 @@
 struct Params {
     n: u32, poses: u32, round: u32, k_max: u32,
     // inf_bits: +inf from the host (a WGSL constant cannot be infinite).
-    jobs: u32, tau: f32, inf_bits: u32, _p1: u32,
+    // jobs: scenes this round; stride: scenes per round in `pout` (the chunk's).
+    jobs: u32, tau: f32, inf_bits: u32, stride: u32,
 }
 
 // Parameters are read through workgroup memory: lavapipe specialises (recompiles) a shader
@@ -80,7 +81,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let m_scene = workgroupUniformLoad(&shared_m);
     if (p.round >= k_scene) { return; }
     let n = p.n;
-    let out = (p.round * p.jobs + j) * (3u * n + 1u);
+    let out = (p.round * p.stride + j) * (3u * n + 1u);
 
     for (var i = li; i < n * O; i += 64u) { r[i] = rewards[j * n * O + i]; }
     for (var i = li; i < n; i += 64u) { rank[i] = 0u; }
