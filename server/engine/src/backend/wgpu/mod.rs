@@ -1,8 +1,18 @@
 //! The wgpu backend: every network operation of the head as WGSL compute kernels (see
 //! `kernels/`), weights uploaded once, pipelines built once, buffers pooled per batch size.
 //!
+//! Two ways in: `Backend::plan_batch` (what `Engine::plan` uses) runs the whole K-round loop,
+//! Pareto step included, in one submission with one readback (`device_loop`); the trait's
+//! `encode_scenes` + `round` let the host loop (`multi_round`, `Engine::plan_stepwise`) drive
+//! the same kernels round by round (tests compare the two).
+//!
 //! A scene's rows never interact with another scene's inside a kernel, and every reduction
-//! runs in a fixed order, so a scene's bits do not depend on its batch.
+//! runs in a fixed order, so a scene's bits do not depend on its batch. The device Pareto step
+//! works in float32 (WGSL has no portable float64): ranks and fronts compare the same float32
+//! rewards as the host, so they are identical; crowding distances, guidance scores and the final
+//! `w . r` are float32 roundings of the contract's float64 values, far inside the near-tie
+//! margins of models/README.md §9. Noise and Gumbel values are drawn on the host (Philox,
+//! float64, §7) and uploaded once per batch.
 
 mod anchor_init;
 pub mod context;

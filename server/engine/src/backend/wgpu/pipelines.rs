@@ -150,14 +150,6 @@ impl Recorder {
         }
     }
 
-    pub fn len(&self) -> usize {
-        self.ops.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.ops.is_empty()
-    }
-
     /// Everything recorded, encoded into `encoder`.
     pub fn encode(self, gpu: &Gpu, pipes: &Pipelines, encoder: &mut wgpu::CommandEncoder) {
         let align = gpu.limits.min_uniform_buffer_offset_alignment.max(16) as usize;
