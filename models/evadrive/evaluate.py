@@ -25,6 +25,7 @@ import platform
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -99,6 +100,23 @@ def _row(scores: list) -> dict:
     return {k: float(np.mean([s[k] for s in scores])) for k in KEYS}
 
 
+def _auc(pairs) -> float:
+    """Pooled ROC AUC of scores vs binary labels over [(scores [N], labels [N]), ...]; NaN if one class."""
+    x = np.concatenate([p[0] for p in pairs]).astype(np.float64)
+    y = np.concatenate([p[1] for p in pairs])
+    pos, neg = x[y], x[~y]
+    if len(pos) == 0 or len(neg) == 0:
+        return float("nan")
+    order = np.argsort(np.concatenate([pos, neg]), kind="mergesort")
+    ranks = np.empty(len(order))
+    ranks[order] = np.arange(1, len(order) + 1)
+    allv = np.concatenate([pos, neg])
+    for v in np.unique(allv):          # average ranks over ties
+        m = allv == v
+        ranks[m] = ranks[m].mean()
+    return float((ranks[:len(pos)].sum() - len(pos) * (len(pos) + 1) / 2) / (len(pos) * len(neg)))
+
+
 def _score1(sc, traj) -> dict:
     s = scorer.score(sc, np.asarray(traj, dtype=np.float64)[None], sc.progress_bound)
     return {k: float(s[k][0]) for k in KEYS}
@@ -164,17 +182,34 @@ def evaluate(addr: str, model: Path, scene_file: Path, n_scenes: int, seeds, wor
             best = int(np.argmax(all1["PDMS"]))
             base["actor round 1, best candidate (oracle)"].append({k: float(all1[k][best]) for k in KEYS})
 
+    # Why rounds help or hurt: how well the critic ranks candidates per objective, per round
+    # (K = 4 plans): AUC of its r_i for the candidates whose true sub-score is 1 vs below 1.
+    calib = {t: {k: [] for k in scorer.SUBSCORES} for t in range(4)}
+    truth_mean = {t: {k: [] for k in KEYS} for t in range(4)}
+    for i, sc in enumerate(worlds):
+        for s in seeds:
+            for t, r in enumerate(plans[(i, s, "balanced", 4)].rounds):
+                true = scorer.score(sc, r.candidates.astype(np.float64), sc.progress_bound)
+                for j, k in enumerate(scorer.SUBSCORES):
+                    calib[t][k].append((r.candidate_rewards[:, j], true[k] >= 1.0 - 1e-9))
+                for k in KEYS:
+                    truth_mean[t][k].append(float(np.mean(true[k])))
+    critic = {t: {**{k: _auc(calib[t][k]) for k in scorer.SUBSCORES},
+                  **{f"mean {k}": float(np.mean(truth_mean[t][k])) for k in KEYS}} for t in range(4)}
+
     def front_means(k):
         return [float(np.mean([f[t] for f in fronts[k]])) for t in range(k)]
 
+    rel = lambda p: os.path.relpath(p, ROOT)  # noqa: E731
     return {
-        "model": str(model), "scenes": str(scene_file), "split": split, "n_scenes": len(items),
+        "model": rel(model), "scenes": rel(scene_file), "split": split, "n_scenes": len(items),
         "seeds": list(seeds), "default_iterations": k_default, "backend": info.backend,
         "n_candidates": info.n_candidates, "plans": len(jobs), "plan_wall_s": wall,
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.processor() or ''}".strip(", "),
         "by_k": {k: {**_row(v), "front_sizes": front_means(k)} for k, v in by_k.items()},
         "by_preset": {p: _row(v) for p, v in by_preset.items()},
         "baselines": {n: _row(v) for n, v in base.items()},
+        "critic": critic,
         "_plans": plans, "_worlds": worlds,
     }
 
@@ -189,8 +224,24 @@ def _table(rows: dict, first: str, extra=None) -> str:
     return "\n".join(out)
 
 
-def picture(res: dict, path: Path, picks=(0, 1, 2, 3)):
+def pick_scenes(res: dict) -> list:
+    """A turn left, a turn right, a static obstacle ahead, and the worst plan (a failure)."""
+    k, seed = res["default_iterations"], res["seeds"][0]
+    ws = res["_worlds"]
+    picks = []
+    for want in ("left", "right"):
+        picks += [i for i, sc in enumerate(ws) if world.COMMANDS[sc.command] == want][:1]
+    ahead = [i for i, sc in enumerate(ws)
+             if any(st and 0 < a[0] < 40 and abs(a[1]) < 6 for st, a in zip(sc.agent_static, sc.agents_at(0.0)))]
+    picks += [i for i in ahead if i not in picks][:1]
+    pdms = [_score1(sc, res["_plans"][(i, seed, "balanced", k)].trajectory)["PDMS"] for i, sc in enumerate(ws)]
+    picks += [i for i in np.argsort(pdms, kind="stable") if i not in picks][:1]
+    return [int(i) for i in picks] + [i for i in range(len(ws)) if i not in picks][:4 - len(picks)]
+
+
+def picture(res: dict, path: Path, picks=None):
     """BEV of a few scenes at the default K, balanced: forward is up, left is left."""
+    picks = pick_scenes(res) if picks is None else picks
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -223,11 +274,14 @@ def picture(res: dict, path: Path, picks=(0, 1, 2, 3)):
         ax.plot(*xy(sc.expert), color="tab:green", lw=2, ls="--", zorder=5, label="expert")
         ax.plot(*xy(p.trajectory), color="tab:red", lw=2, marker=".", zorder=6, label="chosen")
         s = _score1(sc, p.trajectory)
-        ax.set_title(f"scene {i} ({world.COMMANDS[sc.command]}), K={k}\nPDMS {s['PDMS']:.2f} "
-                     f"(expert {_score1(sc, sc.expert)['PDMS']:.2f}), front {len(last.front)}",
+        subs = " ".join(f"{kk} {s[kk]:.1f}" for kk in scorer.SUBSCORES)
+        ax.set_title(f"scene {i} ({world.COMMANDS[sc.command]}), K={k}, front {len(last.front)}\n"
+                     f"PDMS {s['PDMS']:.2f} (expert {_score1(sc, sc.expert)['PDMS']:.2f})\n{subs}",
                      fontsize=9)
-        ax.set_xlim(-20, 20)
-        ax.set_ylim(-10, 60)
+        near = [a[0] for a, st in zip(a0, sc.agent_static) if st and 0 < a[0] < 40 and abs(a[1]) < 6]
+        top = max([20.0, float(np.max(last.candidates[..., 0])), float(np.max(sc.expert[:, 0]))] + near) + 6
+        ax.set_ylim(-6, top)
+        ax.set_xlim(-(top + 6) / 4, (top + 6) / 4)
         ax.set_aspect("equal")
         ax.tick_params(labelsize=7)
     np.atleast_1d(axes)[0].legend(loc="lower left", fontsize=8)
@@ -262,6 +316,17 @@ def report(res: dict, out: Path, command: str):
         "",
         _table(res["baselines"], "planner"),
         "",
+        "## The critic per round (K = 4, balanced)",
+        "",
+        "AUC of the critic's predicted reward r_i at telling candidates whose true sub-score is 1",
+        "from the rest (0.5 = chance), and the true mean score of all N candidates of the round.",
+        "",
+        "| round | " + " | ".join(f"AUC {k}" for k in scorer.SUBSCORES) + " | "
+        + " | ".join(f"mean {k}" for k in KEYS) + " |",
+        "|" + "---|" * (1 + len(scorer.SUBSCORES) + len(KEYS)),
+        *[f"| {t + 1} | " + " | ".join(f"{c[k]:.3f}" for k in scorer.SUBSCORES) + " | "
+          + " | ".join(f"{c['mean ' + k]:.3f}" for k in KEYS) + " |" for t, c in res["critic"].items()],
+        "",
         "![BEV of four held-out scenes](bev.png)",
         "",
     ]
@@ -284,7 +349,7 @@ def main(argv=None):
     server = None
     addr = a.addr
     if addr is None:
-        server = Server(a.model, a.out / "server.log")
+        server = Server(a.model, Path(tempfile.gettempdir()) / "evadrive-evaluate-server.log")
         server.wait_serving()
         addr = server.addr
     try:
