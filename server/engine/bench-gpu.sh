@@ -2,7 +2,8 @@
 # The wgpu backend's benchmark (results in server/engine/BENCH-GPU.md).
 #   bash server/engine/bench-gpu.sh              # GPU machine: paper configuration, K = 1..4, batch 1..256
 #   bash server/engine/bench-gpu.sh --lavapipe   # no GPU: tiny configuration on lavapipe, small batches
-# CPU=1 adds the CPU backend's time for the same batches; OUT=FILE keeps the markdown table.
+# CPU=1 adds the CPU backend's time for the same batches; OUT=FILE keeps the markdown table;
+# EVADRIVE_WGPU_GEMM=64|128 forces one GEMM tile kernel (A/B the size threshold in ops::gemm_tile).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 cargo build --release -p evadrive-engine --bin gpu-bench

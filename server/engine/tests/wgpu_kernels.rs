@@ -6,7 +6,7 @@
 mod common;
 
 use evadrive_engine::backend::wgpu::lab::{KernelLab, Operand};
-use evadrive_engine::backend::wgpu::ops::{AttnShape, ACCUMULATE, RELU, SIGMOID};
+use evadrive_engine::backend::wgpu::ops::{gemm_tile, AttnShape, ACCUMULATE, RELU, SIGMOID};
 use evadrive_engine::pareto;
 
 fn lab() -> Option<KernelLab> {
@@ -41,8 +41,19 @@ fn close(got: &[f32], want: &[f64], tol: f64, ctx: &str) {
 #[test]
 fn gemm_shapes_strides_epilogues() {
     let Some(lab) = lab() else { return };
+    // rows >= 8192 with n >= 128 take the 128 x 128 kernel, the rest the 64 x 64 one; both
+    // kernels run every shape and must agree bit for bit.
+    assert_eq!(
+        (
+            gemm_tile(8200, 130),
+            gemm_tile(8200, 127),
+            gemm_tile(300, 200)
+        ),
+        (128, 64, 64)
+    );
     let mut rng = Rng(0x5eed);
     let shapes = [
+        (8200, 19, 130),
         (1, 1, 1),
         (3, 5, 7),
         (65, 17, 63),
@@ -62,6 +73,7 @@ fn gemm_shapes_strides_epilogues() {
             let table = rng.vec(modulo * n);
             let extra = (fi % 2 == 1).then_some((&table[..], 1usize, modulo));
             let got = lab.gemm(
+                64,
                 rows,
                 Operand {
                     data: &a,
@@ -77,6 +89,28 @@ fn gemm_shapes_strides_epilogues() {
                 },
                 flags,
                 extra,
+            );
+            let big = lab.gemm(
+                128,
+                rows,
+                Operand {
+                    data: &a,
+                    off: a_off,
+                    ld: a_ld,
+                },
+                &w,
+                &b,
+                Operand {
+                    data: &c0,
+                    off: c_off,
+                    ld: c_ld,
+                },
+                flags,
+                extra,
+            );
+            assert!(
+                got == big,
+                "gemm {rows}x{k}x{n} flags {flags}: 64 vs 128 tile kernels differ"
             );
             let mut want: Vec<f64> = c0.iter().map(|&v| v as f64).collect();
             for r in 0..rows {

@@ -46,11 +46,13 @@ impl KernelLab {
         f32s(&submit_and_read(&self.gpu, &self.pipes, rec, &[(out, 0, size)])[0])
     }
 
-    /// `c = epilogue(a W^T + b)`, `W [n, k]` as PyTorch stores it; `c` holds the initial
-    /// output (read when `flags` has ACCUMULATE); `extra` = (table, div, modulo).
+    /// `c = epilogue(a W^T + b)` with the 64 or 128 tile kernel, `W [n, k]` as PyTorch stores
+    /// it; `c` holds the initial output (read when `flags` has ACCUMULATE); `extra` = (table,
+    /// div, modulo).
     #[allow(clippy::too_many_arguments)]
     pub fn gemm(
         &self,
+        tile: u32,
         rows: usize,
         a: Operand<'_>,
         w: &[f32],
@@ -82,7 +84,7 @@ impl KernelLab {
         };
         let map = self.buffer(&[0u32]);
         let mut rec = Recorder::default();
-        ops::gemm(
+        ops::gemm_with_tile(
             &mut rec,
             &wb,
             &map,
@@ -92,6 +94,7 @@ impl KernelLab {
             Mat::at(&cb, c.off, c.ld),
             flags,
             ex,
+            tile,
         );
         self.run(rec, &cb)
     }

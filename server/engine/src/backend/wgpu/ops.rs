@@ -59,6 +59,20 @@ pub enum Extra<'a> {
     },
 }
 
+/// The GEMM tile for a shape: 128 x 128 (`gemm128.wgsl`) where there are enough tiles to fill
+/// a GPU, else 64 x 64 (`gemm.wgsl`); both give the same bits. The threshold is a guess not yet
+/// measured on a GPU: `EVADRIVE_WGPU_GEMM=64|128` forces one (for `bench-gpu.sh` A/B runs).
+pub fn gemm_tile(rows: usize, n: usize) -> u32 {
+    static FORCED: std::sync::OnceLock<Option<u32>> = std::sync::OnceLock::new();
+    let forced = *FORCED.get_or_init(|| {
+        std::env::var("EVADRIVE_WGPU_GEMM")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .filter(|t| *t == 64 || *t == 128)
+    });
+    forced.unwrap_or(if rows >= 8192 && n >= 128 { 128 } else { 64 })
+}
+
 /// `c = epilogue(a W^T + b)` over `rows` rows.
 #[allow(clippy::too_many_arguments)]
 pub fn gemm(
@@ -72,8 +86,31 @@ pub fn gemm(
     flags: u32,
     extra: Extra<'_>,
 ) {
-    let tiles_n = lin.n_out.div_ceil(64);
-    let tiles_m = (rows as u32).div_ceil(64);
+    let tile = gemm_tile(rows, lin.n_out as usize);
+    gemm_with_tile(rec, weights, rowmap, lin, rows, a, c, flags, extra, tile);
+}
+
+/// `gemm` with the tile (64 or 128) chosen by the caller.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_with_tile(
+    rec: &mut Recorder,
+    weights: &Buffer,
+    rowmap: &Buffer,
+    lin: Lin,
+    rows: usize,
+    a: Mat<'_>,
+    c: Mat<'_>,
+    flags: u32,
+    extra: Extra<'_>,
+    tile: u32,
+) {
+    let kernel = if tile == 128 {
+        Kernel::Gemm128
+    } else {
+        Kernel::Gemm
+    };
+    let tiles_n = lin.n_out.div_ceil(tile);
+    let tiles_m = (rows as u32).div_ceil(tile);
     let (mode, xb, x_off, x_div, x_mod) = match extra {
         Extra::None => (0, weights, 0, 1, 1),
         Extra::Cyclic {
@@ -107,7 +144,7 @@ pub fn gemm(
         0,
     ];
     rec.dispatch(
-        Kernel::Gemm,
+        kernel,
         params,
         &[a.buf, weights, xb, rowmap, c.buf],
         tiles_m * tiles_n,

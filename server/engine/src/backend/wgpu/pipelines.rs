@@ -7,6 +7,7 @@ use wgpu::util::DeviceExt;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kernel {
     Gemm,
+    Gemm128,
     LayerNorm,
     Attention,
     NormPose,
@@ -16,8 +17,9 @@ pub enum Kernel {
     Pareto,
 }
 
-const ALL: [Kernel; 8] = [
+const ALL: [Kernel; 9] = [
     Kernel::Gemm,
+    Kernel::Gemm128,
     Kernel::LayerNorm,
     Kernel::Attention,
     Kernel::NormPose,
@@ -31,6 +33,7 @@ impl Kernel {
     fn source(self) -> (&'static str, &'static str) {
         match self {
             Kernel::Gemm => (include_str!("kernels/gemm.wgsl"), "main"),
+            Kernel::Gemm128 => (include_str!("kernels/gemm128.wgsl"), "main"),
             Kernel::LayerNorm => (include_str!("kernels/layernorm.wgsl"), "main"),
             Kernel::Attention => (include_str!("kernels/attention.wgsl"), "main"),
             Kernel::NormPose => (include_str!("kernels/pointwise.wgsl"), "norm_pose"),
