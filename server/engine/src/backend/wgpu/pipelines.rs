@@ -29,18 +29,29 @@ const ALL: [Kernel; 9] = [
     Kernel::Pareto,
 ];
 
+/// A kernel's module source: `kernels/prelude.wgsl` (binding 0 and `load_params`, which every
+/// kernel repeated word for word) followed by the kernel's own file, since WGSL has no #include.
+macro_rules! shader {
+    ($file:literal) => {
+        concat!(
+            include_str!("kernels/prelude.wgsl"),
+            include_str!(concat!("kernels/", $file))
+        )
+    };
+}
+
 impl Kernel {
     fn source(self) -> (&'static str, &'static str) {
         match self {
-            Kernel::Gemm => (include_str!("kernels/gemm.wgsl"), "main"),
-            Kernel::Gemm128 => (include_str!("kernels/gemm128.wgsl"), "main"),
-            Kernel::LayerNorm => (include_str!("kernels/layernorm.wgsl"), "main"),
-            Kernel::Attention => (include_str!("kernels/attention.wgsl"), "main"),
-            Kernel::NormPose => (include_str!("kernels/pointwise.wgsl"), "norm_pose"),
-            Kernel::NoiseMix => (include_str!("kernels/pointwise.wgsl"), "noise_mix"),
-            Kernel::Decode => (include_str!("kernels/pointwise.wgsl"), "decode"),
-            Kernel::MaxPool => (include_str!("kernels/pointwise.wgsl"), "maxpool"),
-            Kernel::Pareto => (include_str!("kernels/pareto.wgsl"), "main"),
+            Kernel::Gemm => (shader!("gemm.wgsl"), "main"),
+            Kernel::Gemm128 => (shader!("gemm128.wgsl"), "main"),
+            Kernel::LayerNorm => (shader!("layernorm.wgsl"), "main"),
+            Kernel::Attention => (shader!("attention.wgsl"), "main"),
+            Kernel::NormPose => (shader!("pointwise.wgsl"), "norm_pose"),
+            Kernel::NoiseMix => (shader!("pointwise.wgsl"), "noise_mix"),
+            Kernel::Decode => (shader!("pointwise.wgsl"), "decode"),
+            Kernel::MaxPool => (shader!("pointwise.wgsl"), "maxpool"),
+            Kernel::Pareto => (shader!("pareto.wgsl"), "main"),
         }
     }
 }

@@ -11,16 +11,7 @@ struct Params {
     x_mod: u32, tiles_n: u32, _p0: u32, _p1: u32,
 }
 
-// Parameters are read through workgroup memory: lavapipe specialises (recompiles) a shader
-// on uniform values that steer control flow, which costs ~65 ms a dispatch.
-@group(0) @binding(0) var<uniform> pu: Params;
-var<workgroup> p_wg: Params;
-var<private> p: Params;
-
-fn load_params(li: u32) {
-    if (li == 0u) { p_wg = pu; }
-    p = workgroupUniformLoad(&p_wg);
-}
+// Binding 0 (`pu`), `p` and `load_params`: prelude.wgsl, prepended by pipelines.rs.
 @group(0) @binding(1) var<storage, read> a: array<f32>;
 // W^T [k, n] at w_off and bias [n] at b_off (the weights buffer).
 @group(0) @binding(2) var<storage, read> w: array<f32>;

@@ -6,16 +6,7 @@ struct Params {
     g_off: u32, b_off: u32, eps: f32, _p0: u32,
 }
 
-// Parameters are read through workgroup memory: lavapipe specialises (recompiles) a shader
-// on uniform values that steer control flow, which costs ~65 ms a dispatch.
-@group(0) @binding(0) var<uniform> pu: Params;
-var<workgroup> p_wg: Params;
-var<private> p: Params;
-
-fn load_params(li: u32) {
-    if (li == 0u) { p_wg = pu; }
-    p = workgroupUniformLoad(&p_wg);
-}
+// Binding 0 (`pu`), `p` and `load_params`: prelude.wgsl, prepended by pipelines.rs.
 @group(0) @binding(1) var<storage, read> x: array<f32>;
 @group(0) @binding(2) var<storage, read> w: array<f32>;
 @group(0) @binding(3) var<storage, read_write> y: array<f32>;
