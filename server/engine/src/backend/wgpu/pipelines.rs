@@ -30,12 +30,13 @@ const ALL: [Kernel; 9] = [
 ];
 
 /// A kernel's module source: `kernels/prelude.wgsl` (binding 0 and `load_params`, which every
-/// kernel repeated word for word) followed by the kernel's own file, since WGSL has no #include.
+/// kernel repeated word for word) followed by the kernel's own files, since WGSL has no
+/// #include. The two GEMM tiles share `gemm_common.wgsl` (all but the tile constants and `main`).
 macro_rules! shader {
-    ($file:literal) => {
+    ($($file:literal),+) => {
         concat!(
             include_str!("kernels/prelude.wgsl"),
-            include_str!(concat!("kernels/", $file))
+            $(include_str!(concat!("kernels/", $file))),+
         )
     };
 }
@@ -43,8 +44,8 @@ macro_rules! shader {
 impl Kernel {
     fn source(self) -> (&'static str, &'static str) {
         match self {
-            Kernel::Gemm => (shader!("gemm.wgsl"), "main"),
-            Kernel::Gemm128 => (shader!("gemm128.wgsl"), "main"),
+            Kernel::Gemm => (shader!("gemm.wgsl", "gemm_common.wgsl"), "main"),
+            Kernel::Gemm128 => (shader!("gemm128.wgsl", "gemm_common.wgsl"), "main"),
             Kernel::LayerNorm => (shader!("layernorm.wgsl"), "main"),
             Kernel::Attention => (shader!("attention.wgsl"), "main"),
             Kernel::NormPose => (shader!("pointwise.wgsl"), "norm_pose"),
