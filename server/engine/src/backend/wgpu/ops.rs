@@ -1,7 +1,9 @@
 //! One recorded dispatch per network operation: the parameter layouts of the WGSL kernels.
 
 use super::pipelines::{Kernel, Recorder};
+use super::pool::Set;
 use super::weights::{Lin, Ln};
+use super::Net;
 use wgpu::Buffer;
 
 pub const RELU: u32 = 1;
@@ -302,4 +304,56 @@ pub fn pointwise(
     ];
     params.extend(f0.iter().chain(&f1).map(|v| v.to_bits()));
     rec.dispatch(kernel, params, &[a, b, y], (n as u32).div_ceil(256));
+}
+
+// Shorthands for the stages (anchor_init, scene, stage1, stage2, critic): the network's weights
+// buffer, the set's row map and the model's width and eps, which every call there repeats.
+
+/// `gemm` on `net`'s weights with no extra vector.
+#[allow(clippy::too_many_arguments)]
+pub fn linear(
+    rec: &mut Recorder,
+    net: &Net,
+    set: &Set,
+    lin: Lin,
+    rows: usize,
+    a: Mat<'_>,
+    c: Mat<'_>,
+    flags: u32,
+) {
+    gemm(
+        rec,
+        &net.w.buf,
+        &set.rowmap,
+        lin,
+        rows,
+        a,
+        c,
+        flags,
+        Extra::None,
+    );
+}
+
+/// `y = norm(x)` over `rows` rows of the model width (both buffers from offset 0).
+pub fn norm(rec: &mut Recorder, net: &Net, ln: Ln, rows: usize, x: &Buffer, y: &Buffer) {
+    let d = &net.dims;
+    layer_norm(rec, &net.w.buf, ln, rows, d.d, d.eps, (x, 0), (y, 0));
+}
+
+/// `c = last(l1(relu(l0(a))))` through `hidden`: the two-layer MLPs (FFN, output head, critic);
+/// `last` is the second layer's epilogue.
+#[allow(clippy::too_many_arguments)]
+pub fn mlp2(
+    rec: &mut Recorder,
+    net: &Net,
+    set: &Set,
+    (l0, l1): (Lin, Lin),
+    rows: usize,
+    a: Mat<'_>,
+    hidden: Mat<'_>,
+    c: Mat<'_>,
+    last: u32,
+) {
+    linear(rec, net, set, l0, rows, a, hidden, RELU);
+    linear(rec, net, set, l1, rows, hidden, c, last);
 }

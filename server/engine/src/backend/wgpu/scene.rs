@@ -1,7 +1,7 @@
 //! Scene tokens, once per request (models/README.md §4): `H'`, `F'`, every stage-I layer's
 //! and MHCA_S's keys and values, and the ego half of `anchor_init.mlp.0`; all stay on the device.
 
-use super::ops::{gemm, pointwise, Extra, Mat};
+use super::ops::{gemm, linear, pointwise, Extra, Mat};
 use super::pipelines::{Kernel, Recorder};
 use super::pool::Set;
 use super::Net;
@@ -65,49 +65,45 @@ pub fn encode(rec: &mut Recorder, net: &Net, set: &Set, scenes: usize) {
         },
     );
     for (i, layer) in w.stage1.iter().enumerate() {
-        gemm(
+        linear(
             rec,
-            wb,
-            &set.rowmap,
+            net,
+            set,
             layer.attn.kv,
             scenes * mem,
             Mat::at(&set.mem, 0, d.d),
             Mat::at(&set.skv, stage1_kv_off(net, set, i), 2 * d.d),
             0,
-            Extra::None,
         );
     }
-    gemm(
+    linear(
         rec,
-        wb,
-        &set.rowmap,
+        net,
+        set,
         w.cross.kv,
         scenes * d.l,
         Mat::at(&set.mem, d.mh * d.d, d.d).grouped(d.l, mem),
         Mat::at(&set.skv, cross_kv_off(net, set), 2 * d.d),
         0,
-        Extra::None,
     );
-    gemm(
+    linear(
         rec,
-        wb,
-        &set.rowmap,
+        net,
+        set,
         w.ego_embed,
         scenes,
         Mat::at(&set.ego, 0, d.e),
         Mat::at(&set.egoe, 0, d.d),
         0,
-        Extra::None,
     );
-    gemm(
+    linear(
         rec,
-        wb,
-        &set.rowmap,
+        net,
+        set,
         w.ego_half,
         scenes,
         Mat::at(&set.egoe, 0, d.d),
         Mat::at(&set.sbias, 0, d.d),
         0,
-        Extra::None,
     );
 }

@@ -2,9 +2,7 @@
 //! `X += MHA(norm1(X), [A0 (causal); H'; F'])`, `X += FFN(norm2(X))`; then `A_AR = norm(X)`
 //! and `Y1 = pose_head(A_AR)`.
 
-use super::ops::{
-    attention, gemm, layer_norm, AttnShape, Extra, Kv, Mat, SharedKv, ACCUMULATE, RELU,
-};
+use super::ops::{attention, linear, mlp2, norm, AttnShape, Kv, Mat, SharedKv, ACCUMULATE};
 use super::pipelines::Recorder;
 use super::pool::Set;
 use super::scene::stage1_kv_off;
@@ -21,16 +19,15 @@ pub fn project_add(
     x: &wgpu::Buffer,
 ) {
     let d = net.dims.d;
-    gemm(
+    linear(
         rec,
-        &net.w.buf,
-        &set.rowmap,
+        net,
+        set,
         lin,
         rows,
         Mat::at(&set.o, 0, d),
         Mat::at(x, 0, d),
         ACCUMULATE,
-        Extra::None,
     );
 }
 
@@ -43,35 +40,24 @@ pub fn ffn_add(
     rows: usize,
     x: &wgpu::Buffer,
 ) {
-    let (d, wb) = (&net.dims, &net.w.buf);
-    layer_norm(rec, wb, layer.norm2, rows, d.d, d.eps, (x, 0), (&set.u, 0));
-    gemm(
+    let d = &net.dims;
+    norm(rec, net, layer.norm2, rows, x, &set.u);
+    mlp2(
         rec,
-        wb,
-        &set.rowmap,
-        layer.up,
+        net,
+        set,
+        (layer.up, layer.down),
         rows,
         Mat::at(&set.u, 0, d.d),
         Mat::at(&set.h, 0, d.f),
-        RELU,
-        Extra::None,
-    );
-    gemm(
-        rec,
-        wb,
-        &set.rowmap,
-        layer.down,
-        rows,
-        Mat::at(&set.h, 0, d.f),
         Mat::at(x, 0, d.d),
         ACCUMULATE,
-        Extra::None,
     );
 }
 
 /// Stage I of `jobs` jobs: `set.x` holds `A0` on entry; `A_AR` ends in `set.aar`, `Y1` in `set.y1`.
 pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
-    let (d, w, wb) = (&net.dims, &net.w, &net.w.buf);
+    let (d, w) = (&net.dims, &net.w);
     let rows = jobs * d.n * d.p;
     let shape = AttnShape {
         rows,
@@ -80,38 +66,27 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
         dh: d.dh,
     };
     for (i, layer) in w.stage1.iter().enumerate() {
-        layer_norm(
+        norm(rec, net, layer.norm1, rows, &set.x, &set.u);
+        linear(
             rec,
-            wb,
-            layer.norm1,
-            rows,
-            d.d,
-            d.eps,
-            (&set.x, 0),
-            (&set.u, 0),
-        );
-        gemm(
-            rec,
-            wb,
-            &set.rowmap,
+            net,
+            set,
             layer.attn.q,
             rows,
             Mat::at(&set.u, 0, d.d),
             Mat::at(&set.q, 0, d.d),
             0,
-            Extra::None,
         );
         // The anchor part of the memory is A0 itself (not normalised).
-        gemm(
+        linear(
             rec,
-            wb,
-            &set.rowmap,
+            net,
+            set,
             layer.attn.kv,
             rows,
             Mat::at(&set.a0, 0, d.d),
             Mat::at(&set.kva, 0, 2 * d.d),
             0,
-            Extra::None,
         );
         let off = stage1_kv_off(net, set, i);
         attention(
@@ -144,25 +119,15 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
         project_add(rec, net, set, layer.attn.o, rows, &set.x);
         ffn_add(rec, net, set, layer, rows, &set.x);
     }
-    layer_norm(
+    norm(rec, net, w.s1_norm, rows, &set.x, &set.aar);
+    linear(
         rec,
-        wb,
-        w.s1_norm,
-        rows,
-        d.d,
-        d.eps,
-        (&set.x, 0),
-        (&set.aar, 0),
-    );
-    gemm(
-        rec,
-        wb,
-        &set.rowmap,
+        net,
+        set,
         w.pose_head,
         rows,
         Mat::at(&set.aar, 0, d.d),
         Mat::at(&set.y1, 0, 3),
         0,
-        Extra::None,
     );
 }

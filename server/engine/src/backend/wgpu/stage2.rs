@@ -3,7 +3,7 @@
 //! decoder's self-attention layers, `A_hat = norm(Z)` and the output MLP to `T_pred`.
 
 use super::ops::{
-    attention, gemm, layer_norm, pointwise, AttnShape, Extra, Kv, Mat, SharedKv, ACCUMULATE, RELU,
+    attention, gemm, linear, mlp2, norm, pointwise, AttnShape, Extra, Kv, Mat, SharedKv, ACCUMULATE,
 };
 use super::pipelines::{Kernel, Recorder};
 use super::pool::Set;
@@ -52,26 +52,16 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, eps_off: us
     );
 
     // MHCA_S: every candidate reads its scene's image keys.
-    layer_norm(
+    norm(rec, net, w.cross_norm, rows, &set.z, &set.u);
+    linear(
         rec,
-        wb,
-        w.cross_norm,
-        rows,
-        d.d,
-        d.eps,
-        (&set.z, 0),
-        (&set.u, 0),
-    );
-    gemm(
-        rec,
-        wb,
-        &set.rowmap,
+        net,
+        set,
         w.cross.q,
         rows,
         Mat::at(&set.u, 0, d.d),
         Mat::at(&set.q, 0, d.d),
         0,
-        Extra::None,
     );
     let off = cross_kv_off(net, set);
     attention(
@@ -96,26 +86,16 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, eps_off: us
     project_add(rec, net, set, w.cross.o, rows, &set.z);
 
     for layer in &w.decoder {
-        layer_norm(
+        norm(rec, net, layer.norm1, rows, &set.z, &set.u);
+        linear(
             rec,
-            wb,
-            layer.norm1,
-            rows,
-            d.d,
-            d.eps,
-            (&set.z, 0),
-            (&set.u, 0),
-        );
-        gemm(
-            rec,
-            wb,
-            &set.rowmap,
+            net,
+            set,
             layer.attn.qkv,
             rows,
             Mat::at(&set.u, 0, d.d),
             Mat::at(&set.q, 0, 3 * d.d),
             0,
-            Extra::None,
         );
         attention(
             rec,
@@ -137,37 +117,17 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, eps_off: us
         project_add(rec, net, set, layer.attn.o, rows, &set.z);
         ffn_add(rec, net, set, layer, rows, &set.z);
     }
-    layer_norm(
+    norm(rec, net, w.s2_norm, rows, &set.z, &set.u);
+    mlp2(
         rec,
-        wb,
-        w.s2_norm,
-        rows,
-        d.d,
-        d.eps,
-        (&set.z, 0),
-        (&set.u, 0),
-    );
-    gemm(
-        rec,
-        wb,
-        &set.rowmap,
-        w.head0,
+        net,
+        set,
+        (w.head0, w.head2),
         rows,
         Mat::at(&set.u, 0, d.d),
         Mat::at(&set.o, 0, d.d),
-        RELU,
-        Extra::None,
-    );
-    gemm(
-        rec,
-        wb,
-        &set.rowmap,
-        w.head2,
-        rows,
-        Mat::at(&set.o, 0, d.d),
         Mat::at(&set.oo, 0, 3),
         0,
-        Extra::None,
     );
     pointwise(
         rec,
