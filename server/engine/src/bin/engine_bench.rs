@@ -8,10 +8,13 @@
 
 #[path = "shared/flops.rs"]
 mod flops;
+#[path = "shared/request.rs"]
+mod request;
 
-use evadrive_engine::{BackendKind, Engine, Manifest, SceneRequest};
+use evadrive_engine::{BackendKind, Engine, SceneRequest};
 use flops::flops;
 use rayon::prelude::*;
+use request::request;
 use std::time::Instant;
 
 struct Args {
@@ -117,28 +120,6 @@ fn gemm_rate(m: usize, k: usize, n: usize, min_time: f64) -> (f64, f64) {
     });
     let per_core = 2.0 * (threads * m * n * k) as f64 / t / 1e9;
     (split, per_core)
-}
-
-fn request(m: &Manifest, s: usize, k: usize) -> SceneRequest {
-    let mut x = (s as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    let mut next = move || {
-        x ^= x << 13;
-        x ^= x >> 7;
-        x ^= x << 17;
-        (x >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
-    };
-    let mut ego = vec![0.0; m.d_ego];
-    ego[1] = 1.0;
-    ego[4] = 5.0 + next();
-    SceneRequest {
-        ego_status: ego,
-        history: (0..m.n_history * 3).map(|_| next()).collect(),
-        image_features: (0..m.n_image_tokens * m.d_image).map(|_| next()).collect(),
-        preference: [0.2; 5],
-        iterations: k,
-        guidance: m.default_guidance,
-        seed: 1000 + s as u64,
-    }
 }
 
 const NOTES: &str = "

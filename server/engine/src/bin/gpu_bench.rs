@@ -10,10 +10,13 @@
 
 #[path = "shared/flops.rs"]
 mod flops;
+#[path = "shared/request.rs"]
+mod request;
 
 use evadrive_engine::backend::wgpu::{context::AdapterPolicy, lab::KernelLab, WgpuBackend};
 use evadrive_engine::multi_round::LoopParams;
-use evadrive_engine::{Backend, BackendKind, Engine, Manifest, Model, SceneRequest};
+use evadrive_engine::{Backend, BackendKind, Engine, Model, SceneRequest};
+use request::request;
 use std::fmt::Write;
 use std::time::Instant;
 
@@ -34,28 +37,6 @@ fn time_it(min_time: f64, mut f: impl FnMut()) -> f64 {
         n += 1;
     }
     best
-}
-
-fn request(m: &Manifest, s: usize, k: usize) -> SceneRequest {
-    let mut x = (s as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    let mut next = move || {
-        x ^= x << 13;
-        x ^= x >> 7;
-        x ^= x << 17;
-        (x >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
-    };
-    let mut ego = vec![0.0; m.d_ego];
-    ego[1] = 1.0;
-    ego[4] = 5.0 + next();
-    SceneRequest {
-        ego_status: ego,
-        history: (0..m.n_history * 3).map(|_| next()).collect(),
-        image_features: (0..m.n_image_tokens * m.d_image).map(|_| next()).collect(),
-        preference: [0.2; 5],
-        iterations: k,
-        guidance: m.default_guidance,
-        seed: 1000 + s as u64,
-    }
 }
 
 fn main() {
