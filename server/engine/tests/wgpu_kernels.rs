@@ -72,42 +72,29 @@ fn gemm_shapes_strides_epilogues() {
             let modulo = 1 + si % 4;
             let table = rng.vec(modulo * n);
             let extra = (fi % 2 == 1).then_some((&table[..], 1usize, modulo));
-            let got = lab.gemm(
-                64,
-                rows,
-                Operand {
-                    data: &a,
-                    off: a_off,
-                    ld: a_ld,
-                },
-                &w,
-                &b,
-                Operand {
-                    data: &c0,
-                    off: c_off,
-                    ld: c_ld,
-                },
-                flags,
-                extra,
-            );
-            let big = lab.gemm(
-                128,
-                rows,
-                Operand {
-                    data: &a,
-                    off: a_off,
-                    ld: a_ld,
-                },
-                &w,
-                &b,
-                Operand {
-                    data: &c0,
-                    off: c_off,
-                    ld: c_ld,
-                },
-                flags,
-                extra,
-            );
+            // Both tile kernels on the same operands.
+            let run = |tile| {
+                lab.gemm(
+                    tile,
+                    rows,
+                    Operand {
+                        data: &a,
+                        off: a_off,
+                        ld: a_ld,
+                    },
+                    &w,
+                    &b,
+                    Operand {
+                        data: &c0,
+                        off: c_off,
+                        ld: c_ld,
+                    },
+                    flags,
+                    extra,
+                )
+            };
+            let got = run(64);
+            let big = run(128);
             assert!(
                 got == big,
                 "gemm {rows}x{k}x{n} flags {flags}: 64 vs 128 tile kernels differ"
