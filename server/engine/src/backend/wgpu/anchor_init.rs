@@ -1,7 +1,7 @@
 //! Anchor initialisation (models/README.md §4): `A0 = mlp.2(relu(fold(norm(a)) + ego half)) +
 //! time_embed[p]`, the pose half of `mlp.0` folded with `pose_embed` at load.
 
-use super::ops::{gemm, pointwise, Extra, Mat, RELU};
+use super::ops::{gemm, pose_map, Extra, Mat, RELU};
 use super::pipelines::{Kernel, Recorder};
 use super::pool::Set;
 use super::Net;
@@ -10,16 +10,13 @@ use super::Net;
 pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
     let (d, w, wb) = (&net.dims, &net.w, &net.w.buf);
     let rows = jobs * d.n * d.p;
-    pointwise(
+    pose_map(
         rec,
+        net,
         Kernel::NormPose,
         rows * 3,
-        (&set.anchors, 0),
-        (&set.anchors, 0),
-        (&set.anchn, 0),
-        [0, 0],
-        d.pose_offset,
-        d.pose_scale,
+        &set.anchors,
+        &set.anchn,
     );
     gemm(
         rec,

@@ -357,3 +357,44 @@ pub fn mlp2(
     linear(rec, net, set, l0, rows, a, hidden, RELU);
     linear(rec, net, set, l1, rows, hidden, c, last);
 }
+
+/// A pose transform (`Kernel::NormPose` or `Kernel::Decode`) of `n` floats under the model's
+/// pose offset and scale.
+pub fn pose_map(
+    rec: &mut Recorder,
+    net: &Net,
+    kernel: Kernel,
+    n: usize,
+    src: &Buffer,
+    dst: &Buffer,
+) {
+    let d = &net.dims;
+    pointwise(
+        rec,
+        kernel,
+        n,
+        (src, 0),
+        (src, 0),
+        (dst, 0),
+        [0, 0],
+        d.pose_offset,
+        d.pose_scale,
+    );
+}
+
+/// The scene keys and values a candidate attends to: per scene `len` rows of `[k; v]` (width
+/// 2d) in `set.skv` from float `off`, shared by the scene's N P query rows.
+pub fn scene_kv<'a>(net: &Net, set: &'a Set, off: usize, len: usize) -> SharedKv<'a> {
+    let d = &net.dims;
+    SharedKv {
+        kv: Kv {
+            buf: &set.skv,
+            k_off: off,
+            v_off: off + d.d,
+            ld: 2 * d.d,
+        },
+        len,
+        scene: len * 2 * d.d,
+        div: d.n * d.p,
+    }
+}

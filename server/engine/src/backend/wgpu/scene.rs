@@ -1,7 +1,7 @@
 //! Scene tokens, once per request (models/README.md §4): `H'`, `F'`, every stage-I layer's
 //! and MHCA_S's keys and values, and the ego half of `anchor_init.mlp.0`; all stay on the device.
 
-use super::ops::{gemm, linear, pointwise, Extra, Mat};
+use super::ops::{gemm, linear, pose_map, Extra, Mat};
 use super::pipelines::{Kernel, Recorder};
 use super::pool::Set;
 use super::Net;
@@ -20,16 +20,13 @@ pub fn cross_kv_off(net: &Net, set: &Set) -> usize {
 pub fn encode(rec: &mut Recorder, net: &Net, set: &Set, scenes: usize) {
     let (d, w, wb) = (&net.dims, &net.w, &net.w.buf);
     let mem = d.mh + d.l;
-    pointwise(
+    pose_map(
         rec,
+        net,
         Kernel::NormPose,
         scenes * d.mh * 3,
-        (&set.hist, 0),
-        (&set.hist, 0),
-        (&set.histn, 0),
-        [0, 0],
-        d.pose_offset,
-        d.pose_scale,
+        &set.hist,
+        &set.histn,
     );
     // H' rows then F' rows of each scene, one memory block of M_h + L rows per scene.
     gemm(

@@ -2,7 +2,7 @@
 //! `X += MHA(norm1(X), [A0 (causal); H'; F'])`, `X += FFN(norm2(X))`; then `A_AR = norm(X)`
 //! and `Y1 = pose_head(A_AR)`.
 
-use super::ops::{attention, linear, mlp2, norm, AttnShape, Kv, Mat, SharedKv, ACCUMULATE};
+use super::ops::{attention, linear, mlp2, norm, scene_kv, AttnShape, Kv, Mat, ACCUMULATE};
 use super::pipelines::Recorder;
 use super::pool::Set;
 use super::scene::stage1_kv_off;
@@ -55,6 +55,20 @@ pub fn ffn_add(
     );
 }
 
+/// A layer's residual updates after its attention (output in `set.o`): `x += o W_o + b`, then
+/// `x += FFN(norm2(x))`.
+pub fn finish_layer(
+    rec: &mut Recorder,
+    net: &Net,
+    set: &Set,
+    layer: &Layer,
+    rows: usize,
+    x: &wgpu::Buffer,
+) {
+    project_add(rec, net, set, layer.attn.o, rows, x);
+    ffn_add(rec, net, set, layer, rows, x);
+}
+
 /// Stage I of `jobs` jobs: `set.x` holds `A0` on entry; `A_AR` ends in `set.aar`, `Y1` in `set.y1`.
 pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
     let (d, w) = (&net.dims, &net.w);
@@ -103,21 +117,10 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
                 },
                 true,
             )),
-            Some(SharedKv {
-                kv: Kv {
-                    buf: &set.skv,
-                    k_off: off,
-                    v_off: off + d.d,
-                    ld: 2 * d.d,
-                },
-                len: d.mh + d.l,
-                scene: (d.mh + d.l) * 2 * d.d,
-                div: d.n * d.p,
-            }),
+            Some(scene_kv(net, set, off, d.mh + d.l)),
             Mat::at(&set.o, 0, d.d),
         );
-        project_add(rec, net, set, layer.attn.o, rows, &set.x);
-        ffn_add(rec, net, set, layer, rows, &set.x);
+        finish_layer(rec, net, set, layer, rows, &set.x);
     }
     norm(rec, net, w.s1_norm, rows, &set.x, &set.aar);
     linear(

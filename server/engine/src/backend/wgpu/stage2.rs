@@ -3,12 +3,13 @@
 //! decoder's self-attention layers, `A_hat = norm(Z)` and the output MLP to `T_pred`.
 
 use super::ops::{
-    attention, gemm, linear, mlp2, norm, pointwise, AttnShape, Extra, Kv, Mat, SharedKv, ACCUMULATE,
+    attention, gemm, linear, mlp2, norm, pointwise, pose_map, scene_kv, AttnShape, Extra, Kv, Mat,
+    ACCUMULATE,
 };
 use super::pipelines::{Kernel, Recorder};
 use super::pool::Set;
 use super::scene::cross_kv_off;
-use super::stage1::{ffn_add, project_add};
+use super::stage1::{finish_layer, project_add};
 use super::Net;
 
 /// Stage II of `jobs` jobs with the noise at float `eps_off` of `set.eps`: `A_hat` ends in
@@ -70,17 +71,7 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, eps_off: us
         &shape,
         Mat::at(&set.q, 0, d.d),
         None,
-        Some(SharedKv {
-            kv: Kv {
-                buf: &set.skv,
-                k_off: off,
-                v_off: off + d.d,
-                ld: 2 * d.d,
-            },
-            len: d.l,
-            scene: d.l * 2 * d.d,
-            div: d.n * d.p,
-        }),
+        Some(scene_kv(net, set, off, d.l)),
         Mat::at(&set.o, 0, d.d),
     );
     project_add(rec, net, set, w.cross.o, rows, &set.z);
@@ -114,8 +105,7 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, eps_off: us
             None,
             Mat::at(&set.o, 0, d.d),
         );
-        project_add(rec, net, set, layer.attn.o, rows, &set.z);
-        ffn_add(rec, net, set, layer, rows, &set.z);
+        finish_layer(rec, net, set, layer, rows, &set.z);
     }
     norm(rec, net, w.s2_norm, rows, &set.z, &set.u);
     mlp2(
@@ -129,15 +119,5 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, eps_off: us
         Mat::at(&set.oo, 0, 3),
         0,
     );
-    pointwise(
-        rec,
-        Kernel::Decode,
-        rows * 3,
-        (&set.oo, 0),
-        (&set.oo, 0),
-        (&set.cand, 0),
-        [0, 0],
-        d.pose_offset,
-        d.pose_scale,
-    );
+    pose_map(rec, net, Kernel::Decode, rows * 3, &set.oo, &set.cand);
 }
