@@ -31,8 +31,9 @@ pub fn project_add(
     );
 }
 
+/// A layer's residual updates after its attention (output in `set.o`): `x += o W_o + b`, then
 /// `x += FFN(norm2(x))`.
-pub fn ffn_add(
+pub fn finish_layer(
     rec: &mut Recorder,
     net: &Net,
     set: &Set,
@@ -41,6 +42,7 @@ pub fn ffn_add(
     x: &wgpu::Buffer,
 ) {
     let d = &net.dims;
+    project_add(rec, net, set, layer.attn.o, rows, x);
     norm(rec, net, layer.norm2, rows, x, &set.u);
     mlp2(
         rec,
@@ -53,20 +55,6 @@ pub fn ffn_add(
         Mat::at(x, 0, d.d),
         ACCUMULATE,
     );
-}
-
-/// A layer's residual updates after its attention (output in `set.o`): `x += o W_o + b`, then
-/// `x += FFN(norm2(x))`.
-pub fn finish_layer(
-    rec: &mut Recorder,
-    net: &Net,
-    set: &Set,
-    layer: &Layer,
-    rows: usize,
-    x: &wgpu::Buffer,
-) {
-    project_add(rec, net, set, layer.attn.o, rows, x);
-    ffn_add(rec, net, set, layer, rows, x);
 }
 
 /// Stage I of `jobs` jobs: `set.x` holds `A0` on entry; `A_AR` ends in `set.aar`, `Y1` in `set.y1`.
