@@ -12,7 +12,11 @@ struct Params {
 @group(0) @binding(2) var<storage, read> b: array<f32>;
 @group(0) @binding(3) var<storage, read_write> y: array<f32>;
 
-fn index(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
+// Every entry point's start: the parameters, then its element index. Each entry point keeps all
+// three bindings in its interface (`_ = b[0]`), so they share one bind group layout.
+fn begin(gid: vec3<u32>, nwg: vec3<u32>, li: u32) -> u32 {
+    load_params(li);
+    _ = b[0];
     return gid.x + gid.y * nwg.x * 256u;
 }
 
@@ -20,9 +24,7 @@ fn index(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
 @compute @workgroup_size(256, 1, 1)
 fn norm_pose(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) li: u32) {
-    load_params(li);
-    _ = b[0]; // every entry point has the same bindings
-    let i = index(gid, nwg);
+    let i = begin(gid, nwg, li);
     if (i >= p.n) { return; }
     let c = i % 3u;
     y[p.y_off + i] = 2.0 * (a[p.a_off + i] + p.f0[c]) / p.f1[c] - 1.0;
@@ -32,8 +34,7 @@ fn norm_pose(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
 @compute @workgroup_size(256, 1, 1)
 fn noise_mix(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) li: u32) {
-    load_params(li);
-    let i = index(gid, nwg);
+    let i = begin(gid, nwg, li);
     if (i >= p.n) { return; }
     y[p.y_off + i] = p.f0.x * a[p.a_off + i] + p.f0.y * b[p.b_off + i];
 }
@@ -42,9 +43,7 @@ fn noise_mix(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
 @compute @workgroup_size(256, 1, 1)
 fn decode(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) li: u32) {
-    load_params(li);
-    _ = b[0]; // every entry point has the same bindings
-    let i = index(gid, nwg);
+    let i = begin(gid, nwg, li);
     if (i >= p.n) { return; }
     let c = i % 3u;
     let v = a[p.a_off + i];
@@ -60,9 +59,7 @@ fn decode(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
 @compute @workgroup_size(256, 1, 1)
 fn maxpool(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) li: u32) {
-    load_params(li);
-    _ = b[0]; // every entry point has the same bindings
-    let i = index(gid, nwg);
+    let i = begin(gid, nwg, li);
     if (i >= p.n) { return; }
     let cand = i / p.i1;
     let j = i % p.i1;
