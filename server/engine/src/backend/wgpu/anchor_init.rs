@@ -42,12 +42,7 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
         Mat::at(&set.o, 0, d.d),
         Mat::at(&set.a0, 0, d.d),
         0,
-        Extra::Cyclic {
-            buf: wb,
-            off: w.time_embed,
-            div: 1,
-            modulo: d.p as u32,
-        },
+        Extra::positional(wb, w.time_embed, d.p),
     );
     let bytes = (rows * d.d * 4) as u64;
     rec.copy(&set.a0, 0, &set.x, 0, bytes);

@@ -61,6 +61,18 @@ pub enum Extra<'a> {
     },
 }
 
+impl<'a> Extra<'a> {
+    /// Row `r % rows` of the positional table at float `off` of `buf`.
+    pub fn positional(buf: &'a Buffer, off: u32, rows: usize) -> Extra<'a> {
+        Extra::Cyclic {
+            buf,
+            off,
+            div: 1,
+            modulo: rows as u32,
+        }
+    }
+}
+
 /// The GEMM tile for a shape: 128 x 128 (`gemm128.wgsl`) where there are enough tiles to fill
 /// a GPU, else 64 x 64 (`gemm.wgsl`); both give the same bits. The threshold is a guess not yet
 /// measured on a GPU: `EVADRIVE_WGPU_GEMM=64|128` forces one (for `bench-gpu.sh` A/B runs).

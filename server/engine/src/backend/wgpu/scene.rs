@@ -38,12 +38,7 @@ pub fn encode(rec: &mut Recorder, net: &Net, set: &Set, scenes: usize) {
         Mat::at(&set.histn, 0, 3),
         Mat::at(&set.mem, 0, d.d).grouped(d.mh, mem),
         0,
-        Extra::Cyclic {
-            buf: wb,
-            off: w.history_pos,
-            div: 1,
-            modulo: d.mh as u32,
-        },
+        Extra::positional(wb, w.history_pos, d.mh),
     );
     gemm(
         rec,
@@ -54,12 +49,7 @@ pub fn encode(rec: &mut Recorder, net: &Net, set: &Set, scenes: usize) {
         Mat::at(&set.image, 0, d.df),
         Mat::at(&set.mem, d.mh * d.d, d.d).grouped(d.l, mem),
         0,
-        Extra::Cyclic {
-            buf: wb,
-            off: w.image_pos,
-            div: 1,
-            modulo: d.l as u32,
-        },
+        Extra::positional(wb, w.image_pos, d.l),
     );
     for (i, layer) in w.stage1.iter().enumerate() {
         linear(

@@ -44,12 +44,7 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, eps_off: us
         Mat::at(&set.xt, 0, 3),
         Mat::at(&set.z, 0, d.d),
         ACCUMULATE,
-        Extra::Cyclic {
-            buf: wb,
-            off: w.pose_const,
-            div: 1,
-            modulo: d.p as u32,
-        },
+        Extra::positional(wb, w.pose_const, d.p),
     );
 
     // MHCA_S: every candidate reads its scene's image keys.
