@@ -9,7 +9,8 @@ world scene (`world.generate`) and scores trajectories (`scorer.score`). Reporte
 the mean PDMS and every sub-score over scenes x seeds:
 - K = 1..4 at the balanced preset, with the mean Pareto-front size of each round (Table 6);
 - the four presets at the model's default K (Table 7);
-- baselines: constant velocity, the anchor nearest it, the actor's first round without the
+- baselines: constant velocity, the anchor nearest it (and, as an oracle, the anchor nearest the
+  expert), the actor's first round without the
   critic (a uniformly random candidate, i.e. the candidates' mean, and the refinement of the
   anchor nearest constant velocity), the best first-round candidate by the true score (an
   oracle bound on what the critic could pick), and the expert.
@@ -154,6 +155,7 @@ def evaluate(addr: str, model: Path, scene_file: Path, n_scenes: int, seeds, wor
     fronts = {k: [] for k in (1, 2, 3, 4)}
     by_preset = {p: [] for p in PRESETS}
     base = {name: [] for name in ("constant velocity", "nearest anchor to constant velocity",
+                                  "nearest anchor to the expert (oracle)",
                                   "actor round 1, random candidate (no critic)",
                                   "actor round 1, refined nearest anchor (no critic)",
                                   "actor + critic, K = 1", "actor round 1, best candidate (oracle)",
@@ -163,6 +165,7 @@ def evaluate(addr: str, model: Path, scene_file: Path, n_scenes: int, seeds, wor
         a_cv = nearest(anchors, cv)
         base["constant velocity"].append(_score1(sc, cv))
         base["nearest anchor to constant velocity"].append(_score1(sc, anchors[a_cv]))
+        base["nearest anchor to the expert (oracle)"].append(_score1(sc, anchors[nearest(anchors, sc.expert)]))
         base["expert"].append(_score1(sc, sc.expert))
         for s in seeds:
             for k in (1, 2, 3, 4):
