@@ -6,6 +6,11 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 # Where lavapipe (or a GPU) is installed the wgpu tests must run, not skip.
 if ls /usr/share/vulkan/icd.d/*.json >/dev/null 2>&1; then export EVADRIVE_REQUIRE_WGPU="${EVADRIVE_REQUIRE_WGPU:-1}"; fi
+# Mesa's Vulkan loader complains on every adapter query when there is no runtime dir (CI runs
+# headless as root); give it a private one so real errors stand out in the log.
+if [ -z "${XDG_RUNTIME_DIR:-}" ] || [ ! -d "$XDG_RUNTIME_DIR" ]; then
+  XDG_RUNTIME_DIR=$(mktemp -d) && chmod 700 "$XDG_RUNTIME_DIR" && export XDG_RUNTIME_DIR
+fi
 bash tests/setup-python.sh
 cargo build --release --workspace --all-targets
 .venv/bin/python -m pytest -q models/tests
