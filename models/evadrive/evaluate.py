@@ -35,6 +35,7 @@ import numpy as np
 
 from . import scenes as scene_sets
 from . import scorer, world
+from .expert import constant_velocity
 
 ROOT = Path(__file__).resolve().parent.parent.parent
 PRESETS = ("conservative", "balanced", "aggressive", "comfort")
@@ -83,12 +84,6 @@ class Server:
         self.proc.terminate()
         self.proc.wait(timeout=30)
         self.log.close()
-
-
-def constant_velocity(sc: world.Scene) -> np.ndarray:
-    """The ego keeps its speed and heading: poses at 0.5 .. 4 s."""
-    t = (np.arange(world.N_POSES) + 1) * world.DT
-    return np.stack([sc.ego_speed * t, np.zeros_like(t), np.zeros_like(t)], -1)
 
 
 def nearest(candidates: np.ndarray, target: np.ndarray) -> int:

@@ -7,6 +7,7 @@ Public API:
   progress), and EP's normaliser: the largest progress of the proposals with NC = DAC = 1
   (any proposal's if none is safe), as NAVSIM normalises by PDM-Closed.
 - `plan(scene) -> [8, 3]`: the expert plan (scene.expert, computed by world.generate).
+- `constant_velocity(scene) -> [8, 3]`: the constant-velocity baseline.
 
 Each proposal follows the route lane: the lateral offset from the route centreline blends from
 the ego's current offset to the target with a smoothstep over a distance of 3 s of driving
@@ -121,4 +122,10 @@ def plan(scene: Scene) -> np.ndarray:
     return scene.expert if scene.expert is not None else solve(scene)[0]
 
 
-__all__ = ["proposals", "solve", "plan", "DT"]
+def constant_velocity(scene: Scene) -> np.ndarray:
+    """The simplest baseline: keep the current speed and heading, poses at 0.5 .. 4 s."""
+    t = DT * np.arange(1, 9)
+    return np.stack([scene.ego_speed * t, 0 * t, 0 * t], -1)
+
+
+__all__ = ["proposals", "solve", "plan", "constant_velocity", "DT"]

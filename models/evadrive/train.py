@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import expert as _expert  # noqa: F401  (world.generate needs it)
+from .expert import constant_velocity
 from . import features, pareto, scorer, world
 from .config import CONFIGS, PRESETS
 
@@ -194,11 +194,6 @@ def evaluate(actor, critic, scenes, arrays, K: int = 2, M: int = 4, preset: str 
     res = plan(actor, critic, reqs, dtype=torch.float32, trace=False)
     s = [scorer.score(sc, r.trajectory) for sc, r in zip(scenes, res)]
     return {k: float(np.mean([x[k] for x in s])) for k in SUB + ("PDMS",)}
-
-
-def constant_velocity(scene) -> np.ndarray:
-    t = world.DT * np.arange(1, 9)
-    return np.stack([scene.ego_speed * t, 0 * t, 0 * t], -1)
 
 
 def plot(rows, path: Path, ref_lines: dict):

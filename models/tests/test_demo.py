@@ -11,7 +11,7 @@ pytest.importorskip("scipy")
 from evadrive import export, features, scenes, scorer, world  # noqa: E402
 from evadrive.config import DEMO, PRESETS  # noqa: E402
 from evadrive.planner import Request, plan  # noqa: E402
-from evadrive.train import constant_velocity  # noqa: E402
+from evadrive.expert import constant_velocity  # noqa: E402
 
 MODELS = Path(__file__).resolve().parents[1]
 N_SCENES = 100          # all held-out scenes (~4 s)
