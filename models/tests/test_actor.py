@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
+import torch  # noqa: E402  (a required dependency: missing it must fail, not skip)
 
 from evadrive.actor import Actor  # noqa: E402
 from evadrive.config import PAPER, TINY  # noqa: E402

@@ -3,10 +3,9 @@ held-out scene file (models/scenes/demo.safetensors) rebuilds into the world sce
 from pathlib import Path
 
 import numpy as np
-import pytest
 
-torch = pytest.importorskip("torch")
-pytest.importorskip("scipy")
+import torch  # noqa: E402  (a required dependency: missing it must fail, not skip)
+import scipy  # noqa: E402,F401  (required, see models/requirements.txt)
 
 from evadrive import export, features, scenes, scorer, world  # noqa: E402
 from evadrive.config import DEMO, PRESETS  # noqa: E402

@@ -5,7 +5,7 @@ import shutil
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
+import torch  # noqa: E402  (a required dependency: missing it must fail, not skip)
 
 from evadrive import export, st_io  # noqa: E402
 from evadrive.export import ModelFormatError, load, save  # noqa: E402

@@ -4,7 +4,7 @@ import hashlib
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
+import torch  # noqa: E402  (a required dependency: missing it must fail, not skip)
 
 from evadrive import golden  # noqa: E402
 from evadrive.make_models import make  # noqa: E402

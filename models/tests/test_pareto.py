@@ -3,11 +3,9 @@ import subprocess
 import sys
 
 import numpy as np
-import pytest
 
 from evadrive import pareto, rng
 
-pymoo = pytest.importorskip("pymoo")
 from pymoo.operators.survival.rank_and_crowding.metrics import (  # noqa: E402
     FunctionalDiversity, calc_crowding_distance)
 from pymoo.util.nds.non_dominated_sorting import NonDominatedSorting  # noqa: E402

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
+import torch  # noqa: E402  (a required dependency: missing it must fail, not skip)
 
 from evadrive import golden, pareto  # noqa: E402
 from evadrive.export import load  # noqa: E402

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-pytest.importorskip("scipy")
+import scipy  # noqa: E402,F401  (required, see models/requirements.txt)
 
 from evadrive import expert, features, scorer, world  # noqa: E402
 from evadrive.world import TIME_GRID, Scene  # noqa: E402
