@@ -66,7 +66,8 @@ class PoseNorm(nn.Module):
 
 
 class AnchorInit(nn.Module):
-    """A0[n,p] = mlp([pose_embed(norm(a[n,p])) ; ego_embed(ego)]) + time_embed[p]."""
+    """A0[n,p] = (mlp([pose_embed(norm(a[n,p])) ; ego_embed(ego)]) + time_embed[p]) + c_t,
+    c_t = pref_embed(wbar) + round_embed[t]: one model serves every preference and round."""
 
     def __init__(self, cfg: Config):
         super().__init__()
@@ -75,12 +76,16 @@ class AnchorInit(nn.Module):
         self.ego_embed = nn.Linear(cfg.d_ego, d)
         self.mlp = mlp(2 * d, d, d)
         self.time_embed = nn.Parameter(torch.zeros(cfg.n_poses, d))
+        self.pref_embed = nn.Linear(len(cfg.objectives), d)
+        self.round_embed = nn.Parameter(torch.zeros(cfg.max_iterations, d))
 
-    def forward(self, anchors_norm: torch.Tensor, ego: torch.Tensor) -> torch.Tensor:
-        """anchors_norm [B, N, P, 3] (normalised), ego [B, E] -> A0 [B, N, P, d]."""
+    def forward(self, anchors_norm, ego, wbar, t) -> torch.Tensor:
+        """anchors_norm [B, N, P, 3] (normalised), ego [B, E], wbar [B, 5], t: round index (int
+        or [B] long) -> A0 [B, N, P, d]."""
         pe = self.pose_embed(anchors_norm)
         ee = self.ego_embed(ego)[:, None, None, :].expand_as(pe)
-        return self.mlp(torch.cat([pe, ee], dim=-1)) + self.time_embed
+        c = self.pref_embed(wbar) + self.round_embed[t]                     # [B, d]
+        return (self.mlp(torch.cat([pe, ee], dim=-1)) + self.time_embed) + c[:, None, None, :]
 
 
 class PreNormLayer(nn.Module):
@@ -209,12 +214,13 @@ class StageII(nn.Module):
 class SceneCache:
     """Per-scene tensors reused by every round (leading dim B)."""
     ego: torch.Tensor
+    wbar: torch.Tensor            # [B, 5] normalised preference (README §6)
     stage1_kv: list
     image_kv: tuple
 
     def select(self, idx: torch.Tensor) -> "SceneCache":
         pick = lambda t: t.index_select(0, idx)  # noqa: E731
-        return SceneCache(pick(self.ego), [(pick(k), pick(v)) for k, v in self.stage1_kv],
+        return SceneCache(pick(self.ego), pick(self.wbar), [(pick(k), pick(v)) for k, v in self.stage1_kv],
                           (pick(self.image_kv[0]), pick(self.image_kv[1])))
 
 
@@ -233,22 +239,22 @@ class Actor(nn.Module):
         self.poses = PoseNorm(cfg)
         self.register_buffer("anchors", torch.zeros(cfg.n_candidates, cfg.n_poses, 3))
 
-    def encode_scene(self, ego, history, image_features) -> SceneCache:
-        """ego [B, E], history [B, M_h, 3] (metric), image_features [B, L, D_f]."""
+    def encode_scene(self, ego, history, image_features, wbar) -> SceneCache:
+        """ego [B, E], history [B, M_h, 3] (metric), image_features [B, L, D_f], wbar [B, 5]."""
         f_img = self.image_proj(image_features) + self.image_pos
         h_hist = self.history_embed(self.poses.norm(history)) + self.history_pos
         memory = torch.cat([h_hist, f_img], dim=1)             # [H'; F'], not normalised
-        return SceneCache(ego, [layer.scene_kv(memory) for layer in self.stage1.layers],
+        return SceneCache(ego, wbar, [layer.scene_kv(memory) for layer in self.stage1.layers],
                           self.stage2.cross.scene_kv(f_img))
 
-    def propose(self, cache: SceneCache, anchors, eps):
-        """anchors [B, N, P, 3] metric, eps [B, N, P, 3] -> (Y1, T_pred, A_hat)."""
-        a0 = self.anchor_init(self.poses.norm(anchors), cache.ego)
+    def propose(self, cache: SceneCache, anchors, eps, t=0):
+        """anchors [B, N, P, 3] metric, eps [B, N, P, 3], round t -> (Y1, T_pred, A_hat)."""
+        a0 = self.anchor_init(self.poses.norm(anchors), cache.ego, cache.wbar, t)
         a_ar, y1 = self.stage1(a0, cache.stage1_kv)
         a_hat, o = self.stage2(a_ar, y1, eps, cache.image_kv)
         xy = self.poses.denorm(o)[..., :2]
         heading = math.pi * torch.tanh(o[..., 2:3])
         return y1, torch.cat([xy, heading], dim=-1), a_hat
 
-    def forward(self, ego, history, image_features, anchors, eps):
-        return self.propose(self.encode_scene(ego, history, image_features), anchors, eps)
+    def forward(self, ego, history, image_features, wbar, anchors, eps, t=0):
+        return self.propose(self.encode_scene(ego, history, image_features, wbar), anchors, eps, t)

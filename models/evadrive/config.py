@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 
 FORMAT = "evadrive-model"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+LOOPS = ("elitist", "paper")
 OBJECTIVES = ("NC", "DAC", "EP", "TTC", "C")
 
 # NC:DAC:EP:TTC:C weights (README §13 / the brief)
@@ -57,6 +58,11 @@ class Config:
     layer_norm_eps: float = 1e-5
     diffusion: dict = field(default_factory=_diffusion)
     tau: float = 0.5
+    # README §6: "elitist" carries the best n_elite front members into the next round and adds a
+    # preference term (temperature tau_preference) to the guidance logits; "paper" is Alg. 1 as written.
+    loop: str = "elitist"
+    n_elite: int = 3
+    tau_preference: float = 0.05
     default_iterations: int = 2
     max_iterations: int = 4
     default_guidance: int = 4
@@ -65,6 +71,14 @@ class Config:
     @property
     def d_head(self) -> int:
         return self.d_model // self.n_heads
+
+    def preference_bar(self, w):
+        """README §6: wbar = w / sum(w), in float64, rounded once to float32 ([..., 5])."""
+        w = np.asarray(w, dtype=np.float64)
+        total = w[..., 0]
+        for k in range(1, w.shape[-1]):
+            total = total + w[..., k]
+        return (w / total[..., None]).astype(np.float32)
 
     def to_manifest(self) -> dict:
         m = {"format": FORMAT, "format_version": FORMAT_VERSION}
@@ -81,8 +95,8 @@ class Config:
         if m.get("format") != FORMAT:
             raise ValueError(f"{source}: unknown format {m.get('format')!r} (expected {FORMAT!r})")
         if m.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"{source}: unknown format_version {m.get('format_version')!r} "
-                             f"(expected {FORMAT_VERSION})")
+            raise ValueError(f"{source}: format_version {m.get('format_version')!r}, this loader "
+                             f"reads {FORMAT_VERSION}")
         names = [f.name for f in dataclasses.fields(Config)]
         missing = [n for n in names if n not in m]
         if missing:
@@ -95,6 +109,14 @@ class Config:
             raise ValueError(f"{source}: d_model must be even and divisible by n_heads")
         if list(cfg.objectives) != list(OBJECTIVES):
             raise ValueError(f"{source}: objectives must be {list(OBJECTIVES)}")
+        if cfg.loop not in LOOPS:
+            raise ValueError(f"{source}: loop must be one of {list(LOOPS)}, found {cfg.loop!r}")
+        if cfg.loop == "paper" and cfg.n_elite != 0:
+            raise ValueError(f"{source}: the paper loop needs n_elite = 0")
+        if cfg.loop == "elitist" and not 1 <= cfg.n_elite < cfg.n_candidates:
+            raise ValueError(f"{source}: the elitist loop needs 1 <= n_elite < n_candidates")
+        if not cfg.tau_preference > 0:
+            raise ValueError(f"{source}: tau_preference must be positive")
         return cfg
 
     @staticmethod
@@ -113,10 +135,10 @@ TINY = Config(name="tiny", d_model=32, n_heads=4, d_ffn=48, n_candidates=16, n_p
               n_decoder_layers=1, d_critic=24, default_guidance=4)
 PAPER = Config(name="paper", d_model=256, n_heads=8, d_ffn=1024, n_candidates=64, n_poses=8,
                n_history=4, n_image_tokens=256, d_image=512, d_ego=8, n_stage1_layers=2,
-               n_decoder_layers=2, d_critic=256, default_guidance=8)
+               n_decoder_layers=2, d_critic=256, default_guidance=8, loop="paper", n_elite=0)
 # Trained on the synthetic world (evadrive.train); sized for 2 CPU cores (README §13, §16).
 DEMO = Config(name="demo", d_model=64, n_heads=4, d_ffn=128, n_candidates=20, n_poses=8,
               n_history=4, n_image_tokens=32, d_image=32, d_ego=8, n_stage1_layers=2,
-              n_decoder_layers=1, d_critic=64, default_guidance=4)
+              n_decoder_layers=1, d_critic=64, default_guidance=4, n_elite=4)
 CONFIGS = {"tiny": TINY, "paper": PAPER, "demo": DEMO}
 RANDOM_CONFIGS = ("tiny", "paper")   # seeded random weights (make_models) and golden vectors

@@ -118,6 +118,21 @@ def solve(scene: Scene):
     return props[best].astype(np.float64), bound
 
 
+def caution(wbar) -> np.ndarray:
+    """How much a preference trades progress for time margin (README §16): 2.5 max(0, wbar_NC +
+    wbar_TTC - 2 wbar_EP); 0 for balanced and aggressive, 1 for conservative. [...]."""
+    wbar = np.asarray(wbar, dtype=np.float64)
+    return 2.5 * np.maximum(0.0, wbar[..., 0] + wbar[..., 3] - 2 * wbar[..., 2])
+
+
+def preferred(pdms, progress, margin, wbar) -> np.ndarray:
+    """The preference-conditioned expert: per row of wbar [B, 5], the proposal (of [B, K] scores)
+    maximising PDMS + caution(wbar) * margin, more progress first on a tie -> indices [B]."""
+    u = pdms + caution(wbar)[:, None] * margin
+    u = np.round(u, 9) + 1e-12 * progress          # exact ties go to more progress
+    return u.argmax(1)
+
+
 def plan(scene: Scene) -> np.ndarray:
     return scene.expert if scene.expert is not None else solve(scene)[0]
 
@@ -128,4 +143,4 @@ def constant_velocity(scene: Scene) -> np.ndarray:
     return np.stack([scene.ego_speed * t, 0 * t, 0 * t], -1)
 
 
-__all__ = ["proposals", "solve", "plan", "constant_velocity", "DT"]
+__all__ = ["proposals", "solve", "plan", "constant_velocity", "caution", "preferred", "DT"]

@@ -41,6 +41,25 @@ def save(actor, critic, cfg: Config, folder) -> None:
     save_state(state_numpy(actor), state_numpy(critic), cfg, folder)
 
 
+def upgrade_v1(src, dst) -> None:
+    """A format-1 folder as format 2 with the same answers: the preference and round embeddings
+    are zero (they add nothing) and the loop is the paper's (v1's only loop)."""
+    import json
+    from safetensors.numpy import load_file
+    src, dst = Path(src), Path(dst)
+    m = json.loads((src / MANIFEST_FILE).read_text())
+    if m.get("format_version") != 1:
+        raise ModelFormatError(f"{src / MANIFEST_FILE}: format_version {m.get('format_version')!r}, expected 1")
+    m.update(format_version=2, loop="paper", n_elite=0, tau_preference=0.05)
+    cfg = Config.from_manifest(m, str(src / MANIFEST_FILE))
+    actor, critic = load_file(str(src / ACTOR_FILE)), load_file(str(src / CRITIC_FILE))
+    d, O = cfg.d_model, len(cfg.objectives)
+    actor.update({"anchor_init.pref_embed.weight": np.zeros((d, O)), "anchor_init.pref_embed.bias": np.zeros(d),
+                  "anchor_init.round_embed": np.zeros((cfg.max_iterations, d))})
+    critic.update({"pref_embed.weight": np.zeros((cfg.d_critic, O)), "pref_embed.bias": np.zeros(cfg.d_critic)})
+    save_state(actor, critic, cfg, dst)
+
+
 def read_tensors(path: Path, expected: dict) -> dict:
     """Read a safetensors file and check it holds exactly `expected` {name: shape}, float32, finite."""
     from safetensors import safe_open
@@ -115,9 +134,10 @@ def tensor_table() -> str:
     import re
     tiny, paper = CONFIGS["tiny"], CONFIGS["paper"]
     probe = dataclasses.replace(tiny, name="probe", d_model=40, n_heads=4, d_ffn=72, n_candidates=11,
-                                n_poses=7, n_history=13, n_image_tokens=17, d_image=19, d_critic=23)
+                                n_poses=7, n_history=13, n_image_tokens=17, d_image=19, d_critic=23,
+                                max_iterations=6, default_iterations=2)
     symbol = {40: "d", 80: "2d", 72: "F", 11: "N", 7: "P", 13: "M_h", 17: "L", 19: "D_f", 8: "E",
-              23: "d_critic", 3: "3", 5: "5"}
+              23: "d_critic", 3: "3", 5: "5", 6: "K_max"}
     collapse = lambda n: re.sub(r"\.(layers|decoder)\.\d+\.", r".\1.{i}.", n)  # noqa: E731
     rows = ["| file | tensor | shape | `tiny` | `paper` |", "|---|---|---|---|---|"]
     shapes = {c.name: tensor_shapes(c) for c in (tiny, paper, probe)}

@@ -119,10 +119,12 @@ def _compute(name: str, model_dir: Path):
             out[q + "front"] = r.front.astype(np.int64)
             if r.guidance is not None:
                 out[q + "guidance"] = r.guidance.astype(np.int64)
+            if r.elites is not None:
+                out[q + "elites"] = r.elites.astype(np.int64)
             out[q + "tie"] = np.array([r.tie], dtype=np.int64)
         out[p + "final_index"] = np.array([res.final_index], dtype=np.int64)
         out[p + "trajectory"] = res.trajectory.astype(np.float64)
-    meta = {"config": name, "format_version": "1", "n_cases": str(len(cases)), "n_scenes": str(len(scenes))}
+    meta = {"config": name, "format_version": "2", "loop": cfg.loop, "n_cases": str(len(cases)), "n_scenes": str(len(scenes))}
     return out, meta
 
 

@@ -8,7 +8,7 @@ import numpy as np
 
 from . import rng
 
-TIE_DOMINANCE, TIE_BOUNDARY, TIE_GUIDANCE, TIE_FINAL = 1, 2, 4, 8
+TIE_DOMINANCE, TIE_BOUNDARY, TIE_GUIDANCE, TIE_FINAL, TIE_ELITE = 1, 2, 4, 8, 16
 REWARD_TIE = 1e-5     # README §9: rewards within this are "the same" for a float32 backend
 GUMBEL_TIE = 1e-3     # README §9: guidance scores within this are "the same"
 
@@ -71,19 +71,21 @@ def crowding_distance(F: np.ndarray) -> np.ndarray:
     return d
 
 
-def guidance_logits(d: np.ndarray, tau: float) -> np.ndarray:
-    """l = min(max(d, 0), 1) / tau (+inf counts as 1)."""
-    return np.minimum(np.maximum(d, 0.0), 1.0) / tau
+def guidance_logits(d: np.ndarray, tau: float, s=None, tau_w: float = 1.0) -> np.ndarray:
+    """l = min(max(d, 0), 1) / tau (+inf counts as 1), plus s / tau_w in the elitist loop
+    (s = wbar . r of each front member), so the draws follow the caller's preference."""
+    l = np.minimum(np.maximum(d, 0.0), 1.0) / tau
+    return l if s is None else l + np.asarray(s, dtype=np.float64) / tau_w
 
 
-def sample_guidance(front, crowding, n_draws, n_candidates, seed, rnd, tau):
-    """Gumbel-max draws over the front (README §6.4).
+def sample_guidance(front, crowding, n_draws, n_candidates, seed, rnd, tau, s=None, tau_w=1.0):
+    """Gumbel-max draws over the front (README §6.4); s [|P|] (elitist loop) adds s / tau_w.
 
     Returns (g [M] int64 candidate indices, gap [M]: best minus second-best score, +inf for a
     front of one point).
     """
     front = np.asarray(front, dtype=np.int64)
-    logits = guidance_logits(crowding, tau)
+    logits = guidance_logits(crowding, tau, s, tau_w)
     G = rng.gumbel_noise(seed, rnd, n_draws, n_candidates)[:, front]  # [M, |P|]
     scores = logits[None, :] + G
     best = np.argmax(scores, axis=1)            # first maximum = lowest candidate index
@@ -104,6 +106,19 @@ def weighted_scores(r: np.ndarray, w) -> np.ndarray:
     return s
 
 
+def elites(rewards, front, w, n_elite):
+    """README §6.5: the min(n_elite, |P|) front members of highest w . r (descending, lowest
+    index first on a tie), and the smallest gap between adjacent scores among the first E' + 1
+    (+inf when there is no such pair)."""
+    front = np.asarray(front, dtype=np.int64)
+    s = weighted_scores(rewards[front], w)
+    order = np.lexsort((front, -s))                 # descending score, then ascending index
+    e = min(n_elite, len(front))
+    top = s[order][:e + 1]
+    gap = float(np.min(top[:-1] - top[1:])) if len(top) > 1 else np.inf
+    return front[order[:e]], gap
+
+
 def select_final(rewards, front, w):
     """Member of the front maximising w . r (lowest index on an exact tie); (index, gap)."""
     front = np.asarray(front, dtype=np.int64)
@@ -113,7 +128,7 @@ def select_final(rewards, front, w):
     return best, gap
 
 
-def tie_flags(rewards, front, guidance_gaps=None, final_gap=None) -> int:
+def tie_flags(rewards, front, guidance_gaps=None, final_gap=None, elite_gap=None) -> int:
     """README §9 near-tie bitmask of one round."""
     flags = 0
     diff = rewards[:, None, :] - rewards[None, :, :]
@@ -131,4 +146,6 @@ def tie_flags(rewards, front, guidance_gaps=None, final_gap=None) -> int:
         flags |= TIE_GUIDANCE
     if final_gap is not None and final_gap < REWARD_TIE:
         flags |= TIE_FINAL
+    if elite_gap is not None and elite_gap < REWARD_TIE:
+        flags |= TIE_ELITE
     return flags

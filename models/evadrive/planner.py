@@ -1,4 +1,4 @@
-"""The multi-round loop of README §6 over a batch of scenes.
+"""The multi-round loop of README §6 over a batch of scenes (the elitist loop or the paper's).
 
 The network runs in torch (float64 for the golden vectors, float32 for the benchmark); the
 Pareto machinery, RNG and selection are the numpy functions of pareto.py / rng.py, run per
@@ -38,6 +38,7 @@ class Round:
     front: np.ndarray             # [|P_t|] ascending
     crowding: np.ndarray          # [|P_t|]
     guidance: Optional[np.ndarray]  # [M], rounds t < K-1
+    elites: Optional[np.ndarray]  # [E'], elitist rounds t < K-1
     tie: int                      # README §9 bitmask
 
 
@@ -66,29 +67,46 @@ def plan(actor, critic, requests: List[Request], dtype=torch.float64, trace: boo
         if not 1 <= q.guidance <= N:
             raise ValueError(f"guidance {q.guidance} outside 1..{N}")
     results = [Result() for _ in requests]
+    elitist = cfg.loop == "elitist"
+    wbar = np.stack([cfg.preference_bar(q.preference) for q in requests])
     cache = actor.encode_scene(_stack([q.ego_status for q in requests], dtype),
                                _stack([q.history for q in requests], dtype),
-                               _stack([q.image_features for q in requests], dtype))
+                               _stack([q.image_features for q in requests], dtype),
+                               _stack(wbar, dtype))
     vocab = actor.anchors.detach().to("cpu", torch.float64).numpy()
     anchors = [vocab] * len(requests)        # round t's anchors, per scene (metric, float64)
+    carried = [None] * len(requests)         # (y1, candidates, rewards) rows of the elites
     for t in range(max(q.iterations for q in requests)):
         active = [s for s, q in enumerate(requests) if q.iterations > t]
         sub = cache if len(active) == len(requests) else cache.select(torch.tensor(active))
         eps = [rng.diffusion_noise(requests[s].seed, t, N, P) for s in active]
-        y1, traj, a_hat = actor.propose(sub, _stack([anchors[s] for s in active], dtype), _stack(eps, dtype))
-        rewards = critic(a_hat).to(torch.float64).numpy()
+        y1, traj, a_hat = actor.propose(sub, _stack([anchors[s] for s in active], dtype), _stack(eps, dtype), t)
+        rewards = critic(a_hat, sub.wbar).to(torch.float64).numpy()
         traj = traj.to(torch.float64).numpy()
         y1 = y1.to(torch.float64).numpy()
         for i, s in enumerate(active):
-            q, r = requests[s], rewards[i]
+            q = requests[s]
+            if carried[s] is not None:       # step 2: the elites take slots 0..E'-1, unchanged
+                e = len(carried[s][0])
+                y1[i][:e], traj[i][:e], rewards[i][:e] = carried[s]
+            r = rewards[i]
             ranks = pareto.non_dominated_sort(r)
             front = pareto.pareto_front(ranks)
             crowd = pareto.crowding_distance(r[front])
-            g = gaps = final_gap = None
+            g = gaps = final_gap = elite = elite_gap = None
             used = anchors[s]
             if t < q.iterations - 1:
-                g, gaps = pareto.sample_guidance(front, crowd, q.guidance, N, q.seed, t, cfg.tau)
-                anchors[s] = traj[i][g[np.arange(N) % q.guidance]]   # slot n takes g[n mod M]
+                score = pareto.weighted_scores(r[front], wbar[s]) if elitist else None
+                g, gaps = pareto.sample_guidance(front, crowd, q.guidance, N, q.seed, t, cfg.tau,
+                                                 score, cfg.tau_preference)
+                if elitist:
+                    elite, elite_gap = pareto.elites(r, front, q.preference, cfg.n_elite)
+                    carried[s] = (y1[i][elite].copy(), traj[i][elite].copy(), r[elite].copy())
+                    e = len(elite)
+                    slots = np.concatenate([elite, g[np.arange(N - e) % q.guidance]])
+                else:
+                    slots = g[np.arange(N) % q.guidance]          # slot n takes g[n mod M]
+                anchors[s] = traj[i][slots]
             else:
                 idx, final_gap = pareto.select_final(r, front, q.preference)
                 results[s].final_index = idx
@@ -97,5 +115,6 @@ def plan(actor, critic, requests: List[Request], dtype=torch.float64, trace: boo
                 results[s].rounds.append(Round(
                     anchors=np.array(used), noise=eps[i], stage1_poses=y1[i].copy(),
                     candidates=traj[i].copy(), rewards=r.copy(), ranks=ranks, front=front,
-                    crowding=crowd, guidance=g, tie=pareto.tie_flags(r, front, gaps, final_gap)))
+                    crowding=crowd, guidance=g, elites=elite,
+                    tie=pareto.tie_flags(r, front, gaps, final_gap, elite_gap)))
     return results

@@ -39,6 +39,7 @@ COMFORT = {"lon_acc_max": 2.40, "lon_dec_max": 4.05, "lat_acc": 4.89, "jerk": 8.
 STOPPED = 0.5                  # m/s
 TTC_HORIZON = (0.25, 0.5, 0.75, 1.0)
 EP_MIN_BOUND = 5.0             # m
+MARGIN_HORIZON = (1.5, 2.0, 2.5, 3.0)  # s, margin() only
 
 
 def _sg_filters(window: int = 5):
@@ -137,6 +138,31 @@ def collisions(scene: Scene, traj: np.ndarray):
         phit = boxes_overlap(pbox[:, :, None], np.moveaxis(fbox, 0, 1)[None])
         ttc_bad |= (phit & ~hit & front & moving[..., None]).any((1, 2))
     return nc, np.where(ttc_bad, 0.0, 1.0)
+
+
+def margin(scene: Scene, traj: np.ndarray, horizons=MARGIN_HORIZON) -> np.ndarray:
+    """Time margin in [0, 1] [N]: the fraction of `horizons` (s) at which the constant-velocity
+    projection of TTC stays clear of every object ahead. Not a PDMS term: the demo world's
+    preference-conditioned expert (expert.preferred) trades it against progress."""
+    traj = np.asarray(traj, dtype=np.float64)
+    N = traj.shape[0]
+    if len(scene.agents) == 0:
+        return np.ones(N)
+    t = DT * np.arange(1, 9)
+    vel = _speeds(scene, traj)
+    moving = np.linalg.norm(vel, axis=-1) >= STOPPED
+    obj = scene.agents_at(t)
+    front = _in_front(traj[:, :, None], np.moveaxis(obj, 0, 1)[None, ..., :2])
+    clear = np.zeros(N)
+    for dt in horizons:
+        proj = traj.copy()
+        proj[..., :2] += vel * dt
+        pbox = box_corners(proj, EGO_LENGTH, EGO_WIDTH)
+        fobj = scene.agents_at(t + dt)
+        fbox = box_corners(fobj, scene.agent_size[:, 0, None], scene.agent_size[:, 1, None])
+        phit = boxes_overlap(pbox[:, :, None], np.moveaxis(fbox, 0, 1)[None])
+        clear += ~(phit & front & moving[..., None]).any((1, 2))
+    return clear / len(horizons)
 
 
 def drivable(scene: Scene, traj: np.ndarray) -> np.ndarray:

@@ -37,13 +37,14 @@ from pathlib import Path
 import numpy as np
 
 from .expert import constant_velocity
-from . import features, pareto, scorer, world
+from . import expert, features, pareto, scorer, world
 from .config import CONFIGS, PRESETS
 
 ROOT = Path(__file__).resolve().parent.parent
 SUB = scorer.SUBSCORES
 W = {"traj": 1.0, "heading": 5.0, "y1": 0.5, "refine": 0.5, "cls": 0.1, "div": 0.05, "adv": 0.1, "kl": 0.05,
-     "adv_critic": 0.05}
+     "adv_critic": 0.05, "rank": 0.1}
+LIST_T = 0.05          # ListNet temperature on wbar . r (rewards in [0, 1])
 
 
 # --- data ---------------------------------------------------------------------------------
@@ -52,12 +53,16 @@ def _make(args):
     split, i = args
     sc = world.generate(split, i)
     f = features.encode(sc)
+    props = expert.proposals(sc)
+    sp = scorer.score(sc, props)
+    f["proposals"] = props.astype(np.float32)
+    f["prop_score"] = np.stack([sp["PDMS"], sp["progress"], scorer.margin(sc, props)], -1)
     return sc, f
 
 
 def dataset(split: str, n: int, workers: int, cache: Path):
     """(scenes, arrays) for scenes 0..n-1 of split, cached as a pickle."""
-    path = cache / f"{split}_{n}.pkl"
+    path = cache / f"{split}_{n}_v2.pkl"
     if path.is_file():
         return pickle.loads(path.read_bytes())
     from multiprocessing import Pool
@@ -67,7 +72,8 @@ def dataset(split: str, n: int, workers: int, cache: Path):
     with Pool(workers) as pool:
         out = list(tqdm(pool.imap(_make, jobs, chunksize=16), total=n, desc=f"scenes {split}"))
     scenes = [s for s, _ in out]
-    arrays = {k: np.stack([f[k] for _, f in out]) for k in ("ego_status", "history", "image_features")}
+    arrays = {k: np.stack([f[k] for _, f in out])
+              for k in ("ego_status", "history", "image_features", "proposals", "prop_score")}
     arrays["expert"] = np.stack([s.expert for s in scenes]).astype(np.float32)
     data = (scenes, arrays)
     cache.mkdir(parents=True, exist_ok=True)
@@ -92,26 +98,51 @@ def kmeans_anchors(expert: np.ndarray, k: int, seed: int, iters: int = 50) -> np
 
 # --- the multi-round loop in the graph ----------------------------------------------------
 
-def rollout(actor, critic, cache, vocab, rounds: int, M: int, tau: float, gen, seeds):
-    """Rounds of README §6 with torch noise; returns [(Y1, T_pred, A_hat, r, anchors, eps)] per round."""
+def rollout(actor, critic, cache, vocab, rounds: int, M: int, gen, seeds, w):
+    """Rounds of README §6 (the manifest's loop, elitist or paper) with torch noise.
+
+    Returns [(Y1, T_pred, A_hat, r, anchors, eps, new)] per round; `new` [B, N] marks the slots
+    the network refined this round (False for the elites carried in from the previous round).
+    """
     import torch
+    cfg = actor.cfg
     B = cache.ego.shape[0]
-    N, P = actor.cfg.n_candidates, actor.cfg.n_poses
+    N, P = cfg.n_candidates, cfg.n_poses
+    elitist = cfg.loop == "elitist"
+    wb, wn = cache.wbar.detach().double().numpy(), w.double().numpy()
     anchors = vocab.expand(B, N, P, 3)
-    out = []
+    out, carry = [], None
+    ar = torch.arange(B)[:, None]
     for t in range(rounds):
         eps = torch.randn(B, N, P, 3, generator=gen)
-        y1, traj, a_hat = actor.propose(cache, anchors, eps)
-        r = critic(a_hat)
-        out.append((y1, traj, a_hat, r, anchors, eps))
+        y1, traj, a_hat = actor.propose(cache, anchors, eps, t)
+        new = torch.ones(B, N, dtype=torch.bool)
+        if carry is not None:            # the elites replace slots 0..E'-1 (step 2)
+            src, keep = carry
+            new = ~keep
+            m = keep[..., None, None]
+            y1 = torch.where(m, out[-1][0][ar, src], y1)
+            traj = torch.where(m, out[-1][1][ar, src], traj)
+            a_hat = torch.where(m, out[-1][2][ar, src], a_hat)
+        r = critic(a_hat, cache.wbar)
+        out.append((y1, traj, a_hat, r, anchors, eps, new))
         if t < rounds - 1:
             rn = r.detach().double().numpy()
             idx = np.zeros((B, N), dtype=np.int64)
+            src, keep = np.zeros((B, N), dtype=np.int64), np.zeros((B, N), dtype=bool)
             for b in range(B):
                 front = pareto.pareto_front(pareto.non_dominated_sort(rn[b]))
-                g, _ = pareto.sample_guidance(front, pareto.crowding_distance(rn[b][front]), M, N,
-                                              int(seeds[b]), t, tau)
-                idx[b] = g[np.arange(N) % M]                  # slot n takes g[n mod M]
+                crowd = pareto.crowding_distance(rn[b][front])
+                s = pareto.weighted_scores(rn[b][front], wb[b]) if elitist else None
+                g, _ = pareto.sample_guidance(front, crowd, M, N, int(seeds[b]), t, cfg.tau, s, cfg.tau_preference)
+                if elitist:
+                    el, _ = pareto.elites(rn[b], front, wn[b], cfg.n_elite)
+                    e = len(el)
+                    idx[b] = np.concatenate([el, g[np.arange(N - e) % M]])
+                    src[b, :e], keep[b, :e] = el, True
+                else:
+                    idx[b] = g[np.arange(N) % M]                  # slot n takes g[n mod M]
+            carry = (torch.from_numpy(src), torch.from_numpy(keep)) if elitist else None
             anchors = torch.gather(traj, 1, torch.from_numpy(idx)[:, :, None, None].expand(B, N, P, 3))
     return out
 
@@ -130,23 +161,24 @@ def weighted_logit(r, w):
 
 def actor_loss(actor, critic, ref, cache, batch, vocab, args, gen, full: bool):
     import torch
-    expert = batch["expert"]
-    seeds = batch["seed"]
-    rounds = rollout(actor, critic, cache, vocab, args.rounds, args.guidance, actor.cfg.tau, gen, seeds)
-    w = batch["w"]
+    expert = batch["target"]                      # the preference-conditioned expert plan
+    rounds = rollout(actor, critic, cache, vocab, batch["K"], args.guidance, gen, batch["seed"], batch["w"])
+    wbar = cache.wbar
     terms = {"imit": 0.0, "cls": 0.0, "div": 0.0, "adv": 0.0, "kl": 0.0}
-    for t, (y1, traj, a_hat, r, anchors, _) in enumerate(rounds):
+    for t, (y1, traj, a_hat, r, anchors, _, new) in enumerate(rounds):
         # the positive: nearest anchor in round 0 (each anchor learns a mode), nearest candidate later
         key = anchors if t == 0 else traj
         n_star = traj_l1(key.detach(), expert[:, None]).argmin(1)
         pick = lambda x: x[torch.arange(len(x)), n_star]  # noqa: E731
         terms["imit"] = terms["imit"] + traj_l1(pick(traj), expert).mean() \
             + W["y1"] * traj_l1(actor.poses.denorm(pick(y1)), expert).mean()
-        if t > 0:   # refinement: every candidate started from a front member moves towards the expert
-            terms["imit"] = terms["imit"] + W["refine"] * traj_l1(traj, expert[:, None]).mean()
+        if t > 0:   # refinement: every refined slot started from a front member moves towards the expert
+            fresh = new.to(traj.dtype)
+            terms["imit"] = terms["imit"] + W["refine"] * (traj_l1(traj, expert[:, None]) * fresh).sum() / fresh.sum()
         if full:
-            terms["cls"] = terms["cls"] + torch.nn.functional.cross_entropy(weighted_logit(r, w), n_star)
-            terms["adv"] = terms["adv"] - (r * w[:, None, :]).sum(-1).mean()
+            terms["cls"] = terms["cls"] + torch.nn.functional.cross_entropy(weighted_logit(r, wbar), n_star)
+            fresh = new.to(r.dtype)
+            terms["adv"] = terms["adv"] - ((r * wbar[:, None, :]).sum(-1) * fresh).sum() / fresh.sum()
     traj0 = rounds[0][1]
     dist = (traj0[:, :, None, :, :2] - traj0[:, None, :, :, :2]).norm(dim=-1).mean(-1)   # [B, N, N]
     N = dist.shape[1]
@@ -154,8 +186,8 @@ def actor_loss(actor, critic, ref, cache, batch, vocab, args, gen, full: bool):
     terms["div"] = torch.exp(-dist[:, off] / 2.0).mean()
     if full and ref is not None:
         with torch.no_grad():                       # the reference on round 0's anchors and noise
-            _, theirs, _ = ref.propose(ref.encode_scene(batch["ego"], batch["hist"], batch["img"]),
-                                       rounds[0][4], rounds[0][5])
+            _, theirs, _ = ref.propose(ref.encode_scene(batch["ego"], batch["hist"], batch["img"], wbar),
+                                       rounds[0][4], rounds[0][5], 0)
         terms["kl"] = ((traj0 - theirs) ** 2).sum(-1).mean() / 2            # Gaussians of scale 1 m
     loss = (W["traj"] * terms["imit"] + W["cls"] * terms["cls"] + W["div"] * terms["div"]
             + W["adv"] * terms["adv"] + W["kl"] * terms["kl"])
@@ -163,23 +195,29 @@ def actor_loss(actor, critic, ref, cache, batch, vocab, args, gen, full: bool):
 
 
 def critic_loss(actor, critic, scenes, cache, batch, vocab, args, gen):
+    """BCE on the true sub-scores + a listwise (ListNet) ranking term over each scene's candidates
+    of every round, by wbar . (true sub-scores) + the adversarial alignment."""
     import torch
     with torch.no_grad():
-        rounds = rollout(actor, critic, cache, vocab, args.rounds, args.guidance, actor.cfg.tau, gen, batch["seed"])
-    w = batch["w"]
+        rounds = rollout(actor, critic, cache, vocab, batch["K"], args.guidance, gen, batch["seed"], batch["w"])
+    wbar = cache.wbar
     a_hat = torch.cat([x[2] for x in rounds], 1)                       # [B, rounds N, P, d]
     traj = torch.cat([x[1] for x in rounds], 1).double().numpy()
     scores = [scorer.score(sc, traj[b]) for b, sc in enumerate(scenes)]
-    target = np.stack([np.stack([s[k] for k in SUB], -1) for s in scores])   # [B, rounds N, 5]
-    r = critic(a_hat.detach())
-    bce = torch.nn.functional.binary_cross_entropy(r, torch.from_numpy(target).float())
+    target = torch.from_numpy(np.stack([np.stack([s[k] for k in SUB], -1) for s in scores])).float()
+    r = critic(a_hat.detach(), wbar)
+    bce = torch.nn.functional.binary_cross_entropy(r, target)
+    u_true = (target * wbar[:, None]).sum(-1) / LIST_T
+    u_pred = (r * wbar[:, None]).sum(-1) / LIST_T
+    rank = -(torch.softmax(u_true, -1) * torch.log_softmax(u_pred, -1)).sum(-1).mean()
     with torch.no_grad():
         eps = torch.randn(len(scenes), 1, actor.cfg.n_poses, 3, generator=gen)
-        _, _, a_exp = actor.propose(cache, batch["expert"][:, None], eps)
-    r_exp = critic(a_exp)
-    adv = (r * w[:, None]).sum(-1).mean() - (r_exp * w[:, None]).sum(-1).mean()
-    return bce + W["adv_critic"] * adv, {"bce": float(bce), "adv_critic": float(adv),
-                                          "target_pdms": float(np.mean([s["PDMS"] for s in scores]))}
+        _, _, a_exp = actor.propose(cache, batch["target"][:, None], eps, 0)
+    r_exp = critic(a_exp, wbar)
+    adv = (r * wbar[:, None]).sum(-1).mean() - (r_exp * wbar[:, None]).sum(-1).mean()
+    return bce + W["rank"] * rank + W["adv_critic"] * adv, {
+        "bce": float(bce), "rank": float(rank), "adv_critic": float(adv),
+        "target_pdms": float(np.mean([s["PDMS"] for s in scores]))}
 
 
 # --- evaluation through the contract's planner ---------------------------------------------
@@ -230,7 +268,8 @@ def main(argv=None):
     ap.add_argument("--cycle", type=int, default=5, help="epochs per generator/critic cycle (paper: 5)")
     ap.add_argument("--steps", type=int, default=0, help="steps per epoch (0: one pass over --train)")
     ap.add_argument("--batch", type=int, default=32)
-    ap.add_argument("--rounds", type=int, default=2, help="rounds of the multi-round loop in training")
+    ap.add_argument("--rounds", type=int, default=0,
+                    help="largest K drawn per batch (uniform in 1..rounds; 0: the manifest's max_iterations)")
     ap.add_argument("--guidance", type=int, default=4)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--seed", type=int, default=0)
@@ -268,11 +307,12 @@ def main(argv=None):
         total["actor" if (e // args.cycle) % 2 == 0 else "critic"] += steps
     sched = {k: torch.optim.lr_scheduler.LambdaLR(o, lambda i, n=max(total[k], 1): 0.5 * (1 + math.cos(math.pi * min(i / n, 1))))
              for k, o in (("actor", opt_a), ("critic", opt_c))}
-    presets = torch.tensor([PRESETS[k] for k in ("conservative", "balanced", "aggressive", "comfort")])
+    presets = np.array([PRESETS[k] for k in ("conservative", "balanced", "aggressive", "comfort")])
     gen = torch.Generator().manual_seed(args.seed)
     order_rng = np.random.default_rng(args.seed)
     tensors = {"ego": torch.from_numpy(tr["ego_status"]), "hist": torch.from_numpy(tr["history"]),
                "img": torch.from_numpy(tr["image_features"]), "expert": torch.from_numpy(tr["expert"])}
+    k_max = args.rounds or cfg.max_iterations
     args.log_dir.mkdir(parents=True, exist_ok=True)
     log_path = args.log_dir / f"{cfg.name}_log.csv"
     rows, ref, best = [], None, (-1.0, 0)
@@ -298,9 +338,18 @@ def main(argv=None):
                 idx = order_rng.choice(len(perm), args.batch, replace=False)
             batch = {k: v[idx] for k, v in tensors.items()}
             batch["seed"] = order_rng.integers(0, 2 ** 63, len(idx), dtype=np.uint64)
-            batch["w"] = presets[torch.from_numpy(order_rng.integers(0, 4, len(idx)))]
+            # preferences: half presets, half Dirichlet(1) over the simplex; K uniform in 1..k_max
+            w = order_rng.dirichlet(np.ones(5), len(idx))
+            use_preset = order_rng.random(len(idx)) < 0.5
+            w[use_preset] = presets[order_rng.integers(0, 4, use_preset.sum())]
+            wbar = cfg.preference_bar(w)
+            batch["w"] = torch.from_numpy(w.astype(np.float32))
+            batch["K"] = int(order_rng.integers(1, k_max + 1))
+            pick = expert.preferred(tr["prop_score"][idx, :, 0], tr["prop_score"][idx, :, 1],
+                                    tr["prop_score"][idx, :, 2], wbar)
+            batch["target"] = torch.from_numpy(tr["proposals"][idx, pick])
             if phase == "actor":
-                cache = actor.encode_scene(batch["ego"], batch["hist"], batch["img"])
+                cache = actor.encode_scene(batch["ego"], batch["hist"], batch["img"], torch.from_numpy(wbar))
                 loss, terms = actor_loss(actor, critic, ref, cache, batch, vocab, args, gen, full)
                 opt_a.zero_grad()
                 loss.backward()
@@ -308,7 +357,7 @@ def main(argv=None):
                 opt_a.step(), sched["actor"].step()
             else:
                 with torch.no_grad():
-                    cache = actor.encode_scene(batch["ego"], batch["hist"], batch["img"])
+                    cache = actor.encode_scene(batch["ego"], batch["hist"], batch["img"], torch.from_numpy(wbar))
                 loss, terms = critic_loss(actor, critic, [train_scenes[i] for i in idx], cache, batch, vocab, args, gen)
                 opt_c.zero_grad()
                 loss.backward()
@@ -320,7 +369,7 @@ def main(argv=None):
         actor.eval(), critic.eval()
         val = evaluate(actor, critic, val_scenes, va)
         row = {"epoch": epoch + 1, "phase": phase, "seconds": round(time.time() - t_ep, 1),
-               **{k: "" for k in ("imit", "cls", "div", "adv", "kl", "bce", "adv_critic", "target_pdms")},
+               **{k: "" for k in ("imit", "cls", "div", "adv", "kl", "bce", "rank", "adv_critic", "target_pdms")},
                **{k: round(v / steps, 5) for k, v in sums.items()},
                **{f"val_{k}": round(v, 4) for k, v in val.items()}}
         rows.append(row)

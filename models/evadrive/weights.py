@@ -25,7 +25,7 @@ GAINS = {
 # common mode; cancelling it keeps the logits centred (no saturated objective) and lets the
 # candidate-dependent part decide the rewards.
 ZERO_SUM_ROWS = ("mlp.0.weight", "mlp.2.weight")
-EMBEDDINGS = ("image_pos", "history_pos", "anchor_init.time_embed", "stage2.pose_pos")
+EMBEDDINGS = ("image_pos", "history_pos", "anchor_init.time_embed", "anchor_init.round_embed", "stage2.pose_pos")
 
 
 def tensor_rng(config: str, name: str) -> np.random.Generator:

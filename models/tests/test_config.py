@@ -33,12 +33,12 @@ def test_manifest_round_trip(name, tmp_path):
     cfg.write(tmp_path / "m.json")
     m = json.loads((tmp_path / "m.json").read_text())
     assert list(m)[:3] == ["format", "format_version", "name"]
-    assert m["format"] == "evadrive-model" and m["format_version"] == 1
+    assert m["format"] == "evadrive-model" and m["format_version"] == 2
     assert Config.read(tmp_path / "m.json") == cfg
     assert (tmp_path / "m.json").read_text() == (config.Path(__file__).parents[1] / name / "manifest.json").read_text()
 
 
-@pytest.mark.parametrize("change,match", [({"format": "other"}, "format"), ({"format_version": 2}, "format_version"),
+@pytest.mark.parametrize("change,match", [({"format": "other"}, "format"), ({"format_version": 1}, "format_version 1, this loader reads 2"), ({"loop": "greedy"}, "loop"), ({"n_elite": 0}, "n_elite"),
                                           ({"tau": None, "__drop": "tau"}, "missing"), ({"extra": 1}, "unknown field")])
 def test_manifest_refusals(change, match):
     m = TINY.to_manifest()

@@ -61,7 +61,7 @@ def test_refuses_missing_file(folder, fname):
 
 
 @pytest.mark.parametrize("key,value,match", [("format", "onnx", "unknown format"),
-                                             ("format_version", 2, "unknown format_version")])
+                                             ("format_version", 1, "format_version 1, this loader reads 2")])
 def test_refuses_unknown_format(folder, key, value, match):
     m = json.loads((folder / "manifest.json").read_text())
     m[key] = value

@@ -30,7 +30,7 @@ def test_golden_matches_fresh_computation(name):
 
 def test_golden_layout():
     T, meta = golden.read(MODELS / "golden" / "tiny.safetensors")
-    assert meta == {"config": "tiny", "format_version": "1", "n_cases": "12", "n_scenes": "3"}
+    assert meta == {"config": "tiny", "format_version": "2", "loop": "elitist", "n_cases": "12", "n_scenes": "3"}
     assert T["scene.0.image_features"].dtype == np.float32 and (T["scene.0.image_features"] >= 0).all()
     ks, ms = set(), set()
     for c in range(12):
