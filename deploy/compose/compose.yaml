@@ -1,8 +1,12 @@
 # evadrive with Prometheus and Grafana. From the repository root:
 #   docker compose -f deploy/compose/compose.yaml up --build
-# gRPC :50051 (native evadrive.v1.Planner + KServe v2), server metrics :9090/metrics,
-# Prometheus http://localhost:9091 (alerts under /alerts), Grafana http://localhost:3000
-# (anonymous viewer; admin/admin, or GRAFANA_ADMIN_PASSWORD), dashboard "evadrive".
+# Grafana's admin password comes from grafana.env (git-ignored), made once from the example:
+#   sed "s/^GF_SECURITY_ADMIN_PASSWORD=.*/GF_SECURITY_ADMIN_PASSWORD=$(openssl rand -hex 16)/" \
+#     deploy/compose/grafana.env.example > deploy/compose/grafana.env
+# Every port is published on 127.0.0.1 only: gRPC 127.0.0.1:50051 (native evadrive.v1.Planner +
+# KServe v2), server metrics 127.0.0.1:9090/metrics, Prometheus http://127.0.0.1:9091 (alerts
+# under /alerts), Grafana http://127.0.0.1:3000 (login required, no anonymous access),
+# dashboard "evadrive". To reach them from elsewhere use an SSH tunnel or a proxy with auth.
 name: evadrive
 
 services:
@@ -27,8 +31,8 @@ services:
         target: /models/paper
         read_only: true
     ports:
-      - "50051:50051"
-      - "9090:9090"
+      - "127.0.0.1:50051:50051"
+      - "127.0.0.1:9090:9090"
     # The drain: health NOT_SERVING, admitted requests finish, exit 0 (see deploy/README.md).
     stop_grace_period: 30s
     restart: unless-stopped
@@ -51,17 +55,22 @@ services:
         read_only: true
       - prometheus-data:/prometheus
     ports:
-      - "9091:9090"   # host 9090 is the server's own metrics port
+      - "127.0.0.1:9091:9090"   # host 9090 is the server's own metrics port
     depends_on:
       - server
     restart: unless-stopped
 
   grafana:
     image: grafana/grafana:11.6.0
+    # GF_SECURITY_ADMIN_USER / GF_SECURITY_ADMIN_PASSWORD (see the top of this file). Without the
+    # file Compose refuses to start. Grafana applies them when it creates its database, i.e. on
+    # the first start with an empty grafana-data volume (see deploy/README.md to change it later).
+    # GRAFANA_ENV_FILE points elsewhere (e.g. outside the checkout); relative to deploy/compose/.
+    env_file:
+      - ${GRAFANA_ENV_FILE:-./grafana.env}
     environment:
-      GF_SECURITY_ADMIN_PASSWORD: ${GRAFANA_ADMIN_PASSWORD:-admin}
-      GF_AUTH_ANONYMOUS_ENABLED: "true"
-      GF_AUTH_ANONYMOUS_ORG_ROLE: Viewer
+      GF_AUTH_ANONYMOUS_ENABLED: "false"
+      GF_USERS_ALLOW_SIGN_UP: "false"
       GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH: /var/lib/grafana/dashboards/evadrive.json
     volumes:
       - type: bind
@@ -74,7 +83,7 @@ services:
         read_only: true
       - grafana-data:/var/lib/grafana
     ports:
-      - "3000:3000"
+      - "127.0.0.1:3000:3000"
     depends_on:
       - prometheus
     restart: unless-stopped

@@ -2,24 +2,30 @@
 
     python -m evadrive.train --config demo --out models/demo
 
-Data: `--train` / `--val` scenes of world.py with their expert plans and features, generated
-once and cached under models/.cache (ignored by git). Anchors: k-means of the training experts
-(as DiffusionDrive's vocabulary). Every step runs the multi-round loop of README §6 in the graph
-(`--rounds` rounds: round t >= 1 starts from guidance drawn from round t-1's Pareto front under
-the critic, and the loss of later rounds back-propagates through the earlier ones).
+Data: `--train` / `--val` scenes of world.py with their expert proposals (scores, progress and
+time margin) and features, generated once and cached under models/.cache (ignored by git).
+Anchors: k-means of the training experts (as DiffusionDrive's vocabulary). Every step runs the
+manifest's multi-round loop of README §6 in the graph for K rounds, K drawn uniformly from
+1..max_iterations per batch (`--rounds` caps it), with the round embedding t and the elites
+spliced as the server does, so training matches serving for every K. Preferences: per scene a
+preset (half) or a Dirichlet(1) draw over the simplex (half); the actor and critic see wbar.
 
 Generator (actor) and critic alternate in cycles of `--cycle` epochs (paper: 5), actor first:
-- actor: L_imitation (L1 of the candidate nearest to the expert, on T_pred and on the stage-I
-  poses Y1, plus classification of that candidate by the critic's preference-weighted logits;
-  in rounds t >= 1 also the mean L1 of all candidates, which start from guidance trajectories,
-  so that a round refines its front towards the expert)
+- actor: L_imitation towards the *preference-conditioned expert* (expert.preferred: the
+  proposal maximising PDMS + caution(w) x time margin; README §16): L1 of the candidate nearest
+  to it, on T_pred and on the stage-I poses Y1, plus classification of that candidate by the
+  critic's preference-weighted logits; in rounds t >= 1 also the mean L1 of each refined
+  (non-elite) slot to its anchor moved REFINE_STEP of the way to the expert, so that every round
+  is a step of improvement from the front members it starts at, and K more rounds go further)
   + L_diversity (mean pairwise similarity exp(-dist / 2 m) of a scene's candidates, the
-  mutual-information proxy) + L_adv = -E[sum_i w_i r_i] + lambda KL(pi || pi_ref), with pi a
-  Gaussian of fixed 1 m scale around T_pred and pi_ref the actor frozen at the start of the cycle.
-  The first actor cycle is imitation only (the critic has not been trained yet).
-- critic: BCE of r against the scorer's sub-scores of the generated candidates of every round,
-  + the adversarial alignment E_gen[w . r] - E_expert[w . r] (expert-anchored candidates up,
-  generated ones down), with w a random preset per scene.
+  mutual-information proxy) + L_adv = -E[wbar . r] over the refined slots + lambda KL(pi || pi_ref),
+  with pi a Gaussian of fixed 1 m scale around T_pred and pi_ref the actor frozen at the start of
+  the cycle. The first actor cycle is imitation only (the critic has not been trained yet).
+- critic: BCE of r against the scorer's sub-scores of the candidates of every round, + a listwise
+  ranking loss (ListNet: cross-entropy between softmax(wbar . s / T) of the true sub-scores s and
+  softmax(wbar . r / T) over each scene's candidates of all rounds, T = LIST_T), so the critic
+  learns to order the candidates the final pick chooses among, + the adversarial alignment
+  E_gen[wbar . r] - E_expert[wbar . r] (expert-anchored candidates up, generated ones down).
 Outputs: the model folder (export.save) of the epoch with the best validation PDMS (the README §6
 planner, K = 2, balanced, on the validation split), `models/train/<config>_log.csv` (one row per
 epoch) and `models/train/<config>_curve.png`.
@@ -42,9 +48,10 @@ from .config import CONFIGS, PRESETS
 
 ROOT = Path(__file__).resolve().parent.parent
 SUB = scorer.SUBSCORES
-W = {"traj": 1.0, "heading": 5.0, "y1": 0.5, "refine": 0.5, "cls": 0.1, "div": 0.05, "adv": 0.1, "kl": 0.05,
+W = {"traj": 1.0, "heading": 5.0, "y1": 0.5, "refine": 1.0, "cls": 0.1, "div": 0.05, "adv": 0.1, "kl": 0.05,
      "adv_critic": 0.05, "rank": 0.1}
 LIST_T = 0.05          # ListNet temperature on wbar . r (rewards in [0, 1])
+REFINE_STEP = 0.5      # a refinement round's target: its anchor moved this far towards the expert
 
 
 # --- data ---------------------------------------------------------------------------------
@@ -172,9 +179,10 @@ def actor_loss(actor, critic, ref, cache, batch, vocab, args, gen, full: bool):
         pick = lambda x: x[torch.arange(len(x)), n_star]  # noqa: E731
         terms["imit"] = terms["imit"] + traj_l1(pick(traj), expert).mean() \
             + W["y1"] * traj_l1(actor.poses.denorm(pick(y1)), expert).mean()
-        if t > 0:   # refinement: every refined slot started from a front member moves towards the expert
+        if t > 0:   # refinement: each refined slot takes a step from its anchor towards the expert
+            step = anchors.detach() + REFINE_STEP * (expert[:, None] - anchors.detach())
             fresh = new.to(traj.dtype)
-            terms["imit"] = terms["imit"] + W["refine"] * (traj_l1(traj, expert[:, None]) * fresh).sum() / fresh.sum()
+            terms["imit"] = terms["imit"] + W["refine"] * (traj_l1(traj, step) * fresh).sum() / fresh.sum()
         if full:
             terms["cls"] = terms["cls"] + torch.nn.functional.cross_entropy(weighted_logit(r, wbar), n_star)
             fresh = new.to(r.dtype)

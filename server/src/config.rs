@@ -38,9 +38,29 @@ pub struct Args {
     /// Longest a batch waits for more scenes, in microseconds (0: never wait).
     #[arg(long, env = "EVADRIVE_MAX_QUEUE_DELAY_US", default_value_t = 2000)]
     pub max_queue_delay_us: u64,
-    /// Largest accepted gRPC message.
-    #[arg(long, env = "EVADRIVE_MAX_MESSAGE_BYTES", default_value_t = 64 << 20)]
-    pub max_message_bytes: usize,
+    /// Largest accepted gRPC request message. Default: four times the model's largest valid
+    /// request (one scene for the native API, --max-batch scenes for KServe), at least 1 MiB;
+    /// tonic reserves a frame's declared length as it reads its header, so a tight limit is
+    /// the memory bound per stream.
+    #[arg(long, env = "EVADRIVE_MAX_MESSAGE_BYTES")]
+    pub max_message_bytes: Option<usize>,
+    /// Seconds a TLS handshake may take before the connection is dropped.
+    #[arg(long, env = "EVADRIVE_TLS_HANDSHAKE_TIMEOUT_S", default_value_t = 10)]
+    pub tls_handshake_timeout_s: u64,
+    /// Close connections older than this many seconds (0: never), so clients rebalance
+    /// across replicas; in-flight calls get --max-connection-age-grace-s to finish.
+    #[arg(long, env = "EVADRIVE_MAX_CONNECTION_AGE_S", default_value_t = 1800)]
+    pub max_connection_age_s: u64,
+    #[arg(
+        long,
+        env = "EVADRIVE_MAX_CONNECTION_AGE_GRACE_S",
+        default_value_t = 60
+    )]
+    pub max_connection_age_grace_s: u64,
+    /// Most scenes of one PlanStream in flight at once; beyond it the server stops reading
+    /// that stream (backpressure on it alone), so one stream cannot fill the queue.
+    #[arg(long, env = "EVADRIVE_MAX_STREAM_INFLIGHT", default_value_t = 32)]
+    pub max_stream_inflight: usize,
     /// Most concurrent HTTP/2 streams per connection.
     #[arg(long, env = "EVADRIVE_MAX_CONCURRENT_STREAMS", default_value_t = 256)]
     pub max_concurrent_streams: u32,
@@ -61,6 +81,10 @@ pub struct Args {
     /// Start a new recording file after this many bytes (0: no size limit).
     #[arg(long, env = "EVADRIVE_RECORD_MAX_BYTES", default_value_t = 256 << 20)]
     pub record_max_bytes: u64,
+    /// Keep at most this many bytes of recordings in the folder, deleting the oldest files
+    /// (0: no cap).
+    #[arg(long, env = "EVADRIVE_RECORD_MAX_TOTAL_BYTES", default_value_t = 8 << 30)]
+    pub record_max_total_bytes: u64,
     /// Start a new recording file after this many seconds (0: no age limit).
     #[arg(long, env = "EVADRIVE_RECORD_MAX_SECONDS", default_value_t = 3600)]
     pub record_max_seconds: u64,
@@ -71,4 +95,8 @@ pub struct Args {
     /// Log as JSON lines.
     #[arg(long, env = "EVADRIVE_LOG_JSON")]
     pub log_json: bool,
+    /// Fault injection for the crash-only tests: the engine panics on its Nth batch (the
+    /// warm-up is batch 1). Never set in service; hidden from --help.
+    #[arg(long, hide = true)]
+    pub inject_engine_panic_at_batch: Option<u64>,
 }

@@ -13,12 +13,40 @@ pub enum ServeError {
     ShuttingDown,
     #[error("deadline passed before the scene was computed")]
     DeadlineExceeded,
-    #[error("model {0:?} is not served here")]
+    #[error("model {:?} is not served here", echo(.0))]
     UnknownModel(String),
     #[error("missing or invalid bearer token")]
     Unauthenticated,
     #[error("engine failure: {0}")]
     Engine(String),
+    /// The engine failed on an earlier batch; this replica is going away.
+    #[error("the engine failed; this server is restarting, retry on another replica")]
+    EngineFailed,
+}
+
+/// The longest id or name a request may carry (bytes).
+pub const MAX_NAME_BYTES: usize = 256;
+/// How much of a caller's string an error message echoes back.
+const ECHO_CHARS: usize = 64;
+
+/// A caller's string as error messages quote it: at most `ECHO_CHARS` characters, so a huge
+/// name cannot amplify the answer.
+pub fn echo(s: &str) -> String {
+    match s.char_indices().nth(ECHO_CHARS) {
+        Some((cut, _)) => format!("{}... ({} bytes)", &s[..cut], s.len()),
+        None => s.to_string(),
+    }
+}
+
+/// Refuses an id or name longer than [`MAX_NAME_BYTES`].
+pub fn check_name(field: &str, value: &str) -> Result<(), ServeError> {
+    if value.len() > MAX_NAME_BYTES {
+        return Err(ServeError::invalid(
+            field,
+            format!("{} bytes, at most {MAX_NAME_BYTES}", value.len()),
+        ));
+    }
+    Ok(())
 }
 
 impl ServeError {
@@ -38,6 +66,7 @@ impl ServeError {
             ServeError::UnknownModel(_) => Code::NotFound,
             ServeError::Unauthenticated => Code::Unauthenticated,
             ServeError::Engine(_) => Code::Internal,
+            ServeError::EngineFailed => Code::Unavailable,
         }
     }
 }

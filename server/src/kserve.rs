@@ -13,7 +13,7 @@ use std::sync::Arc;
 
 use tonic::{Request, Response, Status};
 
-use crate::errors::ServeError;
+use crate::errors::{check_name, echo, ServeError};
 use crate::model::ModelDims;
 use crate::proto::kserve as kv;
 use crate::record::Origin;
@@ -35,7 +35,7 @@ struct Input<'a> {
 
 impl Input<'_> {
     fn field(&self) -> String {
-        format!("inputs[{}]", self.tensor.name)
+        format!("inputs[{}]", echo(&self.tensor.name))
     }
 
     fn check_shape(&self, want: &[usize]) -> Result<(), ServeError> {
@@ -171,6 +171,29 @@ fn batch_of(inputs: &HashMap<&str, Input>) -> Result<usize, ServeError> {
     }
 }
 
+/// Ids and names within [`MAX_NAME_BYTES`]; requested outputs known and without duplicates
+/// (each copy would otherwise clone a whole output: a small request, a huge answer).
+fn check_request_names(req: &kv::ModelInferRequest, requested: &[&str]) -> Result<(), ServeError> {
+    check_name("id", &req.id)?;
+    check_name("model_name", &req.model_name)?;
+    check_name("model_version", &req.model_version)?;
+    for (i, name) in requested.iter().enumerate() {
+        if !OUTPUT_NAMES.contains(name) {
+            return Err(ServeError::invalid(
+                format!("outputs[{}]", echo(name)),
+                format!("unknown output; the model has {OUTPUT_NAMES:?}"),
+            ));
+        }
+        if requested[..i].contains(name) {
+            return Err(ServeError::invalid(
+                format!("outputs[{name}]"),
+                "requested more than once",
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Splits a KServe request into validated scenes.
 pub fn scenes(dims: &ModelDims, req: &kv::ModelInferRequest) -> Result<Vec<Scene>, ServeError> {
     if !req.model_name.is_empty() && req.model_name != MODEL_NAME {
@@ -199,7 +222,7 @@ pub fn scenes(dims: &ModelDims, req: &kv::ModelInferRequest) -> Result<Vec<Scene
         ];
         if !KNOWN.contains(&t.name.as_str()) {
             return Err(ServeError::invalid(
-                format!("inputs[{}]", t.name),
+                format!("inputs[{}]", echo(&t.name)),
                 format!("unknown input; the model takes {KNOWN:?}"),
             ));
         }
@@ -209,7 +232,7 @@ pub fn scenes(dims: &ModelDims, req: &kv::ModelInferRequest) -> Result<Vec<Scene
             .is_some()
         {
             return Err(ServeError::invalid(
-                format!("inputs[{}]", t.name),
+                format!("inputs[{}]", echo(&t.name)),
                 "given twice",
             ));
         }
@@ -504,16 +527,10 @@ impl kv::grpc_inference_service_server::GrpcInferenceService for KserveService {
     ) -> Result<Response<kv::ModelInferResponse>, Status> {
         let timeout = grpc_timeout(request.metadata());
         let req = request.into_inner();
-        let requested: Vec<String> = req.outputs.iter().map(|o| o.name.clone()).collect();
-        for name in &requested {
-            if !OUTPUT_NAMES.contains(&name.as_str()) {
-                self.core.count(API, tonic::Code::InvalidArgument, 1);
-                return Err(ServeError::invalid(
-                    format!("outputs[{name}]"),
-                    format!("unknown output; the model has {OUTPUT_NAMES:?}"),
-                )
-                .into());
-            }
+        let requested: Vec<&str> = req.outputs.iter().map(|o| o.name.as_str()).collect();
+        if let Err(e) = check_request_names(&req, &requested) {
+            self.core.count(API, e.code(), 1);
+            return Err(e.into());
         }
         let scenes = match scenes(&self.core.dims, &req) {
             Ok(s) => s,
@@ -532,13 +549,16 @@ impl kv::grpc_inference_service_server::GrpcInferenceService for KserveService {
             .collect();
         let mut outs = outputs(&self.core.dims, &answers);
         if !requested.is_empty() {
+            // Each requested output is moved out once (names are unique, checked above): the
+            // answer is never larger than one copy of every output.
             outs = requested
                 .iter()
                 .map(|name| {
-                    outs.iter()
-                        .find(|o| o.0 == name)
-                        .cloned()
-                        .expect("checked above")
+                    let at = outs
+                        .iter()
+                        .position(|o| o.0 == *name)
+                        .expect("checked above");
+                    outs.swap_remove(at)
                 })
                 .collect();
         }

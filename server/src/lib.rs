@@ -12,6 +12,7 @@ pub mod planner;
 pub mod proto;
 pub mod queue;
 pub mod record;
+pub mod retention;
 pub mod service;
 pub mod validate;
 pub mod wire;
@@ -28,6 +29,11 @@ use crate::metrics::Metrics;
 use crate::model::{EngineRunner, Limits};
 use crate::service::Core;
 
+/// Largest answer message: candidates of every round at the paper size stay far below it.
+const MAX_ANSWER_BYTES: usize = 64 << 20;
+/// Largest header block a client may send (ids and tokens included).
+const MAX_HEADER_LIST_BYTES: u32 = 16 << 10;
+
 /// Serves until SIGTERM or SIGINT, then drains and returns.
 pub async fn run(args: Args) -> anyhow::Result<()> {
     if args.threads > 0 {
@@ -37,10 +43,18 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     }
     let metrics = Arc::new(Metrics::new());
     let (engine, backend, adapter) = engine_adapter::load(args.model.as_deref(), args.backend)?;
+    let max_batch = args.max_batch.max(1);
+    let scene_bytes = model::scene_request_bytes(engine.manifest());
     let limits = Limits {
-        max_batch: args.max_batch.max(1),
+        max_batch,
         max_queue: args.max_queue.max(1),
-        max_message_bytes: args.max_message_bytes,
+        max_message_bytes: args
+            .max_message_bytes
+            .unwrap_or((4 * scene_bytes).max(1 << 20)),
+        max_kserve_message_bytes: args
+            .max_message_bytes
+            .unwrap_or((4 * scene_bytes * max_batch).max(1 << 20)),
+        max_stream_inflight: args.max_stream_inflight.max(1),
     };
     let dims = Arc::new(engine_adapter::dims(&engine, limits.clone()));
     let source = args
@@ -62,7 +76,15 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         engine,
         metrics: metrics.clone(),
         backend: backend.clone(),
+        panic_at_batch: args.inject_engine_panic_at_batch,
+        batches: 0,
     };
+    if let Some(n) = args.inject_engine_panic_at_batch {
+        tracing::warn!(
+            batch = n,
+            "fault injection on: the engine will panic on this batch"
+        );
+    }
     let (queue, engine_thread) = queue::Queue::start(
         runner,
         queue::Limits {
@@ -78,6 +100,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
                 dir: dir.clone(),
                 max_bytes: args.record_max_bytes,
                 max_age: Duration::from_secs(args.record_max_seconds),
+                max_total_bytes: args.record_max_total_bytes,
                 queue: args.record_queue,
             },
             dims.clone(),
@@ -109,19 +132,24 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         .build_v1alpha()?;
 
     let auth = Auth(args.auth_token.clone().map(Arc::from));
+    if args.auth_token.is_some() && args.tls_cert.is_none() {
+        tracing::warn!(
+            "--auth-token is set without --tls-cert: the token crosses the network in clear text"
+        );
+    }
     let planner = proto::planner::planner_server::PlannerServer::new(planner::PlannerService {
         core: core.clone(),
     })
-    .max_decoding_message_size(args.max_message_bytes)
-    .max_encoding_message_size(args.max_message_bytes);
+    .max_decoding_message_size(limits.max_message_bytes)
+    .max_encoding_message_size(MAX_ANSWER_BYTES);
     let kserve = proto::kserve::grpc_inference_service_server::GrpcInferenceServiceServer::new(
         kserve::KserveService {
             core: core.clone(),
             ready: ready.clone(),
         },
     )
-    .max_decoding_message_size(args.max_message_bytes)
-    .max_encoding_message_size(args.max_message_bytes);
+    .max_decoding_message_size(limits.max_kserve_message_bytes)
+    .max_encoding_message_size(MAX_ANSWER_BYTES);
 
     // Windows large enough that a scene's features (0.5 MiB at the paper size) cross in one
     // round trip instead of waiting on WINDOW_UPDATEs.
@@ -129,10 +157,20 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         .initial_stream_window_size(4u32 << 20)
         .initial_connection_window_size(16u32 << 20)
         .max_concurrent_streams(args.max_concurrent_streams)
-        .http2_keepalive_interval(Some(Duration::from_secs(30)));
+        .http2_keepalive_interval(Some(Duration::from_secs(30)))
+        .http2_max_header_list_size(MAX_HEADER_LIST_BYTES);
+    if args.max_connection_age_s > 0 {
+        builder = builder
+            .max_connection_age(Duration::from_secs(args.max_connection_age_s))
+            .max_connection_age_grace(Duration::from_secs(args.max_connection_age_grace_s));
+    }
     if let (Some(cert), Some(key)) = (&args.tls_cert, &args.tls_key) {
         let identity = Identity::from_pem(std::fs::read(cert)?, std::fs::read(key)?);
-        builder = builder.tls_config(ServerTlsConfig::new().identity(identity))?;
+        builder = builder.tls_config(
+            ServerTlsConfig::new()
+                .identity(identity)
+                .timeout(Duration::from_secs(args.tls_handshake_timeout_s)),
+        )?;
     }
     let router = builder
         .add_service(health_svc)
@@ -198,9 +236,14 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     // every admitted one, then exit. Long-lived streams (health Watch) do not hold the exit.
     let (stop_tx, mut stop_rx) = tokio::sync::watch::channel(false);
     let health_for_stop = health.clone();
+    let mut faults = queue.faults();
     let shutdown = async move {
-        shutdown_signal().await;
-        tracing::info!("shutdown requested: draining admitted requests");
+        tokio::select! {
+            () = shutdown_signal() => tracing::info!("shutdown requested: draining admitted requests"),
+            _ = faults.wait_for(|f| f.is_some()) => {
+                tracing::error!("the engine failed: NOT_SERVING, answering what is queued, exiting");
+            }
+        }
         set_health(&health_for_stop, false).await;
         let _ = stop_tx.send(true);
     };
@@ -224,6 +267,10 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     let _ = tokio::task::spawn_blocking(move || engine_thread.join()).await;
     if let Some(r) = recorder {
         let _ = tokio::task::spawn_blocking(move || r.close()).await;
+    }
+    if let Some(fault) = queue.failed() {
+        // Crash-only: a non-zero exit so the orchestrator replaces this replica.
+        anyhow::bail!("the engine failed: {fault}");
     }
     tracing::info!("stopped");
     Ok(())
@@ -274,10 +321,22 @@ impl tonic::service::Interceptor for Auth {
             .get("authorization")
             .and_then(|v| v.to_str().ok());
         match given.and_then(|v| v.strip_prefix("Bearer ")) {
-            Some(t) if t.as_bytes() == token.as_bytes() => Ok(req),
+            Some(t) if constant_time_eq(t.as_bytes(), token.as_bytes()) => Ok(req),
             _ => Err(errors::ServeError::Unauthenticated.into()),
         }
     }
+}
+
+/// Equality whose time depends only on the lengths, not on where the bytes differ, so a
+/// caller cannot find the token a byte at a time from response times.
+fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+    let mut diff = u8::from(a.len() != b.len());
+    for i in 0..a.len().max(b.len()) {
+        let x = a.get(i).copied().unwrap_or(0);
+        let y = b.get(i).copied().unwrap_or(0);
+        diff |= x ^ y;
+    }
+    std::hint::black_box(diff) == 0
 }
 
 pub fn init_logs(json: bool) {
@@ -290,5 +349,19 @@ pub fn init_logs(json: bool) {
         b.json().init();
     } else {
         b.init();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::constant_time_eq;
+
+    #[test]
+    fn token_comparison() {
+        assert!(constant_time_eq(b"secret", b"secret"));
+        assert!(!constant_time_eq(b"secret", b"secreT"));
+        assert!(!constant_time_eq(b"secret", b"secret2"));
+        assert!(!constant_time_eq(b"", b"x"));
+        assert!(constant_time_eq(b"", b""));
     }
 }

@@ -18,6 +18,7 @@ pub struct Metrics {
     pub model_info: IntGaugeVec,
     pub recorded: IntCounter,
     pub record_dropped: IntCounterVec,
+    pub record_deleted: IntCounter,
 }
 
 const LATENCY_BUCKETS: &[f64] = &[
@@ -100,12 +101,19 @@ impl Metrics {
         registry.register(Box::new(recorded.clone())).unwrap();
         let record_dropped = counter(
             "evadrive_record_dropped_total",
-            "Scenes the recorder could not write (queue_full: its channel was full; write_error; stopped).",
+            "Scenes the recorder could not write (queue_full: its channel was full; write_error; \
+             backoff: writes suspended after an error; stopped).",
             &["reason"],
         );
-        for reason in ["queue_full", "write_error", "stopped"] {
+        for reason in ["queue_full", "write_error", "backoff", "stopped"] {
             record_dropped.with_label_values(&[reason]);
         }
+        let record_deleted = IntCounter::new(
+            "evadrive_record_deleted_files_total",
+            "Recording files deleted to keep the folder within --record-max-total-bytes.",
+        )
+        .unwrap();
+        registry.register(Box::new(record_deleted.clone())).unwrap();
         let queue_depth =
             IntGauge::new("evadrive_queue_depth", "Scenes waiting in the queue.").unwrap();
         registry.register(Box::new(queue_depth.clone())).unwrap();
@@ -141,6 +149,7 @@ impl Metrics {
             model_info,
             recorded,
             record_dropped,
+            record_deleted,
         }
     }
 

@@ -9,7 +9,17 @@ use crate::validate::Scene;
 pub struct Limits {
     pub max_batch: usize,
     pub max_queue: usize,
+    /// Largest native request message (ModelInfo reports it).
     pub max_message_bytes: usize,
+    /// Largest KServe request message (up to `max_batch` scenes).
+    pub max_kserve_message_bytes: usize,
+    /// Scenes of one PlanStream in flight at once.
+    pub max_stream_inflight: usize,
+}
+
+/// Bytes of one scene's request at most (f32 features, plus room for the other fields).
+pub fn scene_request_bytes(m: &evadrive_engine::Manifest) -> usize {
+    4 * (m.n_image_tokens * m.d_image + m.n_history * 3 + m.d_ego) + 4096
 }
 
 /// The model as requests are validated against it: the manifest (every size, through
@@ -46,6 +56,9 @@ pub struct EngineRunner {
     pub engine: evadrive_engine::Engine,
     pub metrics: std::sync::Arc<crate::metrics::Metrics>,
     pub backend: String,
+    /// Test-only fault injection (`--inject-engine-panic-at-batch`): panic on this batch.
+    pub panic_at_batch: Option<u64>,
+    pub batches: u64,
 }
 
 impl BatchRunner for EngineRunner {
@@ -54,6 +67,10 @@ impl BatchRunner for EngineRunner {
 
     fn run(&mut self, scenes: Vec<Scene>) -> Vec<Result<Answer, ServeError>> {
         let started = std::time::Instant::now();
+        self.batches += 1;
+        if self.panic_at_batch == Some(self.batches) {
+            panic!("injected engine fault (batch {})", self.batches);
+        }
         let out = crate::engine_adapter::plan(&self.engine, scenes);
         self.metrics
             .compute_duration

@@ -7,7 +7,7 @@ use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
-use crate::errors::ServeError;
+use crate::errors::{check_name, echo, ServeError, MAX_NAME_BYTES};
 use crate::model::{Answer, ModelDims};
 use crate::proto::planner as pb;
 use crate::queue::Delivered;
@@ -89,6 +89,7 @@ pub fn response(
                 round: t as u32,
                 front,
                 guidance: r.guidance.iter().map(|&g| g as u32).collect(),
+                elites: r.elites.iter().map(|&e| e as u32).collect(),
                 candidates,
             }
         })
@@ -118,7 +119,9 @@ impl PlannerService {
         req: pb::PlanRequest,
         timeout: Option<std::time::Duration>,
     ) -> Result<pb::PlanResponse, ServeError> {
-        let scene = match validate::plan_request(&self.core.dims, &req) {
+        let checked = check_name("request_id", &req.request_id)
+            .and_then(|()| validate::plan_request(&self.core.dims, &req));
+        let scene = match checked {
             Ok(s) => s,
             Err(e) => {
                 self.core.count(API, e.code(), 1);
@@ -169,15 +172,27 @@ impl pb::planner_server::Planner for PlannerService {
         tokio::spawn(async move {
             // Each scene is planned concurrently; answers go out as they finish.
             let mut pending = futures::stream::FuturesUnordered::new();
+            let mut broken = None;
+            let cap = this.core.dims.limits.max_stream_inflight;
             loop {
                 tokio::select! {
-                    next = incoming.next() => match next {
+                    // At the per-stream cap, stop reading: HTTP/2 flow control holds the client.
+                    next = incoming.next(), if pending.len() < cap => match next {
                         Some(Ok(req)) => {
-                            let id = req.request_id.clone();
+                            // A refused id is echoed shortened in its PlanError.
+                            let id = if req.request_id.len() > MAX_NAME_BYTES {
+                                echo(&req.request_id)
+                            } else {
+                                req.request_id.clone()
+                            };
                             let fut = this.plan_one(req, timeout);
                             pending.push(async move { (id, fut.await) });
                         }
-                        Some(Err(_)) | None => break,
+                        Some(Err(status)) => {
+                            broken = Some(status);
+                            break;
+                        }
+                        None => break,
                     },
                     Some((id, res)) = pending.next(), if !pending.is_empty() => {
                         if tx.send(Ok(stream_item(id, res))).await.is_err() { return; }
@@ -188,6 +203,12 @@ impl pb::planner_server::Planner for PlannerService {
                 if tx.send(Ok(stream_item(id, res))).await.is_err() {
                     return;
                 }
+            }
+            // The client's stream broke (e.g. a message that does not decode): answer what was
+            // admitted, then end with the status that says why.
+            if let Some(status) = broken {
+                let why = format!("request stream ended: {}", status.message());
+                let _ = tx.send(Err(Status::new(status.code(), why))).await;
             }
         });
         Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
@@ -229,6 +250,12 @@ impl pb::planner_server::Planner for PlannerService {
             max_queue: d.limits.max_queue as u32,
             max_message_bytes: d.limits.max_message_bytes as u64,
             tau: d.tau,
+            r#loop: match d.loop_kind {
+                evadrive_engine::Loop::Elitist => "elitist".into(),
+                evadrive_engine::Loop::Paper => "paper".into(),
+            },
+            n_elite: d.n_elite as u32,
+            tau_preference: d.tau_preference,
         }))
     }
 }

@@ -5,11 +5,17 @@
 //! `max_queue_delay`) only when the batch is not full, the queue is empty, and recent arrivals
 //! say another scene is likely to come within the remaining delay; otherwise the engine starts
 //! at once, so it never idles while work is queued.
+//!
+//! Engine faults are crash-only: a panic of the runner answers its batch with INTERNAL, closes
+//! the queue, answers every queued scene with UNAVAILABLE (retry elsewhere) and reports the
+//! fault on [`Queue::faults`], so the server goes NOT_SERVING and exits non-zero for its
+//! orchestrator to restart it, instead of serving from a broken engine.
 use std::collections::VecDeque;
+use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
-use tokio::sync::oneshot;
+use tokio::sync::{oneshot, watch};
 
 use crate::errors::ServeError;
 use crate::metrics::Metrics;
@@ -55,6 +61,8 @@ pub struct Queue<S, A> {
     ready: Condvar,
     limits: Limits,
     metrics: Arc<Metrics>,
+    /// `Some(message)` once the engine has failed.
+    fault: watch::Sender<Option<String>>,
 }
 
 /// A scene waiting for its answer; dropping it before the answer marks the caller as gone.
@@ -80,6 +88,7 @@ impl<S: Send + 'static, A: Send + 'static> Queue<S, A> {
             ready: Condvar::new(),
             limits,
             metrics,
+            fault: watch::channel(None).0,
         });
         let q = queue.clone();
         let handle = std::thread::Builder::new()
@@ -142,6 +151,36 @@ impl<S: Send + 'static, A: Send + 'static> Queue<S, A> {
         self.state.lock().unwrap().jobs.len()
     }
 
+    /// Becomes `Some(message)` when the engine fails (and stays so).
+    pub fn faults(&self) -> watch::Receiver<Option<String>> {
+        self.fault.subscribe()
+    }
+
+    /// The engine's failure, if it has failed.
+    pub fn failed(&self) -> Option<String> {
+        self.fault.borrow().clone()
+    }
+
+    /// After a fault: no more admissions, every queued scene answered UNAVAILABLE.
+    fn fail(&self, message: String) {
+        let queued: Vec<_> = {
+            let mut st = self.state.lock().unwrap();
+            st.closed = true;
+            st.jobs.drain(..).collect()
+        };
+        self.metrics.queue_depth.set(0);
+        for job in queued {
+            let _ = job.reply.send(Delivered {
+                answer: Err(ServeError::EngineFailed),
+                queue: job.enqueued.elapsed(),
+                compute: Duration::ZERO,
+                batch_size: 0,
+            });
+        }
+        self.fault.send_replace(Some(message));
+        self.ready.notify_all();
+    }
+
     fn engine_loop<R: BatchRunner<Scene = S, Answer = A>>(&self, mut runner: R) {
         while let Some(batch) = self.next_batch() {
             let started = Instant::now();
@@ -172,7 +211,23 @@ impl<S: Send + 'static, A: Send + 'static> Queue<S, A> {
                 .into_iter()
                 .map(|j| (j.scene, (j.enqueued, j.reply)))
                 .unzip();
-            let answers = runner.run(scenes);
+            let answers = match catch_unwind(AssertUnwindSafe(|| runner.run(scenes))) {
+                Ok(a) => a,
+                Err(panic) => {
+                    let msg = panic_message(panic.as_ref());
+                    tracing::error!(error = %msg, "the engine panicked; failing this replica");
+                    for (_, reply) in meta {
+                        let _ = reply.send(Delivered {
+                            answer: Err(ServeError::Engine(format!("engine panicked: {msg}"))),
+                            queue: Duration::ZERO,
+                            compute: started.elapsed(),
+                            batch_size: n,
+                        });
+                    }
+                    self.fail(msg);
+                    return;
+                }
+            };
             let compute = started.elapsed();
             self.metrics.batch_size.observe(n as f64);
             for ((enqueued, reply), answer) in meta.into_iter().zip(answers) {
@@ -213,6 +268,14 @@ impl<S: Send + 'static, A: Send + 'static> Queue<S, A> {
         self.metrics.queue_depth.set(st.jobs.len() as i64);
         Some(batch)
     }
+}
+
+/// A panic's message: the `&str` or `String` it carried.
+fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic without a message".into())
 }
 
 #[cfg(test)]
@@ -345,6 +408,49 @@ mod tests {
             .map(|t| answer(t).answer.unwrap())
             .collect();
         assert_eq!(got, vec![5, 6, 7]);
+    }
+
+    struct Faulty;
+
+    impl BatchRunner for Faulty {
+        type Scene = u32;
+        type Answer = u32;
+        fn run(&mut self, scenes: Vec<u32>) -> Vec<Result<u32, ServeError>> {
+            if scenes.contains(&13) {
+                std::thread::sleep(Duration::from_millis(50)); // let the next request queue up
+                panic!("injected fault");
+            }
+            scenes.into_iter().map(Ok).collect()
+        }
+    }
+
+    #[test]
+    fn a_panicking_engine_fails_its_batch_and_the_queue() {
+        let limits = Limits {
+            max_batch: 1,
+            max_queue: 8,
+            max_queue_delay: Duration::ZERO,
+        };
+        let (q, engine) = Queue::start(Faulty, limits, Arc::new(Metrics::new()));
+        let ok = q.submit(vec![1], None).unwrap();
+        assert_eq!(answer(ok.into_iter().next().unwrap()).answer.unwrap(), 1);
+        let bad = q.submit(vec![13], None).unwrap();
+        std::thread::sleep(Duration::from_millis(10));
+        let queued = q.submit(vec![2], None).unwrap();
+        match answer(bad.into_iter().next().unwrap()).answer {
+            Err(ServeError::Engine(m)) => assert!(m.contains("injected fault"), "{m}"),
+            other => panic!("expected an engine error, got {:?}", other.map(|_| ())),
+        }
+        assert!(matches!(
+            answer(queued.into_iter().next().unwrap()).answer,
+            Err(ServeError::EngineFailed)
+        ));
+        assert!(matches!(
+            q.submit(vec![3], None),
+            Err(ServeError::ShuttingDown)
+        ));
+        assert_eq!(q.failed().as_deref(), Some("injected fault"));
+        engine.join().unwrap();
     }
 
     #[test]

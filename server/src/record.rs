@@ -31,6 +31,7 @@ use crate::model::{Answer, ModelDims};
 use crate::proto::foxglove as fx;
 use crate::proto::planner as pb;
 use crate::queue::Delivered;
+use crate::retention::Retention;
 use crate::validate::Scene;
 
 pub const TOPIC_REQUEST: &str = "/evadrive/request";
@@ -48,6 +49,8 @@ pub struct Options {
     pub max_age: Duration,
     /// Records waiting for the writer; beyond it they are dropped and counted.
     pub queue: usize,
+    /// Cap on the folder's total recording bytes, oldest files deleted first (0: no cap).
+    pub max_total_bytes: u64,
 }
 
 /// Where a request came from, and what the recorder needs of it beyond the validated scenes.
@@ -185,6 +188,7 @@ fn clone_error(e: &ServeError) -> ServeError {
         ServeError::UnknownModel(m) => ServeError::UnknownModel(m.clone()),
         ServeError::Unauthenticated => ServeError::Unauthenticated,
         ServeError::Engine(m) => ServeError::Engine(m.clone()),
+        ServeError::EngineFailed => ServeError::EngineFailed,
     }
 }
 
@@ -304,6 +308,7 @@ impl Recorder {
             .map_err(|e| anyhow::anyhow!("--record {}: {e}", opts.dir.display()))?;
         let (tx, rx) = std::sync::mpsc::sync_channel(opts.queue.max(1));
         let mut w = Writer {
+            retention: Retention::new(opts.max_total_bytes),
             opts,
             dims,
             backend,
@@ -399,6 +404,7 @@ struct Writer {
     file: Option<OpenFile>,
     files: u32,
     seq: u32,
+    retention: Retention,
 }
 
 fn nanos(t: SystemTime) -> u64 {
@@ -419,14 +425,22 @@ impl Writer {
             match rx.recv_timeout(Duration::from_secs(1)) {
                 Ok(Msg::Plan(r)) => {
                     let n = r.requests.len() as u64;
-                    if let Err(e) = self.write(&r) {
-                        tracing::error!(error = %e, "recording: write failed; closing the file");
+                    if self.retention.backing_off() {
+                        self.metrics
+                            .record_dropped
+                            .with_label_values(&["backoff"])
+                            .inc_by(n);
+                    } else if let Err(e) = self.write(&r) {
+                        let wait = self.retention.failed();
+                        tracing::error!(error = %e, backoff_s = wait.as_secs(),
+                            "recording: write failed; closing the file and backing off");
                         self.metrics
                             .record_dropped
                             .with_label_values(&["write_error"])
                             .inc_by(n);
                         self.file = None;
                     } else {
+                        self.retention.succeeded();
                         self.metrics.recorded.inc_by(n);
                     }
                 }
@@ -450,6 +464,18 @@ impl Writer {
             f.mcap.flush()?;
         }
         Ok(())
+    }
+
+    /// Keeps the folder within `--record-max-total-bytes` (the open file is never deleted).
+    fn prune(&mut self) {
+        let Ok(files) = files_in(&self.opts.dir) else {
+            return;
+        };
+        let current = self.file.as_ref().map(|f| f.path.clone());
+        for path in self.retention.prune(&files, current.as_deref()) {
+            tracing::info!(path = %path.display(), "recording: deleted (total size cap)");
+            self.metrics.record_deleted.inc();
+        }
     }
 
     fn due(&self) -> bool {
@@ -545,6 +571,7 @@ impl Writer {
         }
         if self.file.is_none() {
             self.open()?;
+            self.prune();
         }
         let dims = self.dims.clone();
         let log_time = nanos(r.arrival);

@@ -64,7 +64,8 @@ impl Core {
             _ => None,
         };
         let ks: Vec<usize> = scenes.iter().map(|s| s.iterations).collect();
-        let deadline = timeout.map(|t| started + t.saturating_sub(DEADLINE_MARGIN));
+        let deadline = timeout
+            .and_then(|t| started.checked_add(t.min(MAX_DEADLINE).saturating_sub(DEADLINE_MARGIN)));
         let n = scenes.len();
         self.inflight
             .fetch_add(n, std::sync::atomic::Ordering::AcqRel);
@@ -148,12 +149,27 @@ impl Core {
     }
 }
 
-/// The caller's gRPC deadline, from the `grpc-timeout` header.
+/// The longest deadline the server honours: a caller's larger `grpc-timeout` is cut to this, so
+/// no header value can overflow the clock arithmetic.
+pub const MAX_DEADLINE: Duration = Duration::from_secs(3600);
+
+/// The caller's gRPC deadline, from the `grpc-timeout` header, as the gRPC spec writes it:
+/// 1 to 8 ASCII digits and a unit (H, M, S, m, u, n); anything else is no deadline (as tonic
+/// treats it), and the value is capped at [`MAX_DEADLINE`].
 pub fn grpc_timeout(meta: &tonic::metadata::MetadataMap) -> Option<Duration> {
-    let v = meta.get("grpc-timeout")?.to_str().ok()?;
+    parse_grpc_timeout(meta.get("grpc-timeout")?.to_str().ok()?)
+}
+
+fn parse_grpc_timeout(v: &str) -> Option<Duration> {
+    if !v.is_ascii() {
+        return None; // and split_at below stays on a character boundary
+    }
     let (num, unit) = v.split_at(v.len().checked_sub(1)?);
-    let n: u64 = num.parse().ok()?;
-    Some(match unit {
+    if num.is_empty() || num.len() > 8 || !num.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    let n: u64 = num.parse().ok()?; // < 10^8: every product below fits in u64
+    let d = match unit {
         "H" => Duration::from_secs(n * 3600),
         "M" => Duration::from_secs(n * 60),
         "S" => Duration::from_secs(n),
@@ -161,5 +177,21 @@ pub fn grpc_timeout(meta: &tonic::metadata::MetadataMap) -> Option<Duration> {
         "u" => Duration::from_micros(n),
         "n" => Duration::from_nanos(n),
         _ => return None,
-    })
+    };
+    Some(d.min(MAX_DEADLINE))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grpc_timeout_follows_the_spec_and_is_capped() {
+        assert_eq!(parse_grpc_timeout("250m"), Some(Duration::from_millis(250)));
+        assert_eq!(parse_grpc_timeout("99999999H"), Some(MAX_DEADLINE));
+        assert_eq!(parse_grpc_timeout("18446744073709551615S"), None); // > 8 digits
+        for bad in ["", "S", "1", "+5S", "-1S", "1.5S", "5s", "12345678x", "5é"] {
+            assert_eq!(parse_grpc_timeout(bad), None, "{bad:?}");
+        }
+    }
 }

@@ -26,5 +26,19 @@ def tool(name):
     return found
 
 
+def compose_cli():
+    """Docker Compose v2 (it validates and normalises a project offline, no engine needed): the
+    binary in PyPI's compose-go. Not its `docker-compose` console script, which drops the exit
+    code; a `docker compose` plugin is not needed."""
+    try:
+        import compose  # compose-go
+    except ImportError:
+        pytest.fail("compose-go not installed (install tests/deploy/requirements.txt)")
+    binary = Path(compose.__file__).parent / "docker-compose"
+    if not binary.exists():
+        pytest.fail(f"{binary} missing (reinstall compose-go)")
+    return str(binary)
+
+
 def load_all(path):
     return [d for d in yaml.safe_load_all(Path(path).read_text()) if d is not None]

@@ -5,6 +5,7 @@ kubernetes-validate has no schemas for CRDs (ServiceMonitor, PrometheusRule, Inf
 those are parsed and checked here for apiVersion/kind and the fields their operators require.
 """
 import subprocess
+from urllib.parse import urlparse
 
 import kubernetes_validate
 import pytest
@@ -62,6 +63,17 @@ def test_every_manifest_file_validates(path):
             validate(d)
 
 
+# Fields of an InferenceService predictor that are KServe's, not the PodSpec's it inlines.
+KSERVE_PREDICTOR_FIELDS = {"minReplicas", "maxReplicas", "scaleTarget", "scaleMetric", "scaleMetricType",
+                           "containerConcurrency", "timeout", "canaryTrafficPercent", "logger", "batcher",
+                           "labels", "annotations", "deploymentStrategy", "autoScaling", "model", "workerSpec"}
+
+
+def predictor_pod(isvc):
+    spec = {k: v for k, v in isvc["spec"]["predictor"].items() if k not in KSERVE_PREDICTOR_FIELDS}
+    return {"apiVersion": "v1", "kind": "Pod", "metadata": {"name": isvc["metadata"]["name"]}, "spec": spec}
+
+
 def check_crd(d):
     kind, spec = d["kind"], d["spec"]
     assert d["metadata"]["name"]
@@ -79,6 +91,8 @@ def check_crd(d):
         assert c["image"] and c["name"] == "kserve-container"
         assert [p["name"] for p in c["ports"]] == ["h2c"], "KServe routes gRPC to a port named h2c"
         assert c["readinessProbe"]["grpc"]["port"] == c["ports"][0]["containerPort"]
+        # The predictor inlines a PodSpec: what is not KServe's own must validate as one.
+        validate(predictor_pod(d))
     else:
         raise AssertionError(kind)
 
@@ -138,3 +152,91 @@ def test_prometheus_adapter_rule_serves_the_hpa_metric():
     assert rule["resources"]["overrides"]["pod"]["resource"] == "pod"
     for token in ("<<.Series>>", "<<.LabelMatchers>>", "<<.GroupBy>>"):
         assert token in rule["metricsQuery"]
+
+
+def container_ports(dep):
+    (c,) = dep["spec"]["template"]["spec"]["containers"]
+    return {p["name"]: p["containerPort"] for p in c["ports"]}
+
+
+@pytest.mark.parametrize("kdir", [K8S / "base", K8S], ids=["base", "."])
+def test_network_policy_admits_only_clients_and_monitoring(kdir):
+    k = by_kind(render(kdir))
+    np, dep = k["NetworkPolicy"], k["Deployment"]
+    ports = container_ports(dep)
+    assert np["apiVersion"] == "networking.k8s.io/v1"
+    assert np["metadata"]["namespace"] == dep["metadata"]["namespace"] == "evadrive"
+    spec = np["spec"]
+    # It applies to the server pods (and only to them: a non-empty selector the pods match).
+    sel = spec["podSelector"]["matchLabels"]
+    assert sel and sel.items() <= dep["spec"]["template"]["metadata"]["labels"].items()
+    assert sel == dep["spec"]["selector"]["matchLabels"]
+    # Ingress and egress are both restricted; no egress rule = all egress denied.
+    assert set(spec["policyTypes"]) == {"Ingress", "Egress"}
+    assert not spec.get("egress")
+
+    def port_of(p):
+        return ports[p["port"]] if isinstance(p["port"], str) else p["port"]
+
+    rules = {}
+    for r in spec["ingress"]:
+        # A rule without ports opens every port, one without from admits every source.
+        assert r.get("ports") and r.get("from"), r
+        for p in r["ports"]:
+            assert p.get("protocol", "TCP") == "TCP" and "endPort" not in p, p
+            rules.setdefault(port_of(p), []).extend(r["from"])
+    assert set(rules) == {ports["grpc"], ports["metrics"]}, rules
+    for peers in rules.values():
+        assert not any("ipBlock" in peer for peer in peers), peers
+    # gRPC: any pod of this namespace, and pods of namespaces labelled evadrive.io/clients=true.
+    grpc = rules[ports["grpc"]]
+    assert {"podSelector": {}} in grpc
+    assert {"namespaceSelector": {"matchLabels": {"evadrive.io/clients": "true"}}} in grpc
+    assert len(grpc) == 2, grpc
+    # Metrics: only the monitoring namespace, the one whose Prometheus prometheus-adapter queries
+    # (prometheus-operated.monitoring.svc), selected by its immutable name label.
+    values = yaml.safe_load((K8S / "prometheus-adapter" / "values.yaml").read_text())
+    monitoring = urlparse(values["prometheus"]["url"]).hostname.split(".")[1]
+    assert monitoring == "monitoring"
+    assert rules[ports["metrics"]] == [{"namespaceSelector": {"matchLabels": {"kubernetes.io/metadata.name": monitoring}}}]
+    # The Service's ports are the ones the policy opens.
+    svc = k["Service"]
+    assert {ports[p["targetPort"]] if isinstance(p["targetPort"], str) else p["targetPort"]
+            for p in svc["spec"]["ports"]} == set(rules)
+
+
+def effective_security(pod_spec, container):
+    """The container's security settings with the pod's defaults under them."""
+    out = {k: v for k, v in pod_spec.get("securityContext", {}).items()
+           if k in ("runAsNonRoot", "runAsUser", "runAsGroup", "seccompProfile")}
+    out.update(container.get("securityContext", {}))
+    return out
+
+
+def test_inferenceservice_is_hardened_like_the_deployment():
+    (isvc,) = load_all(K8S / "kserve" / "inferenceservice.yaml")
+    pred = isvc["spec"]["predictor"]
+    (c,) = pred["containers"]
+    dep = by_kind(render(K8S / "base"))["Deployment"]
+    dpod = dep["spec"]["template"]["spec"]
+    (dc,) = dpod["containers"]
+    want = effective_security(dpod, dc)
+    assert want["runAsNonRoot"] is True and want["readOnlyRootFilesystem"] is True
+    assert want["allowPrivilegeEscalation"] is False and want["capabilities"] == {"drop": ["ALL"]}
+    assert want["seccompProfile"] == {"type": "RuntimeDefault"}
+    assert effective_security(pred, c) == want
+    # On the container itself, whatever KServe does with the pod's securityContext.
+    sc = c["securityContext"]
+    for key in ("runAsNonRoot", "runAsUser", "allowPrivilegeEscalation", "readOnlyRootFilesystem",
+                "capabilities", "seccompProfile"):
+        assert sc.get(key) == want[key], key
+    # startupProbe: gRPC health on the serving port with the Deployment's budget for model load
+    # and warm-up; readiness and liveness only start after it.
+    grpc_port = c["ports"][0]["containerPort"]
+    sp = c["startupProbe"]
+    assert sp["grpc"]["port"] == grpc_port and sp["grpc"].get("service", "") == ""
+    assert sp == dc["startupProbe"]
+    assert sp["periodSeconds"] * sp["failureThreshold"] >= 120
+    for probe in ("readinessProbe", "livenessProbe"):
+        assert c[probe]["grpc"]["port"] == grpc_port, probe
+    validate(predictor_pod(isvc))

@@ -173,3 +173,27 @@ def test_a_full_writer_queue_drops_and_counts_never_blocks(tmp_path):
         assert s.stop() == 0, s.logs()
     msgs, _ = rh.read(tmp_path)
     assert len(rh.by_sequence(msgs, "/evadrive/request")) == written
+
+
+def test_total_size_cap_deletes_the_oldest_files(tmp_path):
+    """--record-max-total-bytes: the folder never grows past the cap (plus the file being
+    written), the oldest files go first, and the deletions are counted."""
+    cap, per_file = 120_000, 30_000
+    old = tmp_path / "evadrive-0000000000000-1-0000.mcap"      # sorts before anything the server writes
+    old.write_bytes(b"\0" * 50_000)
+    s = Server("--record", tmp_path, "--record-max-bytes", str(per_file), "--record-max-total-bytes", str(cap))
+    try:
+        g = golden("tiny")
+        ego, hist, img = scene_arrays(g, 0)
+        for i in range(60):
+            s.planner.Plan(request(ego, hist, img, k=2, seed=i, request_id=f"c{i}"))
+        time.sleep(1.5)
+        deleted = s.metric("evadrive_record_deleted_files_total")
+    finally:
+        assert s.stop() == 0, s.logs()
+    files = sorted(tmp_path.glob("*.mcap"))
+    total = sum(f.stat().st_size for f in files)
+    assert not old.exists(), "the oldest file was kept"
+    assert deleted >= 2 and total <= cap + 2 * per_file, (deleted, total, [f.stat().st_size for f in files])
+    msgs, _ = rh.read(tmp_path)                                 # what is left still reads back
+    assert msgs

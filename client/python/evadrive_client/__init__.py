@@ -56,6 +56,7 @@ class Round:
     front_rewards: np.ndarray       # float32 [F, 5]: NC, DAC, EP, TTC, C
     crowding: np.ndarray            # float64 [F]
     guidance: np.ndarray            # int [M] (empty in the last round)
+    elites: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # int [E'] (elitist loop)
     candidates: Optional[np.ndarray] = None         # float32 [N, n_poses, 3] when asked
     candidate_rewards: Optional[np.ndarray] = None  # float32 [N, 5]
     ranks: Optional[np.ndarray] = None              # int [N]
@@ -87,6 +88,7 @@ def _round(r) -> Round:
         front_rewards=np.array([list(c.rewards) for c in r.front], dtype=np.float32).reshape(-1, 5),
         crowding=np.array([c.crowding_distance for c in r.front], dtype=np.float64),
         guidance=np.array(list(r.guidance), dtype=np.int64),
+        elites=np.array(list(r.elites), dtype=np.int64),
     )
     if r.candidates:
         out.candidates = np.stack([_traj(c.trajectory) for c in r.candidates])

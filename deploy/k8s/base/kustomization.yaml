@@ -1,4 +1,4 @@
-# Core objects, no CRDs: Namespace, Deployment, headless Service, HPA, PDB.
+# Core objects, no CRDs: Namespace, Deployment, headless Service, HPA, PDB, NetworkPolicy.
 apiVersion: kustomize.config.k8s.io/v1beta1
 kind: Kustomization
 namespace: evadrive
@@ -12,6 +12,7 @@ resources:
   - service.yaml
   - hpa.yaml
   - pdb.yaml
+  - networkpolicy.yaml
 images:
   # Point at your registry: kustomize edit set image evadrive-server=registry.example.com/evadrive-server:0.1.0
   - name: evadrive-server

@@ -19,10 +19,15 @@ spec:
     minReplicas: 2
     maxReplicas: 20
     terminationGracePeriodSeconds: 30
+    automountServiceAccountToken: false
+    # As the base Deployment: non-root, seccomp RuntimeDefault (pod), and per container below.
     securityContext:
       runAsNonRoot: true
       runAsUser: 10001
       runAsGroup: 10001
+      fsGroup: 10001
+      seccompProfile:
+        type: RuntimeDefault
     containers:
       - name: kserve-container
         image: evadrive-server:0.1.0
@@ -46,6 +51,14 @@ spec:
           limits:
             cpu: "2"
             memory: 1Gi
+        # Model load + warm-up batch: up to 2 minutes before the other probes start (as in the
+        # base Deployment). Serverless (Knative) mode accepts startupProbe from Knative 1.15 on.
+        startupProbe:
+          grpc:
+            port: 50051
+            service: ""
+          periodSeconds: 2
+          failureThreshold: 60
         readinessProbe:
           grpc:
             port: 50051
@@ -56,3 +69,15 @@ spec:
             port: 50051
           periodSeconds: 10
           failureThreshold: 6
+        # Set on the container too: KServe may add its own containers to the pod, and this keeps
+        # the server's settings whatever the pod-level defaults become.
+        securityContext:
+          runAsNonRoot: true
+          runAsUser: 10001
+          runAsGroup: 10001
+          allowPrivilegeEscalation: false
+          readOnlyRootFilesystem: true
+          capabilities:
+            drop: ["ALL"]
+          seccompProfile:
+            type: RuntimeDefault

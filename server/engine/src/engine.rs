@@ -55,12 +55,7 @@ impl Engine {
     pub fn with_backend(model: &Model, backend: Box<dyn Backend>) -> Engine {
         let m = &model.manifest;
         Engine {
-            params: LoopParams {
-                n_candidates: m.n_candidates,
-                n_poses: m.n_poses,
-                tau: m.tau,
-                vocabulary: model.actor("anchors").to_vec(),
-            },
+            params: LoopParams::new(model),
             manifest: m.clone(),
             backend,
         }

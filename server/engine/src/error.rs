@@ -23,7 +23,7 @@ pub enum LoadError {
         found: String,
         expected: &'static str,
     },
-    #[error("{file}: unknown format_version {found} (expected {expected})")]
+    #[error("{file}: format_version {found}, this engine reads {expected}")]
     Version {
         file: PathBuf,
         found: u64,

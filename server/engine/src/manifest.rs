@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 
 /// The only format this engine reads.
 pub const FORMAT: &str = "evadrive-model";
-pub const FORMAT_VERSION: u64 = 1;
+pub const FORMAT_VERSION: u64 = 2;
 /// Objective order of every reward vector (§5).
 pub const OBJECTIVES: [&str; 5] = ["NC", "DAC", "EP", "TTC", "C"];
 /// Number of objectives `O`.
@@ -23,6 +23,16 @@ pub struct Diffusion {
     pub c_a: f64,
     /// `sqrt(1 - abar_t)`.
     pub c_s: f64,
+}
+
+/// Which multi-round loop the model was trained for (models/SPEC-v2.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Loop {
+    /// Carries the `n_elite` best front members into the next round; preference-aware guidance.
+    Elitist,
+    /// The paper's Algorithm 1 as written (README §6).
+    Paper,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -48,6 +58,13 @@ pub struct Manifest {
     pub layer_norm_eps: f64,
     pub diffusion: Diffusion,
     pub tau: f64,
+    /// The manifest's `loop` (a Rust keyword).
+    #[serde(rename = "loop")]
+    pub loop_kind: Loop,
+    /// `E`: elites carried per round (0 in the paper loop).
+    pub n_elite: usize,
+    /// `tau_w`, the temperature of the elitist guidance's preference term.
+    pub tau_preference: f64,
     pub default_iterations: usize,
     pub max_iterations: usize,
     pub default_guidance: usize,
@@ -94,6 +111,7 @@ impl Manifest {
         let finite = [
             ("layer_norm_eps", self.layer_norm_eps),
             ("tau", self.tau),
+            ("tau_preference", self.tau_preference),
             ("diffusion.c_a", self.diffusion.c_a),
             ("diffusion.c_s", self.diffusion.c_s),
         ];
@@ -104,6 +122,24 @@ impl Manifest {
         }
         if self.tau <= 0.0 {
             return Err("tau must be positive".into());
+        }
+        if self.tau_preference <= 0.0 {
+            return Err("tau_preference must be positive".into());
+        }
+        match self.loop_kind {
+            Loop::Paper if self.n_elite != 0 => {
+                return Err(format!(
+                    "the paper loop needs n_elite = 0, found {}",
+                    self.n_elite
+                ))
+            }
+            Loop::Elitist if self.n_elite == 0 || self.n_elite >= self.n_candidates => {
+                return Err(format!(
+                    "the elitist loop needs n_elite in 1..n_candidates ({}), found {}",
+                    self.n_candidates, self.n_elite
+                ))
+            }
+            _ => {}
         }
         if self.pose_scale.iter().any(|s| !s.is_finite() || *s == 0.0)
             || self.pose_offset.iter().any(|s| !s.is_finite())

@@ -1,22 +1,46 @@
-//! The multi-round loop of models/README.md §6 (the paper's Algorithms 1 and 2), written once
-//! for every backend: per round the backend proposes and scores candidates; the loop sorts,
-//! crowds, samples guidance and builds the next round's anchors.
+//! The multi-round loop of models/README.md §6 (the paper's Algorithms 1 and 2) and its elitist
+//! variant (models/SPEC-v2.md), written once for every backend: per round the backend proposes
+//! and scores candidates; the loop splices in the last round's elites, sorts, crowds, samples
+//! guidance, keeps the elites and builds the next round's anchors.
 
 use crate::backend::{Backend, EncodedScene, RoundJob, SceneInput};
-use crate::manifest::O;
+use crate::manifest::{Loop, O};
 use crate::pareto::{self, Reward};
+use crate::preference;
 use crate::rng;
 use crate::types::{RoundResult, SceneRequest, SceneResult};
+use crate::weights::Model;
 use rayon::prelude::*;
 
-/// The loop's view of the model: sizes, `tau` and the round-0 anchor vocabulary.
+/// The loop's view of the model: sizes, the loop and its constants, and the round-0 anchor
+/// vocabulary.
 #[derive(Debug, Clone)]
 pub struct LoopParams {
     pub n_candidates: usize,
     pub n_poses: usize,
     pub tau: f64,
+    pub loop_kind: Loop,
+    /// `E` (0 in the paper loop).
+    pub n_elite: usize,
+    /// `tau_w`.
+    pub tau_preference: f64,
     /// `anchors [N, P, 3]`, metric.
     pub vocabulary: Vec<f32>,
+}
+
+impl LoopParams {
+    pub fn new(model: &Model) -> LoopParams {
+        let m = &model.manifest;
+        LoopParams {
+            n_candidates: m.n_candidates,
+            n_poses: m.n_poses,
+            tau: m.tau,
+            loop_kind: m.loop_kind,
+            n_elite: m.n_elite,
+            tau_preference: m.tau_preference,
+            vocabulary: model.actor("anchors").to_vec(),
+        }
+    }
 }
 
 /// Runs every scene for its own `K` rounds. Requests must already be validated.
@@ -31,6 +55,7 @@ pub fn run(
             ego_status: &r.ego_status,
             history: &r.history,
             image_features: &r.image_features,
+            wbar: preference::normalise(&r.preference),
         })
         .collect();
     let encoded: Vec<EncodedScene> = backend.encode_scenes(&inputs);
@@ -58,6 +83,7 @@ pub fn run(
             .zip(&noise)
             .map(|(&s, eps)| RoundJob {
                 scene: &encoded[s],
+                round: t,
                 anchors: &anchors[s],
                 noise: eps,
                 stage1_poses: Vec::new(),
@@ -70,7 +96,7 @@ pub fn run(
         let results: Vec<RoundResult> = active
             .par_iter()
             .zip(jobs.into_par_iter())
-            .map(|(&s, job)| select(params, &requests[s], t, job))
+            .map(|(&s, job)| select(params, &requests[s], t, job, rounds[s].last()))
             .collect();
         for (&s, result) in active.iter().zip(results) {
             if !result.guidance.is_empty() {
@@ -105,26 +131,39 @@ fn as_rewards(flat: &[f32]) -> Vec<Reward> {
         .collect()
 }
 
-/// Steps 2-4 of round `t` for one scene.
-fn select(params: &LoopParams, req: &SceneRequest, t: usize, job: RoundJob<'_>) -> RoundResult {
+/// Steps 2-5 of round `t` for one scene; `previous` is its round `t-1`.
+fn select(
+    params: &LoopParams,
+    req: &SceneRequest,
+    t: usize,
+    mut job: RoundJob<'_>,
+    previous: Option<&RoundResult>,
+) -> RoundResult {
+    let elitist = params.loop_kind == Loop::Elitist;
+    if let Some(prev) = previous.filter(|_| elitist) {
+        splice(params, prev, &mut job);
+    }
     let rewards = as_rewards(&job.rewards);
     let ranks = pareto::non_dominated_ranks(&rewards);
     let front = pareto::front(&ranks);
     let front_rewards: Vec<Reward> = front.iter().map(|&n| rewards[n]).collect();
     let crowding = pareto::crowding_distance(&front_rewards);
-    let guidance = if t + 1 < req.iterations {
-        pareto::guidance(
-            &front,
-            &crowding,
-            params.tau,
-            params.n_candidates,
-            req.guidance,
-            req.seed,
-            t as u32,
-        )
-    } else {
-        Vec::new()
-    };
+    let (mut guidance, mut elites) = (Vec::new(), Vec::new());
+    if t + 1 < req.iterations {
+        let logits = if elitist {
+            let wbar = preference::normalise(&req.preference).map(f64::from);
+            let tau_w = params.tau_preference;
+            pareto::elitist_logits(&front, &crowding, &rewards, &wbar, params.tau, tau_w)
+        } else {
+            pareto::guidance_logits(&crowding, params.tau)
+        };
+        let (n, m) = (params.n_candidates, req.guidance);
+        guidance = pareto::draw(&front, &logits, n, m, req.seed, t as u32);
+        if elitist {
+            let w = req.preference.map(f64::from);
+            elites = pareto::elites(&front, &rewards, &w, params.n_elite);
+        }
+    }
     RoundResult {
         anchors: job.anchors.to_vec(),
         noise: job.noise.to_vec(),
@@ -135,16 +174,33 @@ fn select(params: &LoopParams, req: &SceneRequest, t: usize, job: RoundJob<'_>) 
         front,
         crowding,
         guidance,
+        elites,
     }
 }
 
-/// Step 5: slot `n` of the next round takes guidance trajectory `g[n mod M]`.
+/// Step 2 (elitist, `t >= 1`): slot `n` takes row `e_n` of the previous round's stage-I poses,
+/// candidates and rewards, copied, so an elite keeps the scores it was chosen for.
+fn splice(params: &LoopParams, prev: &RoundResult, job: &mut RoundJob<'_>) {
+    let len = params.n_poses * 3;
+    for (n, &e) in prev.elites.iter().enumerate() {
+        let (dst, src) = (n * len..(n + 1) * len, e * len..(e + 1) * len);
+        job.stage1_poses[dst.clone()].copy_from_slice(&prev.stage1_poses[src.clone()]);
+        job.candidates[dst].copy_from_slice(&prev.candidates[src]);
+        job.rewards[n * O..(n + 1) * O].copy_from_slice(&prev.rewards[e * O..(e + 1) * O]);
+    }
+}
+
+/// Step 6: slot `n < E'` of the next round takes elite `e_n`, slot `n >= E'` guidance
+/// trajectory `g[(n - E') mod M]` (`E' = 0` in the paper loop).
 fn next_anchors(params: &LoopParams, round: &RoundResult) -> Vec<f32> {
     let len = params.n_poses * 3;
-    let g = &round.guidance;
+    let (g, e) = (&round.guidance, &round.elites);
     (0..params.n_candidates)
         .flat_map(|n| {
-            let c = g[n % g.len()];
+            let c = e
+                .get(n)
+                .copied()
+                .unwrap_or_else(|| g[(n - e.len()) % g.len()]);
             round.candidates[c * len..(c + 1) * len].iter().copied()
         })
         .collect()

@@ -1,8 +1,10 @@
-//! The Pareto machinery of the multi-round loop (models/README.md §6): Deb's fast
-//! non-dominated sort, pymoo 0.6.2's crowding distance, Gumbel-max guidance and the final
-//! preference-weighted pick. All objectives are maximised.
+//! The Pareto machinery of the multi-round loop (models/README.md §6, models/SPEC-v2.md): Deb's
+//! fast non-dominated sort, pymoo 0.6.2's crowding distance, Gumbel-max guidance (the paper's
+//! logits or the elitist ones), the elites and the final preference-weighted pick. All
+//! objectives are maximised.
 
 use crate::manifest::O;
+use crate::preference;
 use crate::rng;
 
 /// A reward vector `r_n` (NC, DAC, EP, TTC, C).
@@ -112,8 +114,48 @@ pub fn crowding_distance(f: &[Reward]) -> Vec<f64> {
     d
 }
 
-/// Gumbel-max guidance of round `t`: `M` draws over the front with logits
-/// `clip(d, 0, 1) / tau`; draw `m` picks `argmax_n (l_n + G(t, m, n))`, lowest `n` on a tie.
+/// Paper guidance logits `l_n = clip(d_n, 0, 1) / tau` of the front members (`+inf` counts as 1).
+pub fn guidance_logits(crowding: &[f64], tau: f64) -> Vec<f64> {
+    crowding.iter().map(|d| d.clamp(0.0, 1.0) / tau).collect()
+}
+
+/// Elitist guidance logits: the paper's plus `s_n / tau_w`, `s_n = wbar . r_n` in float64
+/// (models/SPEC-v2.md, loop step 4), so the draws lean towards the caller's preference.
+pub fn elitist_logits(
+    front: &[usize],
+    crowding: &[f64],
+    rewards: &[Reward],
+    wbar: &[f64; O],
+    tau: f64,
+    tau_w: f64,
+) -> Vec<f64> {
+    let base = guidance_logits(crowding, tau);
+    front
+        .iter()
+        .zip(base)
+        .map(|(&n, l)| l + preference::score(wbar, &rewards[n]) / tau_w)
+        .collect()
+}
+
+/// Gumbel-max draws of round `t` over the front with `logits` (one per member): draw `m` picks
+/// the first maximum over ascending `n` of `l_n + G(t, m, n)`.
+pub fn draw(
+    front: &[usize],
+    logits: &[f64],
+    n_candidates: usize,
+    draws: usize,
+    seed: u64,
+    round: u32,
+) -> Vec<usize> {
+    let value = |m: usize, j: usize| {
+        logits[j] + rng::gumbel(seed, round, (m * n_candidates + front[j]) as u32)
+    };
+    (0..draws)
+        .map(|m| front[first_max((0..front.len()).map(|j| value(m, j)))])
+        .collect()
+}
+
+/// Paper guidance (README §6.4): `draw` with `guidance_logits`.
 pub fn guidance(
     front: &[usize],
     crowding: &[f64],
@@ -123,35 +165,50 @@ pub fn guidance(
     seed: u64,
     round: u32,
 ) -> Vec<usize> {
-    let logits: Vec<f64> = crowding.iter().map(|d| d.clamp(0.0, 1.0) / tau).collect();
-    (0..draws)
-        .map(|m| {
-            let mut best = (f64::NEG_INFINITY, usize::MAX);
-            for (j, &n) in front.iter().enumerate() {
-                let g = rng::gumbel(seed, round, (m * n_candidates + n) as u32);
-                let v = logits[j] + g;
-                if v > best.0 {
-                    best = (v, n);
-                }
-            }
-            best.1
-        })
+    let logits = guidance_logits(crowding, tau);
+    draw(front, &logits, n_candidates, draws, seed, round)
+}
+
+/// Position of the first maximum; starts from the first value, so a NaN can never leave it
+/// unset (the caller indexes with it). `values` must not be empty.
+fn first_max(values: impl Iterator<Item = f64>) -> usize {
+    let mut best = (f64::NEG_INFINITY, None);
+    for (j, v) in values.enumerate() {
+        if best.1.is_none() || v > best.0 {
+            best = (v, Some(j));
+        }
+    }
+    best.1.expect("a non-empty front")
+}
+
+/// The final pick's scores `w . r_n` of the front members (raw preference, float64).
+fn final_scores(front: &[usize], rewards: &[Reward], preference: &[f64; O]) -> Vec<f64> {
+    front
+        .iter()
+        .map(|&n| preference::score(preference, &rewards[n]))
         .collect()
 }
 
 /// The answer: the front member maximising `w . r_n`, lowest `n` on a tie.
 pub fn select_final(front: &[usize], rewards: &[Reward], preference: &[f64; O]) -> usize {
-    let mut best = (f64::NEG_INFINITY, usize::MAX);
-    for &n in front {
-        let mut score = 0.0;
-        for k in 0..O {
-            score += preference[k] * rewards[n][k];
-        }
-        if score > best.0 {
-            best = (score, n);
-        }
-    }
-    best.1
+    front[first_max(final_scores(front, rewards, preference).into_iter())]
+}
+
+/// Elites (SPEC-v2 loop step 5): the `min(E, |P_t|)` front members in descending order of the
+/// final pick's `w . r_n`, ties by ascending `n`; so `elites[0] == select_final(..)`.
+pub fn elites(
+    front: &[usize],
+    rewards: &[Reward],
+    preference: &[f64; O],
+    n_elite: usize,
+) -> Vec<usize> {
+    let scores = final_scores(front, rewards, preference);
+    let mut order: Vec<usize> = (0..front.len()).collect();
+    // Stable (the front ascends, so equal scores keep ascending n); `+ 0.0` turns -0 into +0,
+    // so `total_cmp` orders exactly as `>` does on the finite scores, and NaN cannot panic.
+    order.sort_by(|&a, &b| (scores[b] + 0.0).total_cmp(&(scores[a] + 0.0)));
+    order.truncate(n_elite);
+    order.into_iter().map(|j| front[j]).collect()
 }
 
 #[cfg(test)]
@@ -172,5 +229,21 @@ mod tests {
         let p = [[0.1, 0.2, 0.3, 0.4, 0.5], [0.5, 0.4, 0.3, 0.2, 0.1]];
         assert!(crowding_distance(&p).iter().all(|d| d.is_infinite()));
         assert!(crowding_distance(&p[..1])[0].is_infinite());
+    }
+
+    #[test]
+    fn nan_scores_still_pick_a_member() {
+        let r = vec![[f64::NAN; O]; 3];
+        assert_eq!(select_final(&[1, 2], &r, &[1.0; O]), 1);
+        assert_eq!(draw(&[2], &[f64::NAN], 3, 2, 7, 0), vec![2, 2]);
+        assert_eq!(elites(&[0, 2], &r, &[1.0; O], 3).len(), 2);
+    }
+
+    #[test]
+    fn elites_descend_ties_low_first() {
+        let r: Vec<Reward> = vec![[0.5; O], [0.9; O], [0.5; O], [0.1; O], [0.9; O]];
+        let e = elites(&[0, 1, 2, 3, 4], &r, &[1.0; O], 4);
+        assert_eq!(e, vec![1, 4, 0, 2]);
+        assert_eq!(e[0], select_final(&[0, 1, 2, 3, 4], &r, &[1.0; O]));
     }
 }

@@ -41,6 +41,9 @@ pub struct RoundResult {
     pub crowding: Vec<f64>,
     /// Guidance draws `g [M]` (candidate indices); empty in the last round.
     pub guidance: Vec<usize>,
+    /// Elites `e [E']` (candidate indices, best `w . r` first) carried into the next round;
+    /// empty in the paper loop and in the last round.
+    pub elites: Vec<usize>,
 }
 
 /// The answer for one scene.

@@ -214,6 +214,13 @@ pub fn expected_tensors(
     linear(&mut a, "anchor_init.mlp.0", 2 * d, d);
     linear(&mut a, "anchor_init.mlp.2", d, d);
     put(&mut a, "anchor_init.time_embed".into(), vec![p, d]);
+    // v2: the per-scene, per-round term c_t = pref_embed(wbar) + round_embed[t].
+    linear(&mut a, "anchor_init.pref_embed", O, d);
+    put(
+        &mut a,
+        "anchor_init.round_embed".into(),
+        vec![m.max_iterations, d],
+    );
     for i in 0..m.n_stage1_layers {
         let pre = format!("stage1.layers.{i}");
         norm(&mut a, &format!("{pre}.norm1"));
@@ -245,5 +252,6 @@ pub fn expected_tensors(
     let mut c = BTreeMap::new();
     linear(&mut c, "mlp.0", d, m.d_critic);
     linear(&mut c, "mlp.2", m.d_critic, O);
+    linear(&mut c, "pref_embed", O, m.d_critic);
     (a, c)
 }

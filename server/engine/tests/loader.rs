@@ -83,10 +83,26 @@ fn unknown_format_and_version() {
         "{e}"
     );
 
+    // A v1 manifest: the message names the file and both versions.
     let dir = tiny_copy();
-    edit_manifest(&dir, |m| m["format_version"] = 2.into());
+    edit_manifest(&dir, |m| m["format_version"] = 1.into());
     let e = refuse(&dir);
-    assert!(matches!(e, LoadError::Version { found: 2, .. }), "{e}");
+    assert!(
+        matches!(
+            e,
+            LoadError::Version {
+                found: 1,
+                expected: 2,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    let msg = e.to_string();
+    assert!(
+        msg.contains("manifest.json: format_version 1, this engine reads 2"),
+        "{msg}"
+    );
 
     let dir = tiny_copy();
     std::fs::write(dir.join("manifest.json"), "{not json").unwrap();
@@ -95,6 +111,80 @@ fn unknown_format_and_version() {
     let dir = tiny_copy();
     edit_manifest(&dir, |m| m["n_heads"] = 5.into());
     assert!(matches!(refuse(&dir), LoadError::Manifest { .. }));
+}
+
+#[test]
+fn loop_fields() {
+    let loads = |edit: &dyn Fn(&mut serde_json::Value)| {
+        let dir = tiny_copy();
+        edit_manifest(&dir, edit);
+        let r = Model::load(&dir);
+        let _ = std::fs::remove_dir_all(&dir);
+        r
+    };
+    let bad = |edit: &dyn Fn(&mut serde_json::Value), what: &str| {
+        let e = loads(edit).expect_err(what);
+        assert!(
+            matches!(e, LoadError::Manifest { .. }) && e.to_string().contains("manifest.json"),
+            "{what}: {e}"
+        );
+        e.to_string()
+    };
+    let n = |m: &serde_json::Value| m["n_candidates"].as_u64().unwrap();
+    bad(&|m| m["loop"] = "greedy".into(), "unknown loop");
+    bad(
+        &|m| {
+            m.as_object_mut().unwrap().remove("loop");
+        },
+        "missing loop",
+    );
+    bad(
+        &|m| {
+            m.as_object_mut().unwrap().remove("n_elite");
+        },
+        "missing n_elite",
+    );
+    bad(&|m| m["tau_preference"] = 0.0.into(), "tau_preference 0");
+    bad(
+        &|m| m["tau_preference"] = (-1.0).into(),
+        "negative tau_preference",
+    );
+    let msg = bad(
+        &|m| {
+            m["loop"] = "paper".into();
+            m["n_elite"] = 2.into();
+        },
+        "paper with elites",
+    );
+    assert!(msg.contains("n_elite"), "{msg}");
+    bad(
+        &|m| {
+            m["loop"] = "elitist".into();
+            m["n_elite"] = 0.into();
+        },
+        "elitist without elites",
+    );
+    bad(
+        &|m| {
+            m["loop"] = "elitist".into();
+            m["n_elite"] = n(m).into();
+        },
+        "elitist with E = N",
+    );
+    // The boundaries are accepted.
+    for (lp, e) in [
+        ("paper", Some(0u64)),
+        ("elitist", Some(1)),
+        ("elitist", None),
+    ] {
+        let m = loads(&|m| {
+            m["loop"] = lp.into();
+            m["n_elite"] = e.unwrap_or(n(m) - 1).into();
+        })
+        .unwrap_or_else(|e| panic!("{lp}: {e}"));
+        let want = e.map_or(m.manifest.n_candidates - 1, |e| e as usize);
+        assert_eq!(m.manifest.n_elite, want);
+    }
 }
 
 #[test]
@@ -109,6 +199,22 @@ fn missing_tensor() {
         "{e}"
     );
     assert!(e.to_string().contains("actor.safetensors"), "{e}");
+
+    // The v2 conditioning tensors are required in both files.
+    for (file, name) in [
+        ("actor.safetensors", "anchor_init.round_embed"),
+        ("actor.safetensors", "anchor_init.pref_embed.weight"),
+        ("critic.safetensors", "pref_embed.bias"),
+    ] {
+        let dir = tiny_copy();
+        rewrite(&dir, file, |t| t.retain(|e| e.0 != name));
+        let e = refuse(&dir);
+        assert!(
+            matches!(&e, LoadError::MissingTensor { tensor, .. } if tensor == name)
+                && e.to_string().contains(file),
+            "{e}"
+        );
+    }
 }
 
 #[test]

@@ -1,7 +1,8 @@
 //! The wgpu backend's batches: a scene's answer is bit-identical alone and inside a batch of
 //! 17 scenes with mixed K and M (other seeds, preferences, a twin with another seed), whether
 //! the batch is one buffer set or split into several; and the device loop agrees with the
-//! host loop over the same kernels (crowding aside: float32 on the device, float64 on the host).
+//! host loop over the same kernels (crowding aside: float32 on the device, float64 on the host),
+//! in the elitist loop (`tiny`'s) and in the paper loop (`tiny` with its manifest edited).
 #![cfg(feature = "wgpu")]
 
 mod common;
@@ -36,6 +37,7 @@ fn same_but_crowding(a: &SceneResult, b: &SceneResult, ctx: &str) {
         assert_eq!(x.ranks, y.ranks, "{ctx} round {t}: ranks");
         assert_eq!(x.front, y.front, "{ctx} round {t}: front");
         assert_eq!(x.guidance, y.guidance, "{ctx} round {t}: guidance");
+        assert_eq!(x.elites, y.elites, "{ctx} round {t}: elites");
         for (c, d) in x.crowding.iter().zip(&y.crowding) {
             let ok = if d.is_infinite() {
                 c == d
@@ -63,6 +65,12 @@ fn batch_invariance_and_mixed_k_m_tiny() {
         for (t, round) in res.rounds.iter().enumerate() {
             let want = if t + 1 < r.iterations { r.guidance } else { 0 };
             assert_eq!(round.guidance.len(), want, "per-scene M");
+            let want = if t + 1 < r.iterations {
+                m.n_elite.min(round.front.len())
+            } else {
+                0
+            };
+            assert_eq!(round.elites.len(), want, "E'");
         }
     }
 
@@ -75,5 +83,27 @@ fn batch_invariance_and_mixed_k_m_tiny() {
     let stepwise = engine.plan_stepwise(&batch).unwrap();
     for (i, (a, b)) in mixed.iter().zip(&stepwise).enumerate() {
         same_but_crowding(a, b, &format!("scene {i}: device loop vs host loop"));
+    }
+}
+
+#[test]
+fn paper_loop_device_vs_host_tiny() {
+    if common::wgpu_engine("tiny").is_none() {
+        return;
+    }
+    let mut model = Model::load(common::model_dir("tiny")).unwrap();
+    model.manifest.loop_kind = evadrive_engine::Loop::Paper;
+    model.manifest.n_elite = 0;
+    let engine = Engine::from_model(&model, evadrive_engine::BackendKind::Wgpu).unwrap();
+    let (_, batch) = batch(&model.manifest);
+    let device = engine.plan(&batch).unwrap();
+    let host = engine.plan_stepwise(&batch).unwrap();
+    for (i, (a, b)) in device.iter().zip(&host).enumerate() {
+        assert!(a.rounds.iter().all(|r| r.elites.is_empty()), "scene {i}");
+        same_but_crowding(
+            a,
+            b,
+            &format!("paper loop, scene {i}: device loop vs host loop"),
+        );
     }
 }

@@ -24,6 +24,7 @@ fn same_choices(golden: &Golden, cases: &[usize], gpu: &[SceneResult], cpu: &[Sc
                 a.guidance, b.guidance,
                 "case {c} round {t}: guidance vs cpu"
             );
+            assert_eq!(a.elites, b.elites, "case {c} round {t}: elites vs cpu");
         }
         if !tied {
             assert_eq!(

@@ -5,6 +5,7 @@ pub mod cpu;
 #[cfg(feature = "wgpu")]
 pub mod wgpu;
 
+use crate::manifest::O;
 use crate::multi_round::LoopParams;
 use crate::types::{SceneRequest, SceneResult};
 use std::any::Any;
@@ -18,6 +19,9 @@ pub struct SceneInput<'a> {
     pub history: &'a [f32],
     /// `[L, D_f]`.
     pub image_features: &'a [f32],
+    /// The normalised preference `wbar` (`preference::normalise`), which conditions the
+    /// anchor initialisation and the critic.
+    pub wbar: [f32; O],
 }
 
 /// A scene's per-request state (scene tokens, per-layer image/history keys and values),
@@ -27,6 +31,8 @@ pub type EncodedScene = Box<dyn Any + Send + Sync>;
 /// One scene's work in one round.
 pub struct RoundJob<'a> {
     pub scene: &'a EncodedScene,
+    /// The round `t` (selects `anchor_init.round_embed[t]`).
+    pub round: usize,
     /// Anchor poses `a [N, P, 3]`, metric.
     pub anchors: &'a [f32],
     /// Diffusion noise `eps [N, P, 3]`.

@@ -66,12 +66,7 @@ fn main() {
     let m = model.manifest.clone();
     let gpu = WgpuBackend::new(&model, AdapterPolicy::Any).expect("wgpu backend");
     let adapter = gpu.adapter().to_string();
-    let params = LoopParams {
-        n_candidates: m.n_candidates,
-        n_poses: m.n_poses,
-        tau: m.tau,
-        vocabulary: model.actor("anchors").to_vec(),
-    };
+    let params = LoopParams::new(&model);
     let cpu_engine = cpu.then(|| Engine::from_model(&model, BackendKind::Cpu).unwrap());
 
     // The adapter's FP32 rate: this backend's GEMM on a product big enough to fill it.

@@ -1,6 +1,8 @@
-//! Parity with the float64 golden vectors (models/README.md §9): per round, continuous
-//! tensors within `1e-4` relative-to-max, crowding within `1e-3` (infinities exact), and
-//! identical ranks, front, guidance and final index, up to the first near-tie round.
+//! Parity with the float64 golden vectors (models/README.md §9, models/SPEC-v2.md): per round,
+//! continuous tensors within `1e-4` relative-to-max, crowding within `1e-3` (infinities exact),
+//! and identical ranks, front, guidance, elites and final index, up to the first near-tie round.
+//! Tie flag 16 (the elites' order or membership could flip) leaves that round's ranks, front,
+//! crowding and guidance comparable (they do not depend on the elites), not its elites.
 
 use super::Golden;
 use evadrive_engine::SceneResult;
@@ -20,8 +22,12 @@ fn as_usize(v: &[i64]) -> Vec<usize> {
     v.iter().map(|&x| x as usize).collect()
 }
 
+/// Tie flag 16: the elites could flip (the round's other choices stand).
+pub const TIE_ELITE: i64 = 16;
+
 /// Checks `results` of golden cases `cases` (planned in that order) against `golden`; returns
-/// (rounds compared, rounds, answers compared).
+/// (rounds compared, rounds, answers compared), a case's first flagged round counted as
+/// compared (its continuous tensors are), the rounds after it not.
 pub fn check(
     config: &str,
     golden: &Golden,
@@ -29,6 +35,11 @@ pub fn check(
     results: &[SceneResult],
 ) -> (usize, usize, usize) {
     let requests: Vec<_> = cases.iter().map(|&c| golden.request(c)).collect();
+    let elitist = match golden.metadata.get("loop").map(String::as_str) {
+        Some("elitist") => true,
+        Some("paper") => false,
+        other => panic!("{config}: golden metadata loop {other:?}"),
+    };
 
     let (mut rounds_total, mut rounds_compared, mut finals_compared) = (0, 0, 0);
     let mut worst = [0.0f64; 5];
@@ -55,7 +66,11 @@ pub fn check(
                 let tol = if names[i] == "noise" { 1e-6 } else { 1e-4 };
                 assert!(*e <= tol, "{ctx}: {} relative error {e:e}", names[i]);
             }
-            if golden.i64s(&g("tie"))[0] != 0 {
+            // From here on the round counts as compared (README §14, as `golden.tie_summary`):
+            // a flagged round's continuous tensors were, its later choices may not be.
+            rounds_compared += 1;
+            let tie = golden.i64s(&g("tie"))[0];
+            if tie & !TIE_ELITE != 0 {
                 tied = true;
                 break;
             }
@@ -81,7 +96,26 @@ pub fn check(
             } else {
                 assert!(r.guidance.is_empty());
             }
-            rounds_compared += 1;
+            let has_elites = golden.has(&g("elites"));
+            assert_eq!(
+                has_elites,
+                elitist && t + 1 < k,
+                "{ctx}: golden elites present"
+            );
+            if tie & TIE_ELITE != 0 {
+                // Later rounds start from elites that may legitimately differ.
+                tied = true;
+                break;
+            }
+            if has_elites {
+                assert_eq!(
+                    r.elites,
+                    as_usize(&golden.i64s(&g("elites"))),
+                    "{ctx}: elites"
+                );
+            } else {
+                assert!(r.elites.is_empty(), "{ctx}: elites {:?}", r.elites);
+            }
         }
         if !tied {
             let want = golden.i64s(&format!("case.{c}.final_index"))[0] as usize;

@@ -1,5 +1,6 @@
-//! Anchor initialisation (models/README.md §4): `A0 = mlp.2(relu(mlp.0([pose_embed(norm(a));
-//! ego_embed(ego)]))) + time_embed[p]`.
+//! Anchor initialisation (models/README.md §4, models/SPEC-v2.md): `A0 = (mlp.2(relu(mlp.0(
+//! [pose_embed(norm(a)); ego_embed(ego)]))) + time_embed[p]) + c_t`, `c_t = pref_embed(wbar) +
+//! round_embed[t]`.
 //!
 //! `mlp.0` is linear in each half of its input, so it is split: the ego half is one vector
 //! per scene (`scene_bias`), and the pose half is folded with `pose_embed` into one
@@ -7,6 +8,8 @@
 
 use super::config::Config;
 use super::kernels::Linear;
+use crate::manifest::O;
+use crate::preference::{self, PrefEmbed};
 
 #[derive(Debug, Clone)]
 pub struct AnchorInit {
@@ -17,6 +20,9 @@ pub struct AnchorInit {
     ego_half: Vec<f32>,
     mlp2: Linear,
     time_embed: Vec<f32>,
+    pref_embed: PrefEmbed,
+    /// `[max_iterations, d]`.
+    round_embed: Vec<f32>,
 }
 
 impl AnchorInit {
@@ -47,7 +53,22 @@ impl AnchorInit {
             ego_half,
             mlp2: Linear::load(get, "anchor_init.mlp.2", d, d),
             time_embed: get("anchor_init.time_embed"),
+            pref_embed: PrefEmbed {
+                weight: get("anchor_init.pref_embed.weight"),
+                bias: get("anchor_init.pref_embed.bias"),
+            },
+            round_embed: get("anchor_init.round_embed"),
         }
+    }
+
+    /// `pref_embed(wbar)`, once per scene.
+    pub fn scene_pref(&self, wbar: &[f32; O]) -> Vec<f32> {
+        self.pref_embed.forward(wbar)
+    }
+
+    /// `c_t = pref_embed(wbar) + round_embed[t]` from the scene's `pref_embed(wbar)`.
+    pub fn round_term(&self, scene_pref: &[f32], t: usize) -> Vec<f32> {
+        preference::round_term(scene_pref, &self.round_embed, t)
     }
 
     /// The ego half of `mlp.0`'s pre-activation, once per scene: `mlp.0[:, d:] ego_embed(ego)`.
@@ -64,8 +85,15 @@ impl AnchorInit {
             .collect()
     }
 
-    /// `A0 [rows, d]` for the anchor poses `a [rows, 3]` (metric) of a block.
-    pub fn forward(&self, c: &Config, anchors: &[f32], scene_bias: &[f32]) -> Vec<f32> {
+    /// `A0 [rows, d]` for the anchor poses `a [rows, 3]` (metric) of a block in the round whose
+    /// `c_t` is `round_term`.
+    pub fn forward(
+        &self,
+        c: &Config,
+        anchors: &[f32],
+        scene_bias: &[f32],
+        round_term: &[f32],
+    ) -> Vec<f32> {
         let rows = anchors.len() / 3;
         let normed: Vec<f32> = anchors
             .chunks_exact(3)
@@ -80,8 +108,8 @@ impl AnchorInit {
         let mut a0 = self.mlp2.forward(&h, rows);
         for (r, ar) in a0.chunks_exact_mut(c.d).enumerate() {
             let t = &self.time_embed[(r % c.p) * c.d..(r % c.p + 1) * c.d];
-            for (v, t) in ar.iter_mut().zip(t) {
-                *v += t;
+            for ((v, t), ct) in ar.iter_mut().zip(t).zip(round_term) {
+                *v = (*v + t) + ct;
             }
         }
         a0

@@ -1,13 +1,16 @@
-//! The critic (models/README.md §5): temporal max-pool of `A_hat`, a two-layer MLP, sigmoid.
+//! The critic (models/README.md §5, models/SPEC-v2.md): temporal max-pool of `A_hat`, a
+//! two-layer MLP whose hidden layer adds `pref_embed(wbar)` before the ReLU, sigmoid.
 
 use super::config::Config;
 use super::kernels::Linear;
 use crate::manifest::O;
+use crate::preference::PrefEmbed;
 
 #[derive(Debug, Clone)]
 pub struct Critic {
     mlp0: Linear,
     mlp2: Linear,
+    pref_embed: PrefEmbed,
 }
 
 impl Critic {
@@ -15,11 +18,21 @@ impl Critic {
         Critic {
             mlp0: Linear::load(get, "mlp.0", c.d, d_critic),
             mlp2: Linear::load(get, "mlp.2", d_critic, O),
+            pref_embed: PrefEmbed {
+                weight: get("pref_embed.weight"),
+                bias: get("pref_embed.bias"),
+            },
         }
     }
 
-    /// Rewards `r [cands, 5]` in `[0, 1]` from `A_hat [cands P, d]`.
-    pub fn forward(&self, c: &Config, a_hat: &[f32]) -> Vec<f32> {
+    /// `pref_embed(wbar) [d_critic]`, once per scene.
+    pub fn scene_pref(&self, wbar: &[f32; O]) -> Vec<f32> {
+        self.pref_embed.forward(wbar)
+    }
+
+    /// Rewards `r [cands, 5]` in `[0, 1]` from `A_hat [cands P, d]` and the scene's
+    /// `pref_embed(wbar)`.
+    pub fn forward(&self, c: &Config, a_hat: &[f32], scene_pref: &[f32]) -> Vec<f32> {
         let d = c.d;
         let cands = a_hat.len() / (c.p * d);
         // v_n = max_p A_hat[n, p, :]
@@ -31,6 +44,11 @@ impl Critic {
             }
         }
         let mut h = self.mlp0.forward(&v, cands);
+        for hr in h.chunks_exact_mut(scene_pref.len()) {
+            for (x, p) in hr.iter_mut().zip(scene_pref) {
+                *x += p;
+            }
+        }
         super::simd::relu(&mut h);
         let logits = self.mlp2.forward(&h, cands);
         logits

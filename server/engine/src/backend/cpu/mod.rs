@@ -63,19 +63,15 @@ impl CpuBackend {
         &self.c
     }
 
-    /// Actor and critic for candidates `[n0, n1)` of one scene.
-    fn block(
-        &self,
-        scene: &CpuScene,
-        anchors: &[f32],
-        noise: &[f32],
-        (n0, n1): (usize, usize),
-    ) -> BlockOut {
-        let c = &self.c;
+    /// Actor and critic for candidates `[n0, n1)` of one scene's job.
+    fn block(&self, job: &RoundJob<'_>, (n0, n1): (usize, usize)) -> BlockOut {
+        let (c, scene) = (&self.c, cpu_scene(job.scene));
+        let (anchors, noise) = (job.anchors, job.noise);
         let span = n0 * c.p * 3..n1 * c.p * 3;
+        let c_t = self.anchor_init.round_term(&scene.anchor_pref, job.round);
         let a0 = self
             .anchor_init
-            .forward(c, &anchors[span.clone()], &scene.anchor_bias);
+            .forward(c, &anchors[span.clone()], &scene.anchor_bias, &c_t);
         let (a_ar, y1) = self.stage1.forward(c, &a0, &scene.stage1_kv);
         let (a_hat, t_pred) = self.stage2.forward(
             c,
@@ -84,7 +80,7 @@ impl CpuBackend {
             &noise[span],
             (&scene.cross_kv.0, &scene.cross_kv.1),
         );
-        let rewards = self.critic.forward(c, &a_hat);
+        let rewards = self.critic.forward(c, &a_hat, &scene.critic_pref);
         BlockOut {
             y1,
             t_pred,
@@ -113,6 +109,7 @@ impl Backend for CpuBackend {
                     &self.anchor_init,
                     &self.stage1,
                     &self.stage2,
+                    &self.critic,
                     s,
                 );
                 Box::new(e) as EncodedScene
@@ -128,9 +125,7 @@ impl Backend for CpuBackend {
         let outs: Vec<BlockOut> = {
             let jobs: &[RoundJob<'_>] = jobs;
             work.par_iter()
-                .map(|&(j, b)| {
-                    self.block(cpu_scene(jobs[j].scene), jobs[j].anchors, jobs[j].noise, b)
-                })
+                .map(|&(j, b)| self.block(&jobs[j], b))
                 .collect()
         };
         let (n, p) = (self.c.n, self.c.p);

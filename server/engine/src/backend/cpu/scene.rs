@@ -5,6 +5,7 @@
 use super::anchor_init::AnchorInit;
 use super::attention::transpose_keys;
 use super::config::Config;
+use super::critic::Critic;
 use super::kernels::Linear;
 use super::stage1::Stage1;
 use super::stage2::Stage2;
@@ -20,6 +21,10 @@ pub struct CpuScene {
     pub cross_kv: (Vec<f32>, Vec<f32>),
     /// The ego half of `anchor_init.mlp.0`, `[d]`.
     pub anchor_bias: Vec<f32>,
+    /// `anchor_init.pref_embed(wbar)`, `[d]`.
+    pub anchor_pref: Vec<f32>,
+    /// The critic's `pref_embed(wbar)`, `[d_critic]`.
+    pub critic_pref: Vec<f32>,
 }
 
 #[derive(Debug, Clone)]
@@ -78,6 +83,7 @@ pub fn encode(
     anchor_init: &AnchorInit,
     stage1: &Stage1,
     stage2: &Stage2,
+    critic: &Critic,
     s: &SceneInput<'_>,
 ) -> CpuScene {
     let mem = tokens.memory(c, s);
@@ -100,5 +106,7 @@ pub fn encode(
         stage1_kv: kv,
         cross_kv,
         anchor_bias: anchor_init.scene_bias(s.ego_status),
+        anchor_pref: anchor_init.scene_pref(&s.wbar),
+        critic_pref: critic.scene_pref(&s.wbar),
     }
 }

@@ -1,13 +1,15 @@
-//! Anchor initialisation (models/README.md §4): `A0 = mlp.2(relu(fold(norm(a)) + ego half)) +
-//! time_embed[p]`, the pose half of `mlp.0` folded with `pose_embed` at load.
+//! Anchor initialisation (models/README.md §4, models/SPEC-v2.md): `A0 = (mlp.2(relu(fold(
+//! norm(a)) + ego half)) + time_embed[p]) + c_t`, the pose half of `mlp.0` folded with
+//! `pose_embed` at load; `c_t` per scene and round is computed on the host (`set.ctab`).
 
 use super::ops::{gemm, pose_map, Extra, Mat, RELU};
 use super::pipelines::{Kernel, Recorder};
 use super::pool::Set;
 use super::Net;
 
-/// `A0` of `jobs` jobs into `set.a0` (and a copy in `set.x`, stage I's running state).
-pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
+/// `A0` of `jobs` jobs into `set.a0` (and a copy in `set.x`, stage I's running state); the
+/// round's `c_t` of scene `i` is at float `ct_off + i d` of `set.ctab`.
+pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, ct_off: usize) {
     let (d, w, wb) = (&net.dims, &net.w, &net.w.buf);
     let rows = jobs * d.n * d.p;
     pose_map(
@@ -42,7 +44,13 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
         Mat::at(&set.o, 0, d.d),
         Mat::at(&set.a0, 0, d.d),
         0,
-        Extra::positional(wb, w.time_embed, d.p),
+        Extra::PositionalPerScene {
+            pos: w.time_embed,
+            rows: d.p as u32,
+            buf: &set.ctab,
+            off: ct_off as u32,
+            div: (d.n * d.p) as u32,
+        },
     );
     let bytes = (rows * d.d * 4) as u64;
     rec.copy(&set.a0, 0, &set.x, 0, bytes);

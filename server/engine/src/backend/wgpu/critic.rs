@@ -1,6 +1,8 @@
-//! The critic (models/README.md §5): `r = sigmoid(mlp.2(relu(mlp.0(max_p A_hat))))`.
+//! The critic (models/README.md §5, models/SPEC-v2.md):
+//! `r = sigmoid(mlp.2(relu(mlp.0(max_p A_hat) + pref_embed(wbar))))`, the per-scene
+//! `pref_embed(wbar)` computed on the host (`set.cpref`).
 
-use super::ops::{mlp2, pointwise, Mat, SIGMOID};
+use super::ops::{gemm, linear, pointwise, Extra, Mat, RELU, SIGMOID};
 use super::pipelines::{Kernel, Recorder};
 use super::pool::Set;
 use super::Net;
@@ -20,13 +22,27 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
         [0.0; 4],
         [0.0; 4],
     );
-    mlp2(
+    gemm(
+        rec,
+        &w.buf,
+        &set.rowmap,
+        w.critic0,
+        cands,
+        Mat::at(&set.pooled, 0, d.d),
+        Mat::at(&set.ch, 0, d.dc),
+        RELU,
+        Extra::PerScene {
+            buf: &set.cpref,
+            off: 0,
+            div: d.n as u32,
+        },
+    );
+    linear(
         rec,
         net,
         set,
-        (w.critic0, w.critic2),
+        w.critic2,
         cands,
-        Mat::at(&set.pooled, 0, d.d),
         Mat::at(&set.ch, 0, d.dc),
         Mat::at(&set.rewards, 0, crate::manifest::O),
         SIGMOID,

@@ -1,16 +1,18 @@
-//! The whole multi-round loop on the device: per chunk of scenes, encoding, then K rounds of
-//! network + Pareto step, each round's tensors copied into history buffers on the device. All
-//! chunks go into one submission with one readback at the end. Diffusion noise (float64
-//! Box-Muller) and Gumbel noise come from the contract's Philox generator on the host and are
-//! uploaded once per batch.
+//! The whole multi-round loop (paper or elitist) on the device: per chunk of scenes, encoding,
+//! then K rounds of network, elitist splice (rounds `t >= 1`) and Pareto step, each round's
+//! (spliced) tensors copied into history buffers on the device, from which the next round's
+//! splice reads its elites. All chunks go into one submission with one readback at the end.
+//! Diffusion noise (float64 Box-Muller) and Gumbel noise come from the contract's Philox
+//! generator on the host, like the conditioning vectors `c_t` and the critic's
+//! `pref_embed(wbar)`, and are uploaded once per batch.
 
 use super::pipelines::{f32s, submit_and_read, u32s, Recorder};
 use super::pool::{Lease, Pool};
 use super::{pareto, record_round, scene, write, Net};
 use crate::manifest::O;
 use crate::multi_round::LoopParams;
-use crate::rng;
 use crate::types::{RoundResult, SceneRequest, SceneResult};
+use crate::{preference, rng};
 use rayon::prelude::*;
 
 struct Chunk {
@@ -74,6 +76,24 @@ fn plan_sorted(
         write(&net.gpu, &set.ego, &cat(&|r| &r.ego_status));
         write(&net.gpu, &set.hist, &cat(&|r| &r.history));
         write(&net.gpu, &set.image, &cat(&|r| &r.image_features));
+        // c_t of round t, scene i at float (t cap + i) d; the critic's vector per scene.
+        let prefs: Vec<_> = reqs
+            .iter()
+            .map(|r| net.cond.scene(&preference::normalise(&r.preference)))
+            .collect();
+        let mut ctab = vec![0.0f32; rounds * set.cap * d.d];
+        for (i, (r, pref)) in reqs.iter().zip(&prefs).enumerate() {
+            for t in 0..r.iterations {
+                let at = (t * set.cap + i) * d.d;
+                ctab[at..at + d.d].copy_from_slice(&net.cond.round_term(pref, t));
+            }
+        }
+        let cpref: Vec<f32> = prefs
+            .iter()
+            .flat_map(|p| p.critic.iter().copied())
+            .collect();
+        write(&net.gpu, &set.ctab, &ctab);
+        write(&net.gpu, &set.cpref, &cpref);
         write(&net.gpu, &set.rowmap, &(0..s as u32).collect::<Vec<u32>>());
         let anchors: Vec<f32> = (0..s)
             .flat_map(|_| params.vocabulary.iter().copied())
@@ -105,7 +125,8 @@ fn plan_sorted(
             .flat_map(|r| {
                 let mut v = vec![r.iterations as u32, r.guidance as u32];
                 v.extend(r.preference.iter().map(|w| w.to_bits()));
-                v.push(0);
+                v.extend(preference::normalise(&r.preference).map(f32::to_bits));
+                v.resize(pareto::INFO, 0);
                 v
             })
             .collect();
@@ -118,7 +139,10 @@ fn plan_sorted(
             let a = reqs.iter().filter(|r| r.iterations > t).count();
             let (t64, ra, ca) = (t as u64, (a * span * 4) as u64, (a * n * O * 4) as u64);
             rec.copy(&set.anchors, 0, &set.hist_anchors, t64 * rb, ra);
-            record_round(&mut rec, net, &set, a, t * s * span);
+            record_round(&mut rec, net, &set, a, t * s * span, t * set.cap * d.d);
+            if d.elitist && t > 0 {
+                pareto::splice(&mut rec, net, &set, a, s, t);
+            }
             rec.copy(&set.y1, 0, &set.hist_y1, t64 * rb, ra);
             rec.copy(&set.cand, 0, &set.hist_cand, t64 * rb, ra);
             rec.copy(&set.rewards, 0, &set.hist_rewards, t64 * cb, ca);
@@ -178,6 +202,11 @@ fn plan_sorted(
                     } else {
                         Vec::new()
                     };
+                    // E' is 0 in the paper loop and the last round.
+                    let elites = po[3 * n + 2..3 * n + 2 + po[3 * n + 1] as usize]
+                        .iter()
+                        .map(|&e| e as usize)
+                        .collect();
                     let ra = (t * c.scenes + i) * n * O;
                     RoundResult {
                         anchors: anch[at..at + span].to_vec(),
@@ -189,6 +218,7 @@ fn plan_sorted(
                         front,
                         crowding,
                         guidance,
+                        elites,
                     }
                 })
                 .collect();

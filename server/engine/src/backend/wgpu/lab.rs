@@ -181,7 +181,7 @@ impl KernelLab {
             .flat_map(|_| {
                 let mut v = vec![1u32, 1];
                 v.extend(w.iter().map(|x| x.to_bits()));
-                v.push(0);
+                v.resize(super::pareto::INFO, 0);
                 v
             })
             .collect();
@@ -199,6 +199,10 @@ impl KernelLab {
             1.0f32.to_bits(),
             f32::INFINITY.to_bits(),
             scenes as u32,
+            0,
+            0,
+            1.0f32.to_bits(),
+            0,
         ];
         let mut rec = Recorder::default();
         rec.dispatch(

@@ -2,19 +2,22 @@
 //! `kernels/`), weights uploaded once, pipelines built once, buffers pooled per batch size.
 //!
 //! Two ways in: `Backend::plan_batch` (what `Engine::plan` uses) runs the whole K-round loop,
-//! Pareto step included, in one submission with one readback (`device_loop`); the trait's
-//! `encode_scenes` + `round` let the host loop (`multi_round`, `Engine::plan_stepwise`) drive
-//! the same kernels round by round (tests compare the two).
+//! Pareto step and elitist splice included, in one submission with one readback
+//! (`device_loop`); the trait's `encode_scenes` + `round` let the host loop (`multi_round`,
+//! `Engine::plan_stepwise`) drive the same kernels round by round (the reference the tests
+//! hold the device loop to). The preference/round conditioning vectors
+//! (models/SPEC-v2.md) are computed on the host (`cond`) and uploaded with the inputs.
 //!
 //! A scene's rows never interact with another scene's inside a kernel, and every reduction
 //! runs in a fixed order, so a scene's bits do not depend on its batch. The device Pareto step
 //! works in float32 (WGSL has no portable float64): ranks and fronts compare the same float32
-//! rewards as the host, so they are identical; crowding distances, guidance scores and the final
-//! `w . r` are float32 roundings of the contract's float64 values, far inside the near-tie
-//! margins of models/README.md §9. Noise and Gumbel values are drawn on the host (Philox,
+//! rewards as the host, so they are identical; crowding distances, guidance scores and the `w . r`
+//! that orders the elites and the final pick are float32 roundings of the contract's float64
+//! values, far inside the near-tie margins of models/README.md §9 (flags 4, 8 and 16). Noise and Gumbel values are drawn on the host (Philox,
 //! float64, §7) and uploaded once per batch.
 
 mod anchor_init;
+mod cond;
 pub mod context;
 mod critic;
 mod device_loop;
@@ -29,7 +32,7 @@ mod stage2;
 mod weights;
 
 use crate::backend::{Backend, EncodedScene, RoundJob, SceneInput};
-use crate::manifest::{Manifest, O};
+use crate::manifest::{Loop, Manifest, O};
 use crate::multi_round::LoopParams;
 use crate::types::{SceneRequest, SceneResult};
 use crate::weights::Model;
@@ -59,6 +62,10 @@ pub struct Dims {
     pub c_a: f32,
     pub c_s: f32,
     pub tau: f32,
+    /// The elitist loop (else the paper loop), `E` and `tau_w`.
+    pub elitist: bool,
+    pub n_elite: usize,
+    pub tau_w: f32,
     pub pose_offset: [f32; 4],
     pub pose_scale: [f32; 4],
 }
@@ -84,6 +91,9 @@ impl Dims {
             c_a: m.diffusion.c_a as f32,
             c_s: m.diffusion.c_s as f32,
             tau: m.tau as f32,
+            elitist: m.loop_kind == Loop::Elitist,
+            n_elite: m.n_elite,
+            tau_w: m.tau_preference as f32,
             pose_offset: v4(m.pose_offset),
             pose_scale: v4(m.pose_scale),
         }
@@ -96,6 +106,8 @@ pub struct Net {
     pub pipes: Pipelines,
     pub w: DevWeights,
     pub dims: Dims,
+    /// The conditioning vectors' weights, on the host.
+    cond: cond::Conditioning,
     pool: Arc<Pool>,
     /// Most scenes per buffer set (the adapter's storage-binding limit decides).
     chunk: usize,
@@ -106,10 +118,12 @@ pub struct WgpuBackend {
     adapter: String,
 }
 
-/// A scene encoded on the device: its index in a pooled set that holds its tokens.
+/// A scene encoded on the device: its index in a pooled set that holds its tokens, and its
+/// conditioning vectors (`c_t` is uploaded per round).
 struct WgpuScene {
     set: Arc<Lease>,
     index: usize,
+    pref: cond::ScenePref,
 }
 
 /// Workgroup memory the largest kernel (`kernels/attention.wgsl`) declares, in bytes.
@@ -169,6 +183,7 @@ impl WgpuBackend {
                 pipes,
                 w,
                 dims,
+                cond: cond::Conditioning::new(model),
                 pool: Arc::default(),
                 chunk,
             },
@@ -247,9 +262,16 @@ impl Backend for WgpuBackend {
                 .iter()
                 .flat_map(|s| s.image_features.iter().copied())
                 .collect();
+            let prefs: Vec<cond::ScenePref> =
+                chunk.iter().map(|s| net.cond.scene(&s.wbar)).collect();
+            let cpref: Vec<f32> = prefs
+                .iter()
+                .flat_map(|p| p.critic.iter().copied())
+                .collect();
             write(&net.gpu, &set.ego, &ego);
             write(&net.gpu, &set.hist, &hist);
             write(&net.gpu, &set.image, &image);
+            write(&net.gpu, &set.cpref, &cpref);
             let mut rec = Recorder::default();
             scene::encode(&mut rec, net, &set, chunk.len());
             let mut encoder = net
@@ -258,10 +280,11 @@ impl Backend for WgpuBackend {
                 .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
             rec.encode(&net.gpu, &net.pipes, &mut encoder);
             net.gpu.queue.submit([encoder.finish()]);
-            for index in 0..chunk.len() {
+            for (index, pref) in prefs.into_iter().enumerate() {
                 out.push(Box::new(WgpuScene {
                     set: set.clone(),
                     index,
+                    pref,
                 }));
             }
         }
@@ -290,11 +313,19 @@ impl Backend for WgpuBackend {
                 .flat_map(|j| j.anchors.iter().copied())
                 .collect();
             let noise: Vec<f32> = group.iter().flat_map(|j| j.noise.iter().copied()).collect();
+            // c_t of each job at its scene's row (the first `cap` rows of `ctab`).
+            let mut ctab = vec![0.0f32; set.cap * d.d];
+            for j in group.iter() {
+                let s = wgpu_scene(j.scene);
+                let c_t = net.cond.round_term(&s.pref, j.round);
+                ctab[s.index * d.d..(s.index + 1) * d.d].copy_from_slice(&c_t);
+            }
             write(&net.gpu, &set.rowmap, &map);
             write(&net.gpu, &set.anchors, &anchors);
             write(&net.gpu, &set.eps, &noise);
+            write(&net.gpu, &set.ctab, &ctab);
             let mut rec = Recorder::default();
-            record_round(&mut rec, net, &set, n, 0);
+            record_round(&mut rec, net, &set, n, 0, 0);
             let len = (n * d.n * d.p * 3 * 4) as u64;
             let out = submit_and_read(
                 &net.gpu,
@@ -318,9 +349,17 @@ impl Backend for WgpuBackend {
     }
 }
 
-/// Actor and critic of one round for `jobs` jobs whose anchors, noise and scene map are in `set`.
-fn record_round(rec: &mut Recorder, net: &Net, set: &pool::Set, jobs: usize, eps_off: usize) {
-    anchor_init::record(rec, net, set, jobs);
+/// Actor and critic of one round for `jobs` jobs whose anchors, noise, scene map and
+/// conditioning are in `set` (noise from float `eps_off`, `c_t` from float `ct_off`).
+fn record_round(
+    rec: &mut Recorder,
+    net: &Net,
+    set: &pool::Set,
+    jobs: usize,
+    eps_off: usize,
+    ct_off: usize,
+) {
+    anchor_init::record(rec, net, set, jobs, ct_off);
     stage1::record(rec, net, set, jobs);
     stage2::record(rec, net, set, jobs, eps_off);
     critic::record(rec, net, set, jobs);

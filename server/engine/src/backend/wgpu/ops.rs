@@ -59,6 +59,15 @@ pub enum Extra<'a> {
         off: u32,
         div: u32,
     },
+    /// Row `r % rows` of the positional table at float `pos` of the weights buffer, then the
+    /// per-scene vector as `PerScene` (anchor init: `time_embed[p]`, then `c_t`).
+    PositionalPerScene {
+        pos: u32,
+        rows: u32,
+        buf: &'a Buffer,
+        off: u32,
+        div: u32,
+    },
 }
 
 impl<'a> Extra<'a> {
@@ -125,15 +134,22 @@ pub fn gemm_with_tile(
     };
     let tiles_n = lin.n_out.div_ceil(tile);
     let tiles_m = (rows as u32).div_ceil(tile);
-    let (mode, xb, x_off, x_div, x_mod) = match extra {
-        Extra::None => (0, weights, 0, 1, 1),
+    let (mode, xb, x_off, x_div, x_mod, pos_off) = match extra {
+        Extra::None => (0, weights, 0, 1, 1, 0),
         Extra::Cyclic {
             buf,
             off,
             div,
             modulo,
-        } => (1, buf, off, div, modulo),
-        Extra::PerScene { buf, off, div } => (2, buf, off, div, 1),
+        } => (1, buf, off, div, modulo, 0),
+        Extra::PerScene { buf, off, div } => (2, buf, off, div, 1, 0),
+        Extra::PositionalPerScene {
+            pos,
+            rows,
+            buf,
+            off,
+            div,
+        } => (3, buf, off, div, rows, pos),
     };
     let params = vec![
         rows as u32,
@@ -154,7 +170,7 @@ pub fn gemm_with_tile(
         x_div,
         x_mod,
         tiles_n,
-        0,
+        pos_off,
         0,
     ];
     rec.dispatch(
@@ -352,7 +368,7 @@ pub fn norm(rec: &mut Recorder, net: &Net, ln: Ln, rows: usize, x: &Buffer, y: &
     layer_norm(rec, &net.w.buf, ln, rows, d.d, d.eps, (x, 0), (y, 0));
 }
 
-/// `c = last(l1(relu(l0(a))))` through `hidden`: the two-layer MLPs (FFN, output head, critic);
+/// `c = last(l1(relu(l0(a))))` through `hidden`: the two-layer MLPs (FFN, output head);
 /// `last` is the second layer's epilogue.
 #[allow(clippy::too_many_arguments)]
 pub fn mlp2(

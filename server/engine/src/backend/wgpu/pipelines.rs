@@ -15,9 +15,10 @@ pub enum Kernel {
     Decode,
     MaxPool,
     Pareto,
+    Splice,
 }
 
-const ALL: [Kernel; 9] = [
+const ALL: [Kernel; 10] = [
     Kernel::Gemm,
     Kernel::Gemm128,
     Kernel::LayerNorm,
@@ -27,6 +28,7 @@ const ALL: [Kernel; 9] = [
     Kernel::Decode,
     Kernel::MaxPool,
     Kernel::Pareto,
+    Kernel::Splice,
 ];
 
 /// A kernel's module source: `kernels/prelude.wgsl` (binding 0 and `load_params`, which every
@@ -53,6 +55,7 @@ impl Kernel {
             Kernel::Decode => (shader!("pointwise.wgsl"), "decode"),
             Kernel::MaxPool => (shader!("pointwise.wgsl"), "maxpool"),
             Kernel::Pareto => (shader!("pareto.wgsl"), "main"),
+            Kernel::Splice => (shader!("splice.wgsl"), "main"),
         }
     }
 }

@@ -23,6 +23,10 @@ pub struct Set {
     pub sbias: wgpu::Buffer,
     /// Job -> scene of this set (u32), for the round's jobs.
     pub rowmap: wgpu::Buffer,
+    /// Anchor init's `c_t` per round and scene, `[k_max, cap, d]` (host-computed).
+    pub ctab: wgpu::Buffer,
+    /// The critic's `pref_embed(wbar)` per scene, `[cap, d_critic]` (host-computed).
+    pub cpref: wgpu::Buffer,
     // One round's activations, `R = cap N P` rows.
     pub anchors: wgpu::Buffer,
     pub anchn: wgpu::Buffer,
@@ -66,7 +70,7 @@ pub fn per_scene(d: &Dims) -> Vec<(&'static str, usize)> {
         ("FFN hidden", rows * d.f.max(d.d)),
         ("Gumbel noise", d.k_max * d.n * d.n),
         ("round history and noise", d.k_max * rows * 3),
-        ("Pareto outputs", d.k_max * (3 * d.n + 1)),
+        ("Pareto outputs", d.k_max * super::pareto::out_len(d.n)),
     ]
 }
 
@@ -113,6 +117,8 @@ impl Set {
             egoe: buf(cap * d.d),
             sbias: buf(cap * d.d),
             rowmap: buf(cap),
+            ctab: buf(d.k_max * cap * d.d),
+            cpref: buf(cap * d.dc),
             anchors: buf(rows * 3),
             anchn: buf(rows * 3),
             eps: buf(d.k_max * rows * 3),
@@ -133,8 +139,8 @@ impl Set {
             ch: buf(cap * d.n * d.dc),
             rewards: buf(cap * d.n * 5),
             gumbel: buf(cap * d.k_max * d.n * d.n),
-            info: buf(cap * 8),
-            pout: buf(cap * d.k_max * (3 * d.n + 1)),
+            info: buf(cap * super::pareto::INFO),
+            pout: buf(cap * d.k_max * super::pareto::out_len(d.n)),
             hist_y1: buf(d.k_max * rows * 3),
             hist_cand: buf(d.k_max * rows * 3),
             hist_anchors: buf(d.k_max * rows * 3),

@@ -9,7 +9,7 @@ struct Params {
     a_off: u32, a_ld: u32, a_grp: u32, a_gs: u32,
     c_off: u32, c_ld: u32, c_grp: u32, c_gs: u32,
     w_off: u32, b_off: u32, x_off: u32, x_div: u32,
-    x_mod: u32, tiles_n: u32, _p0: u32, _p1: u32,
+    x_mod: u32, tiles_n: u32, pos_off: u32, _p1: u32,
 }
 
 // Binding 0 (`pu`), `p` and `load_params`: prelude.wgsl, prepended by pipelines.rs.
@@ -23,7 +23,8 @@ struct Params {
 const RELU: u32 = 1u;
 const ACCUMULATE: u32 = 2u;
 const SIGMOID: u32 = 4u;
-// flags bits 4-5: 1 = extra[x_off + ((r / x_div) % x_mod) n + j], 2 = extra[x_off + rowmap[r / x_div] n + j].
+// flags bits 4-5: 1 = extra[x_off + ((r / x_div) % x_mod) n + j], 2 = extra[x_off + rowmap[r / x_div] n + j],
+// 3 = w[pos_off + (r % x_mod) n + j] (a positional table of the weights), then mode 2's term.
 
 var<workgroup> as_: array<vec4<f32>, 256>; // [BK][BM / 4]: a thread's 4 rows are one vec4
 var<workgroup> bs: array<vec4<f32>, 256>; // [BK][BN / 4]
@@ -69,7 +70,8 @@ fn store(r: u32, j: u32, sum: f32) {
     var v = sum + w[p.b_off + j];
     if (mode == 1u) {
         v += extra[p.x_off + ((r / p.x_div) % p.x_mod) * p.n + j];
-    } else if (mode == 2u) {
+    } else if (mode >= 2u) {
+        if (mode == 3u) { v += w[p.pos_off + (r % p.x_mod) * p.n + j]; }
         v += extra[p.x_off + rowmap[r / p.x_div] * p.n + j];
     }
     let ci = c_index(r, j);

@@ -1,13 +1,17 @@
-// The Pareto step of round t (models/README.md §6), one workgroup per scene: non-dominated
-// ranks (Deb's fronts, peeled level by level), the front, pymoo's crowding distance behind
-// its duplicate filter, Gumbel-max guidance, the next round's anchors, and in the scene's
-// last round the preference-weighted final pick. Scenes past their own K are left alone.
+// The Pareto step of round t (models/README.md §6, models/SPEC-v2.md), one workgroup per
+// scene: non-dominated ranks (Deb's fronts, peeled level by level), the front, pymoo's crowding
+// distance behind its duplicate filter, Gumbel-max guidance (elitist: plus wbar . r / tau_w),
+// the elites (elitist: the front's best w . r first), the next round's anchors, and in the
+// scene's last round the preference-weighted final pick. Scenes past their own K are left alone.
+// The elitist splice of round t's elites into round t+1 is splice.wgsl's.
 
 struct Params {
     n: u32, poses: u32, round: u32, k_max: u32,
     // inf_bits: +inf from the host (a WGSL constant cannot be infinite).
     // jobs: scenes this round; stride: scenes per round in `pout` (the chunk's).
     jobs: u32, tau: f32, inf_bits: u32, stride: u32,
+    // n_elite: E (0 in the paper loop); elitist: 1 for the elitist loop; tau_w: tau_preference.
+    n_elite: u32, elitist: u32, tau_w: f32, _p0: u32,
 }
 
 // Binding 0 (`pu`), `p` and `load_params`: prelude.wgsl, prepended by pipelines.rs.
@@ -15,14 +19,18 @@ struct Params {
 @group(0) @binding(2) var<storage, read> cand: array<f32>;
 // G(t, m, n) per scene: [k_max][N][N], rounded once from float64.
 @group(0) @binding(3) var<storage, read> gumbel: array<f32>;
-// Per scene: K, M, then the five preference weights as f32 bits.
+// Per scene (INFO words): K, M, the five preference weights w, then the five of wbar (f32 bits).
 @group(0) @binding(4) var<storage, read> info: array<u32>;
 @group(0) @binding(5) var<storage, read_write> anchors: array<f32>;
-// Per (round, scene): ranks [N], crowding bits [N] (0 off the front), guidance [N], final.
+// Per (round, scene): ranks [N], crowding bits [N] (0 off the front), guidance [N], final,
+// E' (0 in the paper loop and the last round), elites [N] (the first E' used).
 @group(0) @binding(6) var<storage, read_write> pout: array<u32>;
 
 const MAX_N: u32 = 256u;
 const O: u32 = 5u;
+const INFO: u32 = 16u;
+const W: u32 = 2u;    // w in info
+const WBAR: u32 = 7u; // wbar in info
 
 var<workgroup> r: array<f32, 1280>; // MAX_N * O
 var<workgroup> rank: array<u32, MAX_N>;
@@ -31,6 +39,9 @@ var<workgroup> dup: array<u32, MAX_N>;
 var<workgroup> sv: array<f32, MAX_N>;
 var<workgroup> crowd: array<f32, MAX_N>;
 var<workgroup> guide: array<u32, MAX_N>;
+var<workgroup> elite: array<u32, MAX_N>;
+var<workgroup> score_w: array<f32, MAX_N>;    // w . r (elites, final pick)
+var<workgroup> score_bar: array<f32, MAX_N>;  // wbar . r (elitist guidance)
 var<workgroup> shared_count: u32;
 var<workgroup> shared_k: u32;
 var<workgroup> shared_m: u32;
@@ -57,6 +68,13 @@ fn on_front(n: u32) -> bool {
     return rank[n] == 1u;
 }
 
+// v . r_a summed left to right, v the five weights at info[at..].
+fn weighted(a: u32, at: u32) -> f32 {
+    var s = 0.0;
+    for (var k = 0u; k < O; k++) { s += bitcast<f32>(info[at + k]) * r[a * O + k]; }
+    return s;
+}
+
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) li: u32) {
@@ -65,14 +83,14 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     if (j >= p.jobs) { return; }
     let inf = bitcast<f32>(p.inf_bits);
     if (li == 0u) {
-        shared_k = info[j * 8u];
-        shared_m = info[j * 8u + 1u];
+        shared_k = info[j * INFO];
+        shared_m = info[j * INFO + 1u];
     }
     let k_scene = workgroupUniformLoad(&shared_k);
     let m_scene = workgroupUniformLoad(&shared_m);
     if (p.round >= k_scene) { return; }
     let n = p.n;
-    let out = (p.round * p.stride + j) * (3u * n + 1u);
+    let out = (p.round * p.stride + j) * (4u * n + 2u);
 
     for (var i = li; i < n * O; i += 64u) { r[i] = rewards[j * n * O + i]; }
     for (var i = li; i < n; i += 64u) { rank[i] = 0u; }
@@ -170,36 +188,69 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         pout[out + n + a] = select(0u, bitcast<u32>(crowd[a]), on_front(a));
     }
 
-    // Guidance and the next anchors (not in the scene's last round).
+    for (var a = li; a < n; a += 64u) {
+        score_w[a] = weighted(a, j * INFO + W);
+        score_bar[a] = weighted(a, j * INFO + WBAR);
+    }
+    workgroupBarrier();
+
+    // Guidance, elites and the next anchors (not in the scene's last round).
     if (p.round + 1u < k_scene) {
         let gb = (j * p.k_max + p.round) * n * n;
         for (var m = li; m < m_scene; m += 64u) {
             var best = -inf;
-            var arg = 0u;
+            var arg = n;
             for (var a = 0u; a < n; a++) {
                 if (on_front(a)) {
-                    let v = min(max(crowd[a], 0.0), 1.0) / p.tau + gumbel[gb + m * n + a];
-                    if (v > best) { best = v; arg = a; }
+                    var l = min(max(crowd[a], 0.0), 1.0) / p.tau;
+                    if (p.elitist != 0u) { l = l + score_bar[a] / p.tau_w; }
+                    let v = l + gumbel[gb + m * n + a];
+                    // The first member starts the search, so a NaN score cannot leave it unset.
+                    if (arg == n || v > best) { best = v; arg = a; }
                 }
             }
             guide[m] = arg;
             pout[out + 2u * n + m] = arg;
         }
+        // Elites: a member's place in descending w . r, ties by ascending index.
+        let n_el = select(0u, min(p.n_elite, front_size), p.elitist != 0u);
+        for (var a = li; a < n; a += 64u) {
+            if (on_front(a)) {
+                let s = score_w[a];
+                var pos = 0u;
+                for (var b = 0u; b < n; b++) {
+                    if (on_front(b)) {
+                        let x = score_w[b];
+                        pos += u32(x > s || (x == s && b < a));
+                    }
+                }
+                if (pos < n_el) {
+                    elite[pos] = a;
+                    pout[out + 3u * n + 2u + pos] = a;
+                }
+            }
+        }
+        if (li == 0u) { pout[out + 3u * n + 1u] = n_el; }
         workgroupBarrier();
         let len = p.poses * 3u;
         for (var e = li; e < n * len; e += 64u) {
             let slot = e / len;
-            let c = guide[slot % m_scene];
+            var c = 0u;
+            if (slot < n_el) {
+                c = elite[slot];
+            } else {
+                c = guide[(slot - n_el) % m_scene];
+            }
             anchors[j * n * len + e] = cand[(j * n + c) * len + e % len];
         }
     } else if (li == 0u) {
+        pout[out + 3u * n + 1u] = 0u;
         var best = -inf;
-        var arg = 0u;
+        var arg = n;
         for (var a = 0u; a < n; a++) {
             if (on_front(a)) {
-                var s = 0.0;
-                for (var k = 0u; k < O; k++) { s += bitcast<f32>(info[j * 8u + 2u + k]) * r[a * O + k]; }
-                if (s > best) { best = s; arg = a; }
+                let s = score_w[a];
+                if (arg == n || s > best) { best = s; arg = a; }
             }
         }
         pout[out + 3u * n] = arg;
