@@ -4,6 +4,10 @@
 # (tests/server; tests/record: recording, clients, replay, load generator).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# What the tests need from Debian, installed when missing (as root, or through sudo): python3-venv
+# for .venv, promtool (prometheus) for the metric and alert checks, openssl for the TLS tests,
+# lavapipe (mesa-vulkan-drivers, libvulkan1) so the wgpu backend runs on a real Vulkan driver.
+bash tests/setup-system.sh
 # Where lavapipe (or a GPU) is installed the wgpu tests must run, not skip.
 if ls /usr/share/vulkan/icd.d/*.json >/dev/null 2>&1; then export EVADRIVE_REQUIRE_WGPU="${EVADRIVE_REQUIRE_WGPU:-1}"; fi
 # Mesa's Vulkan loader complains on every adapter query when there is no runtime dir (CI runs

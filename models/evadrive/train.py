@@ -15,8 +15,8 @@ Generator (actor) and critic alternate in cycles of `--cycle` epochs (paper: 5),
   proposal maximising PDMS + caution(w) x time margin; README §16): L1 of the candidate nearest
   to it, on T_pred and on the stage-I poses Y1, plus classification of that candidate by the
   critic's preference-weighted logits; in rounds t >= 1 also the mean L1 of each refined
-  (non-elite) slot to its anchor moved REFINE_STEP of the way to the expert, so that every round
-  is a step of improvement from the front members it starts at, and K more rounds go further)
+  (non-elite) slot to its anchor moved `--refine-step` of the way to the expert (1: the expert
+  itself), so that every round is a step of improvement from the front members it starts at)
   + L_diversity (mean pairwise similarity exp(-dist / 2 m) of a scene's candidates, the
   mutual-information proxy) + L_adv = -E[wbar . r] over the refined slots + lambda KL(pi || pi_ref),
   with pi a Gaussian of fixed 1 m scale around T_pred and pi_ref the actor frozen at the start of
@@ -48,10 +48,9 @@ from .config import CONFIGS, PRESETS
 
 ROOT = Path(__file__).resolve().parent.parent
 SUB = scorer.SUBSCORES
-W = {"traj": 1.0, "heading": 5.0, "y1": 0.5, "refine": 1.0, "cls": 0.1, "div": 0.05, "adv": 0.1, "kl": 0.05,
+W = {"traj": 1.0, "heading": 5.0, "y1": 0.5, "cls": 0.1, "div": 0.05, "adv": 0.1, "kl": 0.05,
      "adv_critic": 0.05, "rank": 0.1}
 LIST_T = 0.05          # ListNet temperature on wbar . r (rewards in [0, 1])
-REFINE_STEP = 0.5      # a refinement round's target: its anchor moved this far towards the expert
 
 
 # --- data ---------------------------------------------------------------------------------
@@ -180,9 +179,12 @@ def actor_loss(actor, critic, ref, cache, batch, vocab, args, gen, full: bool):
         terms["imit"] = terms["imit"] + traj_l1(pick(traj), expert).mean() \
             + W["y1"] * traj_l1(actor.poses.denorm(pick(y1)), expert).mean()
         if t > 0:   # refinement: each refined slot takes a step from its anchor towards the expert
-            step = anchors.detach() + REFINE_STEP * (expert[:, None] - anchors.detach())
+            if args.refine_step == 1.0:
+                step = expert[:, None]
+            else:
+                step = anchors.detach() + args.refine_step * (expert[:, None] - anchors.detach())
             fresh = new.to(traj.dtype)
-            terms["imit"] = terms["imit"] + W["refine"] * (traj_l1(traj, step) * fresh).sum() / fresh.sum()
+            terms["imit"] = terms["imit"] + args.refine_weight * (traj_l1(traj, step) * fresh).sum() / fresh.sum()
         if full:
             terms["cls"] = terms["cls"] + torch.nn.functional.cross_entropy(weighted_logit(r, wbar), n_star)
             fresh = new.to(r.dtype)
@@ -281,6 +283,12 @@ def main(argv=None):
     ap.add_argument("--guidance", type=int, default=4)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--init", type=Path, help="fine-tune this model folder (every cycle has all loss terms)")
+    ap.add_argument("--refine-step", type=float, default=1.0,
+                    help="rounds t >= 1 pull each refined slot to its anchor moved this far towards the expert")
+    ap.add_argument("--refine-weight", type=float, default=0.5)
+    ap.add_argument("--stop-after", type=int, default=0,
+                    help="stop after this epoch (the schedule still spans --epochs; 0: run them all)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args(argv)
@@ -303,9 +311,13 @@ def main(argv=None):
     ex = np.mean([scorer.score(s, s.expert)["PDMS"] for s in val_scenes])
     print(f"data ready in {time.time() - t0:.0f} s; val PDMS: expert {ex:.3f}, constant velocity {cv:.3f}")
 
-    actor, critic = Actor(cfg), Critic(cfg)
-    vocab_np = kmeans_anchors(tr["expert"], cfg.n_candidates, args.seed)
-    actor.anchors.copy_(torch.from_numpy(vocab_np))
+    if args.init is not None:                     # fine-tune: start from a model folder
+        actor, critic, _ = export.load(args.init)
+        actor.train(), critic.train()
+    else:
+        actor, critic = Actor(cfg), Critic(cfg)
+        vocab_np = kmeans_anchors(tr["expert"], cfg.n_candidates, args.seed)
+        actor.anchors.copy_(torch.from_numpy(vocab_np))
     vocab = actor.anchors[None]
     opt_a = torch.optim.AdamW(actor.parameters(), lr=args.lr, weight_decay=1e-4)
     opt_c = torch.optim.AdamW(critic.parameters(), lr=args.lr, weight_decay=1e-4)
@@ -324,10 +336,10 @@ def main(argv=None):
     args.log_dir.mkdir(parents=True, exist_ok=True)
     log_path = args.log_dir / f"{cfg.name}_log.csv"
     rows, ref, best = [], None, (-1.0, 0)
-    for epoch in range(args.epochs):
+    for epoch in range(args.stop_after or args.epochs):
         cycle = epoch // args.cycle
         phase = "actor" if cycle % 2 == 0 else "critic"
-        full = cycle > 0
+        full = cycle > 0 or args.init is not None
         if phase == "actor" and epoch % args.cycle == 0 and full:
             ref = copy.deepcopy(actor).eval()                 # pi_ref: the actor at the cycle's start
             for p in ref.parameters():

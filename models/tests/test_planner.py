@@ -78,9 +78,22 @@ def test_loop_semantics(model):
             assert (rd.guidance is None) == (t == q.iterations - 1)
             if rd.guidance is not None:
                 assert len(rd.guidance) == q.guidance and set(rd.guidance) <= set(rd.front)
-                nxt = r.rounds[t + 1].anchors
+                nxt, e = r.rounds[t + 1], len(rd.elites)
+                # README §6: elites (best w . r first) take slots 0..E'-1, unchanged; the rest
+                # start from the guidance
+                assert e == min(cfg.n_elite, len(rd.front)) and set(rd.elites) <= set(rd.front)
+                s = pareto.weighted_scores(rd.rewards[rd.elites], q.preference)
+                assert (np.diff(s) <= 0).all()
                 for n in range(cfg.n_candidates):
-                    np.testing.assert_array_equal(nxt[n], rd.candidates[rd.guidance[n % q.guidance]])
+                    src = rd.elites[n] if n < e else rd.guidance[(n - e) % q.guidance]
+                    np.testing.assert_array_equal(nxt.anchors[n], rd.candidates[src])
+                for n in range(e):
+                    for key in ("stage1_poses", "candidates", "rewards"):
+                        np.testing.assert_array_equal(getattr(nxt, key)[n], getattr(rd, key)[rd.elites[n]])
+                # the best preference score so far is never lost
+                assert pareto.weighted_scores(nxt.rewards[nxt.front], q.preference).max() >= s[0]
+            else:
+                assert rd.elites is None
         last = r.rounds[-1]
         assert r.final_index in last.front
         np.testing.assert_array_equal(r.trajectory, last.candidates[r.final_index])

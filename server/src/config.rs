@@ -64,6 +64,13 @@ pub struct Args {
     /// Most concurrent HTTP/2 streams per connection.
     #[arg(long, env = "EVADRIVE_MAX_CONCURRENT_STREAMS", default_value_t = 256)]
     pub max_concurrent_streams: u32,
+    /// Seconds the wgpu backend waits for the device to finish one batch (one submission)
+    /// before it counts as hung: a fatal device fault, so the server goes NOT_SERVING and
+    /// exits non-zero, like a lost device. Must exceed the slowest batch. Default: 30 on a
+    /// GPU, 600 on a CPU adapter (lavapipe).
+    #[arg(long, env = "EVADRIVE_DEVICE_TIMEOUT_S",
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub device_timeout_s: Option<u64>,
     /// Threads the engine may use (0: all cores).
     #[arg(long, env = "EVADRIVE_THREADS", default_value_t = 0)]
     pub threads: usize,
@@ -99,4 +106,9 @@ pub struct Args {
     /// warm-up is batch 1). Never set in service; hidden from --help.
     #[arg(long, hide = true)]
     pub inject_engine_panic_at_batch: Option<u64>,
+    /// Fault injection for the crash-only tests (wgpu backend only): the device is destroyed,
+    /// as a lost one would be, before the Nth batch (the warm-up is batch 1). Never set in
+    /// service; hidden from --help.
+    #[arg(long, hide = true)]
+    pub inject_device_fault_at_batch: Option<u64>,
 }

@@ -1,7 +1,7 @@
 //! The one place the server touches the engine crate: loading, sizes, and batch planning.
 use std::path::Path;
 
-use evadrive_engine::{BackendKind, Engine, Model};
+use evadrive_engine::{BackendKind, DeviceFault, Engine, Model, PlanError};
 
 use crate::config::BackendChoice;
 use crate::errors::ServeError;
@@ -49,7 +49,14 @@ pub fn dims(engine: &Engine, limits: Limits) -> ModelDims {
 }
 
 /// Plans a batch. Scenes are validated one by one first, so one bad scene only fails itself.
-pub fn plan(engine: &Engine, scenes: Vec<Scene>) -> Vec<Result<Answer, ServeError>> {
+///
+/// A device fault is `Err`: fatal for the engine (every later batch would fail the same way),
+/// so the runner fails the replica (see `queue`). Any other engine error answers this
+/// batch's scenes INTERNAL and nothing more.
+pub fn plan(
+    engine: &Engine,
+    scenes: Vec<Scene>,
+) -> Result<Vec<Result<Answer, ServeError>>, DeviceFault> {
     let mut out: Vec<Option<Result<Answer, ServeError>>> = Vec::with_capacity(scenes.len());
     let mut valid = Vec::with_capacity(scenes.len());
     for s in scenes {
@@ -63,14 +70,16 @@ pub fn plan(engine: &Engine, scenes: Vec<Scene>) -> Vec<Result<Answer, ServeErro
     }
     let mut answers = match engine.plan(&valid) {
         Ok(a) => a.into_iter().map(Ok).collect::<Vec<_>>(),
-        Err(e) => (0..valid.len())
+        Err(PlanError::Device(f)) => return Err(f),
+        Err(e @ PlanError::Request(_)) => (0..valid.len())
             .map(|_| Err(ServeError::Engine(e.to_string())))
             .collect(),
     }
     .into_iter();
-    out.into_iter()
+    Ok(out
+        .into_iter()
         .map(|slot| slot.unwrap_or_else(|| answers.next().expect("one answer per valid scene")))
-        .collect()
+        .collect())
 }
 
 /// A realistic scene for the warm-up batch: moving forward at 8 m/s, non-negative features.

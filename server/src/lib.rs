@@ -42,7 +42,13 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
             .build_global()?;
     }
     let metrics = Arc::new(Metrics::new());
-    let (engine, backend, adapter) = engine_adapter::load(args.model.as_deref(), args.backend)?;
+    let (mut engine, backend, adapter) = engine_adapter::load(args.model.as_deref(), args.backend)?;
+    if let Some(s) = args.device_timeout_s {
+        engine.set_device_timeout(Duration::from_secs(s));
+    }
+    if args.inject_device_fault_at_batch.is_some() && backend != "wgpu" {
+        anyhow::bail!("--inject-device-fault-at-batch needs the wgpu backend, not {backend}");
+    }
     let max_batch = args.max_batch.max(1);
     let scene_bytes = model::scene_request_bytes(engine.manifest());
     let limits = Limits {
@@ -77,12 +83,19 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         metrics: metrics.clone(),
         backend: backend.clone(),
         panic_at_batch: args.inject_engine_panic_at_batch,
+        device_fault_at_batch: args.inject_device_fault_at_batch,
         batches: 0,
     };
     if let Some(n) = args.inject_engine_panic_at_batch {
         tracing::warn!(
             batch = n,
             "fault injection on: the engine will panic on this batch"
+        );
+    }
+    if let Some(n) = args.inject_device_fault_at_batch {
+        tracing::warn!(
+            batch = n,
+            "fault injection on: the device will be lost before this batch"
         );
     }
     let (queue, engine_thread) = queue::Queue::start(

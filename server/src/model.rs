@@ -1,7 +1,7 @@
 //! The loaded model as the server sees it: its sizes, the embedded default, and the engine
 //! behind the batching queue.
 use crate::errors::ServeError;
-use crate::queue::BatchRunner;
+use crate::queue::{BatchRunner, Fatal};
 use crate::validate::Scene;
 
 /// Request limits, reported by ModelInfo.
@@ -51,13 +51,17 @@ pub mod embedded {
     pub const CRITIC: &[u8] = include_bytes!("../../models/demo/critic.safetensors");
 }
 
-/// The engine behind the queue.
+/// The engine behind the queue. A device fault (`engine_adapter::plan`'s `Err`) is returned
+/// as [`Fatal`]: the queue answers the batch INTERNAL and fails the replica, as for a panic.
 pub struct EngineRunner {
     pub engine: evadrive_engine::Engine,
     pub metrics: std::sync::Arc<crate::metrics::Metrics>,
     pub backend: String,
     /// Test-only fault injection (`--inject-engine-panic-at-batch`): panic on this batch.
     pub panic_at_batch: Option<u64>,
+    /// Test-only fault injection (`--inject-device-fault-at-batch`): the device fails (is
+    /// destroyed) before this batch.
+    pub device_fault_at_batch: Option<u64>,
     pub batches: u64,
 }
 
@@ -65,17 +69,21 @@ impl BatchRunner for EngineRunner {
     type Scene = Scene;
     type Answer = Answer;
 
-    fn run(&mut self, scenes: Vec<Scene>) -> Vec<Result<Answer, ServeError>> {
+    fn run(&mut self, scenes: Vec<Scene>) -> Result<Vec<Result<Answer, ServeError>>, Fatal> {
         let started = std::time::Instant::now();
         self.batches += 1;
         if self.panic_at_batch == Some(self.batches) {
             panic!("injected engine fault (batch {})", self.batches);
         }
-        let out = crate::engine_adapter::plan(&self.engine, scenes);
+        if self.device_fault_at_batch == Some(self.batches) {
+            self.engine.inject_device_fault();
+        }
+        let out = crate::engine_adapter::plan(&self.engine, scenes)
+            .map_err(|fault| Fatal(fault.to_string()))?;
         self.metrics
             .compute_duration
             .with_label_values(&[&self.backend])
             .observe(started.elapsed().as_secs_f64());
-        out
+        Ok(out)
     }
 }

@@ -6,10 +6,11 @@
 //! say another scene is likely to come within the remaining delay; otherwise the engine starts
 //! at once, so it never idles while work is queued.
 //!
-//! Engine faults are crash-only: a panic of the runner answers its batch with INTERNAL, closes
-//! the queue, answers every queued scene with UNAVAILABLE (retry elsewhere) and reports the
-//! fault on [`Queue::faults`], so the server goes NOT_SERVING and exits non-zero for its
-//! orchestrator to restart it, instead of serving from a broken engine.
+//! Engine faults are crash-only: a panic of the runner, or a [`Fatal`] it returns (a device
+//! fault: lost, uncaptured error, failed readback, timed-out wait), answers its batch with
+//! INTERNAL, closes the queue, answers every queued scene with UNAVAILABLE (retry elsewhere)
+//! and reports the fault on [`Queue::faults`], so the server goes NOT_SERVING and exits
+//! non-zero for its orchestrator to restart it, instead of serving from a broken engine.
 use std::collections::VecDeque;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::{Arc, Condvar, Mutex};
@@ -24,8 +25,17 @@ use crate::metrics::Metrics;
 pub trait BatchRunner: Send + 'static {
     type Scene: Send + 'static;
     type Answer: Send + 'static;
-    fn run(&mut self, scenes: Vec<Self::Scene>) -> Vec<Result<Self::Answer, ServeError>>;
+    /// One answer per scene, in order; `Err` when the engine can serve nothing more (it is
+    /// then treated like a panic: the replica fails).
+    fn run(
+        &mut self,
+        scenes: Vec<Self::Scene>,
+    ) -> Result<Vec<Result<Self::Answer, ServeError>>, Fatal>;
 }
+
+/// A fault that leaves the engine unusable (a device fault), with its message.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Fatal(pub String);
 
 /// The answer delivered to a caller, with where its time went.
 pub struct Delivered<A> {
@@ -211,35 +221,55 @@ impl<S: Send + 'static, A: Send + 'static> Queue<S, A> {
                 .into_iter()
                 .map(|j| (j.scene, (j.enqueued, j.reply)))
                 .unzip();
-            let answers = match catch_unwind(AssertUnwindSafe(|| runner.run(scenes))) {
-                Ok(a) => a,
+            let (msg, answer) = match catch_unwind(AssertUnwindSafe(|| runner.run(scenes))) {
+                Ok(Ok(answers)) => {
+                    self.deliver(meta, answers, started, n);
+                    continue;
+                }
+                Ok(Err(Fatal(msg))) => {
+                    tracing::error!(error = %msg, "fatal engine fault; failing this replica");
+                    let answer = format!("fatal, this replica is restarting: {msg}");
+                    (msg, answer)
+                }
                 Err(panic) => {
                     let msg = panic_message(panic.as_ref());
                     tracing::error!(error = %msg, "the engine panicked; failing this replica");
-                    for (_, reply) in meta {
-                        let _ = reply.send(Delivered {
-                            answer: Err(ServeError::Engine(format!("engine panicked: {msg}"))),
-                            queue: Duration::ZERO,
-                            compute: started.elapsed(),
-                            batch_size: n,
-                        });
-                    }
-                    self.fail(msg);
-                    return;
+                    let answer = format!("engine panicked: {msg}");
+                    (msg, answer)
                 }
             };
-            let compute = started.elapsed();
-            self.metrics.batch_size.observe(n as f64);
-            for ((enqueued, reply), answer) in meta.into_iter().zip(answers) {
-                let queue = started - enqueued;
-                self.metrics.queue_duration.observe(queue.as_secs_f64());
+            for (_, reply) in meta {
                 let _ = reply.send(Delivered {
-                    answer,
-                    queue,
-                    compute,
+                    answer: Err(ServeError::Engine(answer.clone())),
+                    queue: Duration::ZERO,
+                    compute: started.elapsed(),
                     batch_size: n,
                 });
             }
+            self.fail(msg);
+            return;
+        }
+    }
+
+    /// A batch's answers to their callers.
+    fn deliver(
+        &self,
+        meta: Vec<(Instant, oneshot::Sender<Delivered<A>>)>,
+        answers: Vec<Result<A, ServeError>>,
+        started: Instant,
+        n: usize,
+    ) {
+        let compute = started.elapsed();
+        self.metrics.batch_size.observe(n as f64);
+        for ((enqueued, reply), answer) in meta.into_iter().zip(answers) {
+            let queue = started - enqueued;
+            self.metrics.queue_duration.observe(queue.as_secs_f64());
+            let _ = reply.send(Delivered {
+                answer,
+                queue,
+                compute,
+                batch_size: n,
+            });
         }
     }
 
@@ -293,10 +323,10 @@ mod tests {
     impl BatchRunner for Gate {
         type Scene = u32;
         type Answer = u32;
-        fn run(&mut self, scenes: Vec<u32>) -> Vec<Result<u32, ServeError>> {
+        fn run(&mut self, scenes: Vec<u32>) -> Result<Vec<Result<u32, ServeError>>, Fatal> {
             let _ = self.go.recv();
             let _ = self.sizes.send(scenes.len());
-            scenes.into_iter().map(Ok).collect()
+            Ok(scenes.into_iter().map(Ok).collect())
         }
     }
 
@@ -410,35 +440,46 @@ mod tests {
         assert_eq!(got, vec![5, 6, 7]);
     }
 
-    struct Faulty;
+    /// Fails on scene 13: panics, or (`fatal`) returns a [`Fatal`] as a device fault does.
+    struct Faulty {
+        fatal: bool,
+    }
 
     impl BatchRunner for Faulty {
         type Scene = u32;
         type Answer = u32;
-        fn run(&mut self, scenes: Vec<u32>) -> Vec<Result<u32, ServeError>> {
+        fn run(&mut self, scenes: Vec<u32>) -> Result<Vec<Result<u32, ServeError>>, Fatal> {
             if scenes.contains(&13) {
                 std::thread::sleep(Duration::from_millis(50)); // let the next request queue up
+                if self.fatal {
+                    return Err(Fatal("injected fault".into()));
+                }
                 panic!("injected fault");
             }
-            scenes.into_iter().map(Ok).collect()
+            Ok(scenes.into_iter().map(Ok).collect())
         }
     }
 
-    #[test]
-    fn a_panicking_engine_fails_its_batch_and_the_queue() {
+    /// The batch that met the fault gets INTERNAL with `says` in it, what was queued
+    /// UNAVAILABLE, later requests are refused and the fault is published.
+    fn fails_its_batch_and_the_queue(fatal: bool, says: &str) {
         let limits = Limits {
             max_batch: 1,
             max_queue: 8,
             max_queue_delay: Duration::ZERO,
         };
-        let (q, engine) = Queue::start(Faulty, limits, Arc::new(Metrics::new()));
+        let (q, engine) = Queue::start(Faulty { fatal }, limits, Arc::new(Metrics::new()));
         let ok = q.submit(vec![1], None).unwrap();
         assert_eq!(answer(ok.into_iter().next().unwrap()).answer.unwrap(), 1);
         let bad = q.submit(vec![13], None).unwrap();
         std::thread::sleep(Duration::from_millis(10));
         let queued = q.submit(vec![2], None).unwrap();
         match answer(bad.into_iter().next().unwrap()).answer {
-            Err(ServeError::Engine(m)) => assert!(m.contains("injected fault"), "{m}"),
+            Err(e @ ServeError::Engine(_)) => {
+                assert_eq!(e.code(), tonic::Code::Internal);
+                let m = e.to_string();
+                assert!(m.contains("injected fault") && m.contains(says), "{m}");
+            }
             other => panic!("expected an engine error, got {:?}", other.map(|_| ())),
         }
         assert!(matches!(
@@ -451,6 +492,16 @@ mod tests {
         ));
         assert_eq!(q.failed().as_deref(), Some("injected fault"));
         engine.join().unwrap();
+    }
+
+    #[test]
+    fn a_panicking_engine_fails_its_batch_and_the_queue() {
+        fails_its_batch_and_the_queue(false, "panicked");
+    }
+
+    #[test]
+    fn a_fatal_engine_fault_fails_its_batch_and_the_queue() {
+        fails_its_batch_and_the_queue(true, "fatal");
     }
 
     #[test]

@@ -1,6 +1,8 @@
 """Hostile callers and engine faults against the real binary: every one gets a clear gRPC status
 (or, for an engine fault, a crash-only exit), the answer is never larger than asked for, and the
 server keeps serving the others."""
+import glob
+import os
 import socket
 import struct
 import time
@@ -182,6 +184,45 @@ def test_engine_fault_reports_not_serving_before_exit():
     finally:
         if s.proc.poll() is None:
             s.stop()
+
+
+def test_device_fault_is_crash_only():
+    """A lost device on the wgpu backend (injected: the device is destroyed before batch 2) is a
+    fatal engine fault, not a hang or a panic inside wgpu: its batch gets INTERNAL naming the
+    device fault, the rest UNAVAILABLE, health turns NOT_SERVING and the server exits non-zero."""
+    if not glob.glob("/usr/share/vulkan/icd.d/*.json"):
+        assert os.environ.get("EVADRIVE_REQUIRE_WGPU") != "1", "EVADRIVE_REQUIRE_WGPU=1 but no Vulkan driver"
+        pytest.skip("*** no Vulkan driver (install mesa-vulkan-drivers): device fault test SKIPPED ***")
+    s = Server("--backend", "wgpu", "--inject-device-fault-at-batch", "2", "--max-batch", "1")
+    try:
+        watch = s.health.Watch(health_pb2.HealthCheckRequest(service=""), timeout=60)
+        assert next(watch).status == health_pb2.HealthCheckResponse.SERVING
+        futures = [s.planner.Plan.future(tiny_request(seed=i), timeout=60) for i in range(3)]
+        errors = []
+        for f in futures:
+            with pytest.raises(grpc.RpcError) as e:
+                f.result()
+            errors.append(e.value)
+        codes = [e.code() for e in errors]
+        # the scene that met the fault: INTERNAL; the rest were queued (or came after): UNAVAILABLE
+        assert codes.count(grpc.StatusCode.INTERNAL) == 1, codes
+        assert set(codes) <= {grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.INTERNAL}, codes
+        internal = errors[codes.index(grpc.StatusCode.INTERNAL)].details()
+        assert "device fault: device lost" in internal, internal
+        assert next(watch).status == health_pb2.HealthCheckResponse.NOT_SERVING
+        assert s.proc.wait(timeout=30) != 0, s.logs()
+        log = Path(s.log.name).read_text()
+        assert "fatal engine fault" in log and "the engine failed" in log, log[-3000:]
+        assert "panicked" not in log, log[-3000:]
+    finally:
+        if s.proc.poll() is None:
+            s.stop()
+
+
+def test_device_fault_injection_needs_wgpu():
+    s = Server("--backend", "cpu", "--inject-device-fault-at-batch", "2", wait_ready=False)
+    assert s.proc.wait(timeout=30) != 0
+    assert "needs the wgpu backend" in Path(s.log.name).read_text()
 
 
 def tiny_paper(i):

@@ -46,6 +46,8 @@ class ModelInfo:
     max_iterations: int
     default_guidance: int
     max_batch: int
+    loop: str = ""                 # "elitist" or "paper" (models/README.md §6)
+    n_elite: int = 0
     raw: object = field(repr=False, default=None)
 
 
@@ -141,7 +143,8 @@ class Planner:
                 n_history=m.n_history, n_image_tokens=m.n_image_tokens, d_image=m.d_image, d_ego=m.d_ego,
                 objectives=list(m.objectives), presets={p.name: list(p.weights) for p in m.presets},
                 default_iterations=m.default_iterations, max_iterations=m.max_iterations,
-                default_guidance=m.default_guidance, max_batch=m.max_batch, raw=m)
+                default_guidance=m.default_guidance, max_batch=m.max_batch, loop=getattr(m, "loop"),
+                n_elite=m.n_elite, raw=m)
         return self._info
 
     def request(self, ego_status, history, image_features, *, preset: Optional[str] = None,

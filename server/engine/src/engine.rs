@@ -1,12 +1,13 @@
 //! The public entry point: load a model folder onto a backend, plan batches of scenes.
 
 use crate::backend::{cpu::CpuBackend, Backend, BackendKind};
-use crate::error::{LoadError, RequestError};
+use crate::error::{DeviceFault, LoadError, PlanError, RequestError};
 use crate::manifest::Manifest;
 use crate::multi_round::{self, LoopParams};
 use crate::types::{SceneRequest, SceneResult};
 use crate::weights::Model;
 use std::path::Path;
+use std::time::Duration;
 
 pub struct Engine {
     manifest: Manifest,
@@ -127,29 +128,63 @@ impl Engine {
     }
 
     /// Plans every scene; a scene's answer never depends on the rest of the batch.
-    pub fn plan(&self, requests: &[SceneRequest]) -> Result<Vec<SceneResult>, RequestError> {
+    ///
+    /// An invalid request is [`PlanError::Request`]; a device fault is [`PlanError::Device`]
+    /// ([`PlanError::is_fatal`]): the engine is unusable from then on, every later call
+    /// returns the same fault at once, and the caller must stop serving from it.
+    pub fn plan(&self, requests: &[SceneRequest]) -> Result<Vec<SceneResult>, PlanError> {
         self.validate(requests)?;
+        self.check()?;
         if let Some(results) = self.backend.plan_batch(&self.params, requests) {
-            return Ok(results);
+            return Ok(results?);
         }
         Ok(multi_round::run(
             self.backend.as_ref(),
             &self.params,
             requests,
-        ))
+        )?)
     }
 
     /// Plans with the host-side loop of [`multi_round`] even where the backend runs the whole
-    /// loop itself (tests compare the two).
-    pub fn plan_stepwise(
-        &self,
-        requests: &[SceneRequest],
-    ) -> Result<Vec<SceneResult>, RequestError> {
+    /// loop itself (tests compare the two). Errors as [`Engine::plan`].
+    pub fn plan_stepwise(&self, requests: &[SceneRequest]) -> Result<Vec<SceneResult>, PlanError> {
         self.validate(requests)?;
+        self.check()?;
         Ok(multi_round::run(
             self.backend.as_ref(),
             &self.params,
             requests,
-        ))
+        )?)
+    }
+
+    /// The device fault the backend has met, if any; once set it stays, and every plan
+    /// returns it.
+    pub fn fault(&self) -> Option<DeviceFault> {
+        self.backend.fault()
+    }
+
+    /// The longest one wait for the device may take before it counts as a device fault (a
+    /// hung device); by default 30 s on a GPU and 600 s on a CPU adapter such as lavapipe
+    /// (`backend::wgpu::context::default_timeout`). A batch is one submission on wgpu, so this
+    /// must exceed the slowest batch. The CPU backend ignores it.
+    pub fn set_device_timeout(&mut self, timeout: Duration) {
+        self.backend.set_device_timeout(timeout);
+    }
+
+    /// Whether the engine is unusable (see [`Engine::fault`]).
+    pub fn is_faulted(&self) -> bool {
+        self.fault().is_some()
+    }
+
+    fn check(&self) -> Result<(), DeviceFault> {
+        self.fault().map_or(Ok(()), Err)
+    }
+
+    /// Test-only fault injection: the backend's device fails as a real fault would (wgpu
+    /// destroys its device), so the next plan returns a [`PlanError::Device`]. `false` where
+    /// the backend has no device (the CPU).
+    #[doc(hidden)]
+    pub fn inject_device_fault(&self) -> bool {
+        self.backend.inject_device_fault()
     }
 }

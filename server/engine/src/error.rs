@@ -1,4 +1,4 @@
-//! Errors: refusing a model folder, refusing a request.
+//! Errors: refusing a model folder, refusing a request, a device that failed.
 
 use std::path::PathBuf;
 
@@ -64,4 +64,32 @@ pub struct RequestError {
     pub scene: usize,
     pub field: &'static str,
     pub reason: String,
+}
+
+/// The device failed under the engine: lost, an uncaptured wgpu error, a readback that could
+/// not be mapped, or a submission that did not finish within the device timeout. It is fatal:
+/// the backend is unusable from then on and every later call reports the same fault, so the
+/// caller must stop serving from this engine (the server exits for its orchestrator to
+/// restart it).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("device fault: {0}")]
+pub struct DeviceFault(pub String);
+
+/// Why `Engine::plan` did not answer.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    /// A request was refused; the engine is fine (the server answers INVALID_ARGUMENT).
+    #[error(transparent)]
+    Request(#[from] RequestError),
+    /// The device failed; fatal for this engine (see [`DeviceFault`]).
+    #[error(transparent)]
+    Device(#[from] DeviceFault),
+}
+
+impl PlanError {
+    /// Whether the engine is unusable from now on (a device fault), rather than one batch
+    /// having been refused.
+    pub fn is_fatal(&self) -> bool {
+        matches!(self, PlanError::Device(_))
+    }
 }

@@ -18,7 +18,7 @@ pub mod weights;
 
 pub use backend::{Backend, BackendKind};
 pub use engine::Engine;
-pub use error::{LoadError, RequestError};
+pub use error::{DeviceFault, LoadError, PlanError, RequestError};
 pub use manifest::{Loop, Manifest};
 pub use types::{RoundResult, SceneRequest, SceneResult};
 pub use weights::Model;

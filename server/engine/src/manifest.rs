@@ -10,6 +10,8 @@ pub const FORMAT_VERSION: u64 = 2;
 pub const OBJECTIVES: [&str; 5] = ["NC", "DAC", "EP", "TTC", "C"];
 /// Number of objectives `O`.
 pub const O: usize = 5;
+/// The most rounds a manifest may allow.
+pub const MAX_ITERATIONS: usize = 16;
 
 #[derive(Debug, Clone, Deserialize)]
 pub struct Diffusion {
@@ -75,22 +77,33 @@ pub struct Manifest {
 impl Manifest {
     /// Checks what the format promises beyond the JSON's types; the message names the field.
     pub fn check(&self) -> Result<(), String> {
-        let positive = [
-            ("d_model", self.d_model),
-            ("n_heads", self.n_heads),
-            ("d_ffn", self.d_ffn),
-            ("n_candidates", self.n_candidates),
-            ("n_poses", self.n_poses),
-            ("n_history", self.n_history),
-            ("n_image_tokens", self.n_image_tokens),
-            ("d_image", self.d_image),
-            ("d_ego", self.d_ego),
-            ("d_critic", self.d_critic),
-            ("max_iterations", self.max_iterations),
+        // Upper bounds far above any real head (paper: d 256, N 64, L 256) keep a hostile or
+        // corrupt manifest from overflowing size arithmetic or asking for absurd allocations;
+        // N also bounds the device Pareto step's workgroup arrays.
+        let sized = [
+            ("d_model", self.d_model, 4096),
+            ("n_heads", self.n_heads, 64),
+            ("d_ffn", self.d_ffn, 16384),
+            ("n_candidates", self.n_candidates, 256),
+            ("n_poses", self.n_poses, 64),
+            ("n_history", self.n_history, 64),
+            ("n_image_tokens", self.n_image_tokens, 4096),
+            ("d_image", self.d_image, 8192),
+            ("d_ego", self.d_ego, 64),
+            ("d_critic", self.d_critic, 4096),
+            ("max_iterations", self.max_iterations, MAX_ITERATIONS),
         ];
-        for (name, v) in positive {
-            if v == 0 {
-                return Err(format!("{name} must be positive"));
+        for (name, v, max) in sized {
+            if v == 0 || v > max {
+                return Err(format!("{name} is {v}, must be in 1..={max}"));
+            }
+        }
+        for (name, v) in [
+            ("n_stage1_layers", self.n_stage1_layers),
+            ("n_decoder_layers", self.n_decoder_layers),
+        ] {
+            if v > 32 {
+                return Err(format!("{name} is {v}, at most 32"));
             }
         }
         if self.d_model % self.n_heads != 0 {

@@ -4,6 +4,7 @@
 //! guidance, keeps the elites and builds the next round's anchors.
 
 use crate::backend::{Backend, EncodedScene, RoundJob, SceneInput};
+use crate::error::DeviceFault;
 use crate::manifest::{Loop, O};
 use crate::pareto::{self, Reward};
 use crate::preference;
@@ -43,12 +44,13 @@ impl LoopParams {
     }
 }
 
-/// Runs every scene for its own `K` rounds. Requests must already be validated.
+/// Runs every scene for its own `K` rounds. Requests must already be validated; a device
+/// fault of the backend ends the run.
 pub fn run(
     backend: &dyn Backend,
     params: &LoopParams,
     requests: &[SceneRequest],
-) -> Vec<SceneResult> {
+) -> Result<Vec<SceneResult>, DeviceFault> {
     let inputs: Vec<SceneInput<'_>> = requests
         .iter()
         .map(|r| SceneInput {
@@ -58,7 +60,7 @@ pub fn run(
             wbar: preference::normalise(&r.preference),
         })
         .collect();
-    let encoded: Vec<EncodedScene> = backend.encode_scenes(&inputs);
+    let encoded: Vec<EncodedScene> = backend.encode_scenes(&inputs)?;
     let mut anchors: Vec<Vec<f32>> = vec![params.vocabulary.clone(); requests.len()];
     let mut rounds: Vec<Vec<RoundResult>> = vec![Vec::new(); requests.len()];
     let k_max = requests.iter().map(|r| r.iterations).max().unwrap_or(0);
@@ -91,7 +93,7 @@ pub fn run(
                 rewards: Vec::new(),
             })
             .collect();
-        backend.round(&mut jobs);
+        backend.round(&mut jobs)?;
 
         let results: Vec<RoundResult> = active
             .par_iter()
@@ -106,7 +108,7 @@ pub fn run(
         }
     }
 
-    requests
+    Ok(requests
         .iter()
         .zip(rounds)
         .map(|(req, rounds)| {
@@ -122,7 +124,7 @@ pub fn run(
                 trajectory,
             }
         })
-        .collect()
+        .collect())
 }
 
 fn as_rewards(flat: &[f32]) -> Vec<Reward> {

@@ -290,3 +290,25 @@ fn not_safetensors() {
         "{e}"
     );
 }
+
+#[test]
+fn manifest_sizes_are_bounded() {
+    for (field, value) in [
+        ("d_model", 1u64 << 40),
+        ("n_candidates", 257),
+        ("n_image_tokens", 1 << 20),
+        ("max_iterations", 17),
+        ("n_stage1_layers", 1000),
+        ("d_ffn", 0),
+    ] {
+        let dir = tiny_copy();
+        edit_manifest(&dir, |m: &mut serde_json::Value| m[field] = value.into());
+        let e = Model::load(&dir).expect_err(field);
+        let _ = std::fs::remove_dir_all(&dir);
+        let msg = e.to_string();
+        assert!(
+            msg.contains("manifest.json") && msg.contains(field),
+            "{field}: {msg}"
+        );
+    }
+}

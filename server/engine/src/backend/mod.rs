@@ -5,10 +5,12 @@ pub mod cpu;
 #[cfg(feature = "wgpu")]
 pub mod wgpu;
 
+use crate::error::DeviceFault;
 use crate::manifest::O;
 use crate::multi_round::LoopParams;
 use crate::types::{SceneRequest, SceneResult};
 use std::any::Any;
+use std::time::Duration;
 
 /// One scene's inputs, already validated against the manifest.
 #[derive(Debug, Clone, Copy)]
@@ -47,12 +49,16 @@ pub struct RoundJob<'a> {
 
 /// The network kernels. Every output of a scene must depend only on that scene's inputs
 /// (bit for bit), never on which other scenes share the call.
+///
+/// A [`DeviceFault`] from any call is fatal: the backend reports it from [`Backend::fault`]
+/// and from every later call, and its caller must stop using it (a backend on the host never
+/// returns one; its bugs panic).
 pub trait Backend: Send + Sync {
     fn name(&self) -> &'static str;
     /// Once per request batch: everything a scene reuses in every round.
-    fn encode_scenes(&self, scenes: &[SceneInput<'_>]) -> Vec<EncodedScene>;
+    fn encode_scenes(&self, scenes: &[SceneInput<'_>]) -> Result<Vec<EncodedScene>, DeviceFault>;
     /// One round for the scenes still active: fills each job's outputs.
-    fn round(&self, jobs: &mut [RoundJob<'_>]);
+    fn round(&self, jobs: &mut [RoundJob<'_>]) -> Result<(), DeviceFault>;
     /// The device the backend runs on, for logs and metric labels.
     fn adapter(&self) -> String {
         "cpu".into()
@@ -63,8 +69,22 @@ pub trait Backend: Send + Sync {
         &self,
         _params: &LoopParams,
         _requests: &[SceneRequest],
-    ) -> Option<Vec<SceneResult>> {
+    ) -> Option<Result<Vec<SceneResult>, DeviceFault>> {
         None
+    }
+    /// The device fault this backend has met, if any (it stays).
+    fn fault(&self) -> Option<DeviceFault> {
+        None
+    }
+    /// The longest one wait for the device may take before it is a fault (a hung device);
+    /// a backend without a device ignores it.
+    fn set_device_timeout(&mut self, _timeout: Duration) {}
+    /// Test-only fault injection: makes the device fail as a real fault would (wgpu destroys
+    /// its device), so the next call reports a [`DeviceFault`]. `false` where the backend has
+    /// no device to fail (the CPU).
+    #[doc(hidden)]
+    fn inject_device_fault(&self) -> bool {
+        false
     }
 }
 

@@ -114,11 +114,14 @@ fn main() {
         for &b in &batches {
             let reqs: Vec<SceneRequest> = (0..b).map(|s| request(&m, s, k)).collect();
             let t0 = time_it(min_time, || {
-                gpu.plan_batch(&params, &reqs).expect("device loop");
+                gpu.plan_batch(&params, &reqs)
+                    .expect("device loop")
+                    .expect("no device fault");
             });
             let extra = 8;
             let t1 = time_it(min_time / 2.0, || {
-                gpu.plan_profiled(&params, &reqs, extra);
+                gpu.plan_profiled(&params, &reqs, extra)
+                    .expect("no device fault");
             });
             let share = ((t1 - t0) / extra as f64 / t0).clamp(0.0, 1.0);
             let fl = b as f64 * (once + k as f64 * per_round);

@@ -17,6 +17,7 @@ mod stage1;
 mod stage2;
 
 use crate::backend::{Backend, EncodedScene, RoundJob, SceneInput};
+use crate::error::DeviceFault;
 use crate::manifest::O;
 use crate::weights::Model;
 use anchor_init::AnchorInit;
@@ -99,8 +100,8 @@ impl Backend for CpuBackend {
         "cpu-faer"
     }
 
-    fn encode_scenes(&self, scenes: &[SceneInput<'_>]) -> Vec<EncodedScene> {
-        scenes
+    fn encode_scenes(&self, scenes: &[SceneInput<'_>]) -> Result<Vec<EncodedScene>, DeviceFault> {
+        Ok(scenes
             .par_iter()
             .map(|s| {
                 let e = scene::encode(
@@ -114,10 +115,10 @@ impl Backend for CpuBackend {
                 );
                 Box::new(e) as EncodedScene
             })
-            .collect()
+            .collect())
     }
 
-    fn round(&self, jobs: &mut [RoundJob<'_>]) {
+    fn round(&self, jobs: &mut [RoundJob<'_>]) -> Result<(), DeviceFault> {
         let blocks = self.c.blocks();
         let work: Vec<(usize, (usize, usize))> = (0..jobs.len())
             .flat_map(|j| blocks.iter().map(move |&b| (j, b)))
@@ -140,5 +141,6 @@ impl Backend for CpuBackend {
             job.candidates.extend(out.t_pred);
             job.rewards.extend(out.rewards);
         }
+        Ok(())
     }
 }

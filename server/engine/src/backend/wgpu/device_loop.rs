@@ -9,6 +9,7 @@
 use super::pipelines::{f32s, submit_and_read, u32s, Recorder};
 use super::pool::{Lease, Pool};
 use super::{pareto, record_round, scene, write, Net};
+use crate::error::DeviceFault;
 use crate::manifest::O;
 use crate::multi_round::LoopParams;
 use crate::types::{RoundResult, SceneRequest, SceneResult};
@@ -28,23 +29,27 @@ struct Chunk {
 /// Scenes are ordered by descending K (stably) so that the scenes still running in round `t`
 /// are a prefix of their chunk and each round computes only those; answers return in request
 /// order. A scene's rows never meet another's, so the order changes no bits.
+///
+/// A device fault (one recorded earlier included) is returned instead of results.
 pub fn plan(
     net: &Net,
     params: &LoopParams,
     requests: &[SceneRequest],
     pareto_repeat: usize,
-) -> Vec<SceneResult> {
+) -> Result<Vec<SceneResult>, DeviceFault> {
+    net.gpu.check()?;
     let mut order: Vec<usize> = (0..requests.len()).collect();
     order.sort_by_key(|&i| std::cmp::Reverse(requests[i].iterations));
     let sorted: Vec<SceneRequest> = order.iter().map(|&i| requests[i].clone()).collect();
-    let planned = plan_sorted(net, params, &sorted, pareto_repeat);
+    let planned = plan_sorted(net, params, &sorted, pareto_repeat)?;
     let mut out: Vec<Option<SceneResult>> = (0..requests.len()).map(|_| None).collect();
     for (res, &i) in planned.into_iter().zip(&order) {
         out[i] = Some(res);
     }
-    out.into_iter()
+    Ok(out
+        .into_iter()
         .map(|r| r.expect("every scene planned"))
-        .collect()
+        .collect())
 }
 
 fn plan_sorted(
@@ -52,7 +57,7 @@ fn plan_sorted(
     params: &LoopParams,
     requests: &[SceneRequest],
     pareto_repeat: usize,
-) -> Vec<SceneResult> {
+) -> Result<Vec<SceneResult>, DeviceFault> {
     let d = &net.dims;
     let (n, span) = (d.n, d.n * d.p * 3);
     let noise: Vec<Vec<Vec<f32>>> = requests
@@ -169,7 +174,7 @@ fn plan_sorted(
         reads.push((&c.set.hist_rewards, 0, cb));
         reads.push((&c.set.pout, 0, ob));
     }
-    let bytes = submit_and_read(&net.gpu, &net.pipes, rec, &reads);
+    let bytes = submit_and_read(&net.gpu, &net.pipes, rec, &reads)?;
 
     let mut results = Vec::with_capacity(requests.len());
     for (ci, c) in chunks.iter().enumerate() {
@@ -234,5 +239,5 @@ fn plan_sorted(
             });
         }
     }
-    results
+    Ok(results)
 }

@@ -43,7 +43,12 @@ impl KernelLab {
 
     fn run(&self, rec: Recorder, out: &wgpu::Buffer) -> Vec<f32> {
         let size = out.size();
-        f32s(&submit_and_read(&self.gpu, &self.pipes, rec, &[(out, 0, size)])[0])
+        f32s(&self.read(rec, &[(out, 0, size)])[0])
+    }
+
+    /// `submit_and_read`; a device fault fails the test or benchmark that uses the lab.
+    fn read(&self, rec: Recorder, reads: &[(&wgpu::Buffer, u64, u64)]) -> Vec<Vec<u8>> {
+        submit_and_read(&self.gpu, &self.pipes, rec, reads).unwrap_or_else(|e| panic!("{e}"))
     }
 
     /// `c = epilogue(a W^T + b)` with the 64 or 128 tile kernel, `W [n, k]` as PyTorch stores
@@ -211,8 +216,7 @@ impl KernelLab {
             &[&rb, &dummy, &dummy, &ib, &anchors, &pout],
             scenes as u32,
         );
-        let out =
-            u32s(&submit_and_read(&self.gpu, &self.pipes, rec, &[(&pout, 0, pout.size())])[0]);
+        let out = u32s(&self.read(rec, &[(&pout, 0, pout.size())])[0]);
         out.chunks_exact(ol)
             .map(|o| {
                 let crowd = o[n..2 * n].iter().map(|&b| f32::from_bits(b)).collect();
@@ -252,7 +256,7 @@ impl KernelLab {
                 );
             }
             let t = std::time::Instant::now();
-            submit_and_read(&self.gpu, &self.pipes, rec, &[(&cb, 0, 4)]);
+            self.read(rec, &[(&cb, 0, 4)]);
             if round > 0 {
                 best = best.min(t.elapsed().as_secs_f64() / count as f64);
             }

@@ -32,6 +32,7 @@ mod stage2;
 mod weights;
 
 use crate::backend::{Backend, EncodedScene, RoundJob, SceneInput};
+use crate::error::DeviceFault;
 use crate::manifest::{Loop, Manifest, O};
 use crate::multi_round::LoopParams;
 use crate::types::{SceneRequest, SceneResult};
@@ -40,6 +41,7 @@ use context::{AdapterPolicy, Gpu, GpuError};
 use pipelines::{f32s, submit_and_read, Pipelines, Recorder};
 use pool::{Lease, Pool};
 use std::sync::Arc;
+use std::time::Duration;
 use weights::DevWeights;
 
 /// Sizes and constants the kernels read.
@@ -206,7 +208,7 @@ impl WgpuBackend {
         params: &LoopParams,
         requests: &[SceneRequest],
         extra: usize,
-    ) -> Vec<SceneResult> {
+    ) -> Result<Vec<SceneResult>, DeviceFault> {
         device_loop::plan(&self.net, params, requests, extra)
     }
 }
@@ -235,12 +237,30 @@ impl Backend for WgpuBackend {
         &self,
         params: &LoopParams,
         requests: &[SceneRequest],
-    ) -> Option<Vec<SceneResult>> {
+    ) -> Option<Result<Vec<SceneResult>, DeviceFault>> {
         Some(device_loop::plan(&self.net, params, requests, 0))
     }
 
-    fn encode_scenes(&self, scenes: &[SceneInput<'_>]) -> Vec<EncodedScene> {
+    fn fault(&self) -> Option<DeviceFault> {
+        self.net.gpu.fault()
+    }
+
+    fn set_device_timeout(&mut self, timeout: Duration) {
+        self.net.gpu.timeout = timeout;
+    }
+
+    /// Destroys the device, as a driver reset or an unplugged GPU would lose it; the poll
+    /// (nothing is in flight between batches) runs the device-lost callback at once, so the
+    /// next batch reports "device lost".
+    fn inject_device_fault(&self) -> bool {
+        self.net.gpu.device.destroy();
+        let _ = self.net.gpu.device.poll(wgpu::PollType::Poll);
+        true
+    }
+
+    fn encode_scenes(&self, scenes: &[SceneInput<'_>]) -> Result<Vec<EncodedScene>, DeviceFault> {
         let net = &self.net;
+        net.gpu.check()?;
         let mut out: Vec<EncodedScene> = Vec::with_capacity(scenes.len());
         for chunk in scenes.chunks(net.chunk) {
             let set = Arc::new(Pool::take(
@@ -288,10 +308,12 @@ impl Backend for WgpuBackend {
                 }));
             }
         }
-        out
+        // The encodings are waited for by the first round's readback.
+        net.gpu.check()?;
+        Ok(out)
     }
 
-    fn round(&self, jobs: &mut [RoundJob<'_>]) {
+    fn round(&self, jobs: &mut [RoundJob<'_>]) -> Result<(), DeviceFault> {
         let net = &self.net;
         let d = &net.dims;
         // Jobs of one set run together; a set holds at most `chunk` scenes, so they fit.
@@ -336,7 +358,7 @@ impl Backend for WgpuBackend {
                     (&set.cand, 0, len),
                     (&set.rewards, 0, (n * d.n * O * 4) as u64),
                 ],
-            );
+            )?;
             let (y1, cand, rew) = (f32s(&out[0]), f32s(&out[1]), f32s(&out[2]));
             let span = d.n * d.p * 3;
             for (i, job) in group.iter_mut().enumerate() {
@@ -346,6 +368,7 @@ impl Backend for WgpuBackend {
             }
             start = end;
         }
+        Ok(())
     }
 }
 

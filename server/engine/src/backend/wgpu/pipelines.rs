@@ -2,7 +2,7 @@
 //! into one command encoder: parameters go into one uniform buffer per submission.
 
 use super::context::Gpu;
-use wgpu::util::DeviceExt;
+use crate::error::DeviceFault;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kernel {
@@ -185,13 +185,15 @@ impl Recorder {
         if blob.is_empty() {
             blob.resize(align, 0);
         }
-        let ubuf = gpu
-            .device
-            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some("params"),
-                contents: &blob,
-                usage: wgpu::BufferUsages::UNIFORM,
-            });
+        // Not `create_buffer_init`: it panics on a lost device, where this records the fault
+        // (see `context`) and lets the batch return it.
+        let ubuf = gpu.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("params"),
+            size: blob.len() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        gpu.queue.write_buffer(&ubuf, 0, &blob);
         let mut groups = Vec::new();
         let mut di = 0;
         for op in &self.ops {
@@ -263,13 +265,15 @@ impl Recorder {
 }
 
 /// Submits what `rec` holds and reads `reads` (buffer, byte offset, bytes) back, in one
-/// staging buffer and one wait.
+/// staging buffer and one wait (bounded by the device timeout). A device fault, before or
+/// during the call, is returned (see `context`).
 pub fn submit_and_read(
     gpu: &Gpu,
     pipes: &Pipelines,
     mut rec: Recorder,
     reads: &[(&wgpu::Buffer, u64, u64)],
-) -> Vec<Vec<u8>> {
+) -> Result<Vec<Vec<u8>>, DeviceFault> {
+    gpu.check()?;
     let total: u64 = reads.iter().map(|r| r.2.div_ceil(4) * 4).sum();
     let staging = gpu.device.create_buffer(&wgpu::BufferDescriptor {
         label: Some("readback"),
@@ -288,20 +292,31 @@ pub fn submit_and_read(
         .device
         .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
     rec.encode(gpu, pipes, &mut encoder);
-    gpu.queue.submit([encoder.finish()]);
+    let index = gpu.queue.submit([encoder.finish()]);
     let slice = staging.slice(..);
-    slice.map_async(wgpu::MapMode::Read, |r| r.expect("map readback"));
-    gpu.device
-        .poll(wgpu::PollType::wait_indefinitely())
-        .expect("device poll");
-    let view = slice.get_mapped_range().expect("mapped readback");
+    let (mapped_tx, mapped) = std::sync::mpsc::channel();
+    slice.map_async(wgpu::MapMode::Read, move |r| {
+        let _ = mapped_tx.send(r);
+    });
+    gpu.wait(index)?;
+    match mapped.try_recv() {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => return Err(gpu.fail(format!("mapping the readback buffer: {e}"))),
+        Err(_) => {
+            return Err(gpu.fail("the readback buffer was not mapped after its submission finished"))
+        }
+    }
+    let view = slice
+        .get_mapped_range()
+        .map_err(|e| gpu.fail(format!("reading the mapped readback buffer: {e}")))?;
     let out = spans
         .iter()
         .map(|&(a, n)| view[a..a + n].to_vec())
         .collect();
     drop(view);
     staging.unmap();
-    out
+    gpu.check()?;
+    Ok(out)
 }
 
 pub fn f32s(bytes: &[u8]) -> Vec<f32> {

@@ -4,7 +4,7 @@
 use super::context::{Gpu, GpuError};
 use super::Dims;
 use std::collections::HashMap;
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, PoisonError};
 
 /// Every buffer one chunk of `cap` scenes needs (sizes in floats unless noted).
 pub struct Set {
@@ -154,7 +154,9 @@ pub struct Pool {
     free: Mutex<HashMap<usize, Vec<Set>>>,
 }
 
-/// A set on loan; it goes back to the pool when dropped.
+/// A set on loan; it goes back to the pool when dropped. A set created on a failed device is
+/// invalid but harmless: the failure is recorded (see `context`) and the batch that took it
+/// returns the fault.
 pub struct Lease {
     set: Option<Set>,
     pool: Arc<Pool>,
@@ -170,7 +172,12 @@ impl std::ops::Deref for Lease {
 impl Drop for Lease {
     fn drop(&mut self) {
         if let Some(set) = self.set.take() {
-            let mut free = self.pool.free.lock().expect("pool lock");
+            // A poisoned lock only means a panic elsewhere; the free lists stay consistent.
+            let mut free = self
+                .pool
+                .free
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner);
             free.entry(set.cap).or_default().push(set);
         }
     }
@@ -183,7 +190,7 @@ impl Pool {
         let reused = pool
             .free
             .lock()
-            .expect("pool lock")
+            .unwrap_or_else(PoisonError::into_inner)
             .get_mut(&cap)
             .and_then(|v| v.pop());
         Lease {

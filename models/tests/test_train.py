@@ -1,0 +1,26 @@
+"""APO training end to end at toy size: the loop in the graph (elitist, K drawn per batch), the
+critic's listwise term, the export, and a fine-tune from the exported folder (--init)."""
+import csv
+
+import torch  # noqa: F401  (a required dependency: missing it must fail, not skip)
+
+from evadrive import export, train
+
+
+def test_train_then_finetune(tmp_path):
+    common = ["--config", "demo", "--train", "24", "--val", "6", "--steps", "2", "--batch", "6",
+              "--cycle", "1", "--threads", "1", "--workers", "1", "--cache", str(tmp_path / "cache")]
+    out, logs = tmp_path / "m", tmp_path / "logs"
+    train.main(common + ["--epochs", "3", "--stop-after", "2", "--out", str(out), "--log-dir", str(logs)])
+    rows = list(csv.DictReader(open(logs / "demo_log.csv")))
+    assert [r["phase"] for r in rows] == ["actor", "critic"]          # stopped after 2 of 3
+    assert float(rows[1]["rank"]) > 0 and float(rows[1]["bce"]) > 0
+    actor, critic, cfg = export.load(out)
+    assert cfg.loop == "elitist" and cfg.n_elite == 4
+    before = {k: v.clone() for k, v in actor.state_dict().items()}
+    out2 = tmp_path / "m2"
+    train.main(common + ["--epochs", "1", "--init", str(out), "--out", str(out2), "--log-dir", str(tmp_path / "l2"),
+                         "--refine-step", "0.5", "--refine-weight", "1.0"])
+    tuned, _, _ = export.load(out2)
+    assert torch.equal(tuned.anchors, before["anchors"])             # the vocabulary is kept
+    assert any(not torch.equal(v, before[k]) for k, v in tuned.state_dict().items())
