@@ -263,3 +263,51 @@ def test_message_limit_follows_the_model():
         assert s.planner.Plan(tiny_request(seed=4), timeout=30).trajectory.poses
     finally:
         assert s.stop() == 0, s.logs()
+
+
+def test_a_stalled_tls_handshake_is_dropped(tmp_path):
+    """--tls-handshake-timeout-s: a client that connects and never speaks TLS is disconnected."""
+    import subprocess
+    key, cert = tmp_path / "key.pem", tmp_path / "cert.pem"
+    subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", str(key),
+                    "-out", str(cert), "-days", "1", "-subj", "/CN=localhost"], check=True, capture_output=True)
+    s = Server("--tls-cert", str(cert), "--tls-key", str(key), "--tls-handshake-timeout-s", "1", wait_ready=False)
+    try:
+        host, port = s.addr.rsplit(":", 1)
+        end = time.time() + 30
+        while True:
+            try:
+                sock = socket.create_connection((host, int(port)), timeout=10)
+                break
+            except OSError:
+                assert time.time() < end and s.proc.poll() is None, s.logs()
+                time.sleep(0.1)
+        t0 = time.time()
+        assert sock.recv(1) == b""            # the server hangs up on the silent client
+        assert 0.5 < time.time() - t0 < 8
+        sock.close()
+    finally:
+        s.stop()
+
+
+def test_old_connections_are_told_to_go_away():
+    """--max-connection-age-s: the server ends an old connection (GOAWAY, then close), so
+    clients reconnect (and rebalance across replicas); calls already running finish in the grace."""
+    s = Server("--max-connection-age-s", "1", "--max-connection-age-grace-s", "1")
+    try:
+        host, port = s.addr.rsplit(":", 1)
+        sock = socket.create_connection((host, int(port)), timeout=10)
+        conn = h2.connection.H2Connection(h2.config.H2Configuration(client_side=True, header_encoding="utf-8"))
+        conn.initiate_connection()
+        sock.sendall(conn.data_to_send())
+        ended, t0 = False, time.time()
+        while not ended and time.time() < t0 + 10:
+            data = sock.recv(65536)
+            ended = not data or any(isinstance(ev, h2.events.ConnectionTerminated) for ev in conn.receive_data(data))
+            if not ended:
+                sock.sendall(conn.data_to_send())
+        sock.close()
+        assert ended and 0.5 < time.time() - t0 < 6
+        assert s.planner.Plan(tiny_request(seed=5), timeout=30).trajectory.poses   # new connections work
+    finally:
+        assert s.stop() == 0, s.logs()
