@@ -27,7 +27,7 @@ pub struct Diffusion {
     pub c_s: f64,
 }
 
-/// Which multi-round loop the model was trained for (models/SPEC-v2.md).
+/// Which multi-round loop the model was trained for (models/README.md §4-§6).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Loop {

@@ -1,5 +1,5 @@
 //! The multi-round loop of models/README.md §6 (the paper's Algorithms 1 and 2) and its elitist
-//! variant (models/SPEC-v2.md), written once for every backend: per round the backend proposes
+//! variant (models/README.md §6), written once for every backend: per round the backend proposes
 //! and scores candidates; the loop splices in the last round's elites, sorts, crowds, samples
 //! guidance, keeps the elites and builds the next round's anchors.
 

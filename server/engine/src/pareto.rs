@@ -1,4 +1,4 @@
-//! The Pareto machinery of the multi-round loop (models/README.md §6, models/SPEC-v2.md): Deb's
+//! The Pareto machinery of the multi-round loop (models/README.md §6): Deb's
 //! fast non-dominated sort, pymoo 0.6.2's crowding distance, Gumbel-max guidance (the paper's
 //! logits or the elitist ones), the elites and the final preference-weighted pick. All
 //! objectives are maximised.
@@ -120,7 +120,7 @@ pub fn guidance_logits(crowding: &[f64], tau: f64) -> Vec<f64> {
 }
 
 /// Elitist guidance logits: the paper's plus `s_n / tau_w`, `s_n = wbar . r_n` in float64
-/// (models/SPEC-v2.md, loop step 4), so the draws lean towards the caller's preference.
+/// (models/README.md §6 step 5), so the draws lean towards the caller's preference.
 pub fn elitist_logits(
     front: &[usize],
     crowding: &[f64],
@@ -194,7 +194,7 @@ pub fn select_final(front: &[usize], rewards: &[Reward], preference: &[f64; O]) 
     front[first_max(final_scores(front, rewards, preference).into_iter())]
 }
 
-/// Elites (SPEC-v2 loop step 5): the `min(E, |P_t|)` front members in descending order of the
+/// Elites (models/README.md §6 step 6): the `min(E, |P_t|)` front members in descending order of the
 /// final pick's `w . r_n`, ties by ascending `n`; so `elites[0] == select_final(..)`.
 pub fn elites(
     front: &[usize],

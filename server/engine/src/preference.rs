@@ -1,5 +1,5 @@
 //! The normalised preference `wbar` and the `Linear(5 -> n)` embeddings that condition the
-//! actor and the critic on it (models/SPEC-v2.md), shared by every backend.
+//! actor and the critic on it (models/README.md §4-§6), shared by every backend.
 
 use crate::manifest::O;
 

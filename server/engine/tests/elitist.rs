@@ -1,4 +1,4 @@
-//! The elitist loop's invariants (models/SPEC-v2.md) on the CPU backend, over many synthetic
+//! The elitist loop's invariants (models/README.md §4-§6) on the CPU backend, over many synthetic
 //! scenes of `tiny` (an elitist model): the splice copies round t-1's elite rows bit for bit,
 //! the elites are the front's best `w . r` first, the next anchors put them in the first slots,
 //! and the best `w . r` over the front never falls from one round to the next.

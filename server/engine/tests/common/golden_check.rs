@@ -1,4 +1,4 @@
-//! Parity with the float64 golden vectors (models/README.md §9, models/SPEC-v2.md): per round,
+//! Parity with the float64 golden vectors (models/README.md §9, §12): per round,
 //! continuous tensors within `1e-4` relative-to-max, crowding within `1e-3` (infinities exact),
 //! and identical ranks, front, guidance, elites and final index, up to the first near-tie round.
 //! Tie flag 16 (the elites' order or membership could flip) leaves that round's ranks, front,

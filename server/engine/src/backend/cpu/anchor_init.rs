@@ -1,4 +1,4 @@
-//! Anchor initialisation (models/README.md §4, models/SPEC-v2.md): `A0 = (mlp.2(relu(mlp.0(
+//! Anchor initialisation (models/README.md §4): `A0 = (mlp.2(relu(mlp.0(
 //! [pose_embed(norm(a)); ego_embed(ego)]))) + time_embed[p]) + c_t`, `c_t = pref_embed(wbar) +
 //! round_embed[t]`.
 //!

@@ -1,4 +1,4 @@
-//! The critic (models/README.md §5, models/SPEC-v2.md): temporal max-pool of `A_hat`, a
+//! The critic (models/README.md §5): temporal max-pool of `A_hat`, a
 //! two-layer MLP whose hidden layer adds `pref_embed(wbar)` before the ReLU, sigmoid.
 
 use super::config::Config;

@@ -1,4 +1,4 @@
-//! Anchor initialisation (models/README.md §4, models/SPEC-v2.md): `A0 = (mlp.2(relu(fold(
+//! Anchor initialisation (models/README.md §4): `A0 = (mlp.2(relu(fold(
 //! norm(a)) + ego half)) + time_embed[p]) + c_t`, the pose half of `mlp.0` folded with
 //! `pose_embed` at load; `c_t` per scene and round is computed on the host (`set.ctab`).
 

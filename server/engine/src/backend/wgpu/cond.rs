@@ -1,4 +1,4 @@
-//! The per-scene conditioning of models/SPEC-v2.md on the host: `pref_embed(wbar)` of the
+//! The per-scene conditioning of models/README.md §4-§5 on the host: `pref_embed(wbar)` of the
 //! actor and the critic (float64, rounded once) and `c_t`. They are a few hundred floats per
 //! scene, so computing them here costs nothing and saves the device two tiny products.
 

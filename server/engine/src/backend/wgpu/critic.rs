@@ -1,4 +1,4 @@
-//! The critic (models/README.md §5, models/SPEC-v2.md):
+//! The critic (models/README.md §5):
 //! `r = sigmoid(mlp.2(relu(mlp.0(max_p A_hat) + pref_embed(wbar))))`, the per-scene
 //! `pref_embed(wbar)` computed on the host (`set.cpref`).
 

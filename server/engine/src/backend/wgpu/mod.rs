@@ -6,7 +6,7 @@
 //! (`device_loop`); the trait's `encode_scenes` + `round` let the host loop (`multi_round`,
 //! `Engine::plan_stepwise`) drive the same kernels round by round (the reference the tests
 //! hold the device loop to). The preference/round conditioning vectors
-//! (models/SPEC-v2.md) are computed on the host (`cond`) and uploaded with the inputs.
+//! (models/README.md §4-§5) are computed on the host (`cond`) and uploaded with the inputs.
 //!
 //! A scene's rows never interact with another scene's inside a kernel, and every reduction
 //! runs in a fixed order, so a scene's bits do not depend on its batch. The device Pareto step

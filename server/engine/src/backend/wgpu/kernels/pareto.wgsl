@@ -1,4 +1,4 @@
-// The Pareto step of round t (models/README.md §6, models/SPEC-v2.md), one workgroup per
+// The Pareto step of round t (models/README.md §6), one workgroup per
 // scene: non-dominated ranks (Deb's fronts, peeled level by level), the front, pymoo's crowding
 // distance behind its duplicate filter, Gumbel-max guidance (elitist: plus wbar . r / tau_w),
 // the elites (elitist: the front's best w . r first), the next round's anchors, and in the

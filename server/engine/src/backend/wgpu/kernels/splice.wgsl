@@ -1,4 +1,4 @@
-// The elitist splice of round t >= 1 (models/SPEC-v2.md, loop step 2): slot n < E'_{t-1} of
+// The elitist splice of round t >= 1 (models/README.md §6 step 2): slot n < E'_{t-1} of
 // job j takes row e_n of round t-1's tensor (stage-I poses, candidates or rewards, `width`
 // floats a row) from a history buffer, replacing the network's output for that slot; E' and
 // e come from round t-1's Pareto outputs. One invocation per output float.
