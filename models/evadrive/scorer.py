@@ -130,14 +130,17 @@ def collisions(scene: Scene, traj: np.ndarray):
     # TTC: constant-velocity projection of the ego box, objects at the same future time
     ttc_bad = np.zeros(N, dtype=bool)
     for dt in TTC_HORIZON:
-        proj = traj.copy()
-        proj[..., :2] += vel * dt
-        pbox = box_corners(proj, EGO_LENGTH, EGO_WIDTH)
-        fobj = scene.agents_at(t + dt)
-        fbox = box_corners(fobj, scene.agent_size[:, 0, None], scene.agent_size[:, 1, None])
-        phit = boxes_overlap(pbox[:, :, None], np.moveaxis(fbox, 0, 1)[None])
-        ttc_bad |= (phit & ~hit & front & moving[..., None]).any((1, 2))
+        ttc_bad |= (_projected_hits(scene, traj, vel, t, dt) & ~hit & front & moving[..., None]).any((1, 2))
     return nc, np.where(ttc_bad, 0.0, 1.0)
+
+
+def _projected_hits(scene: Scene, traj, vel, t, dt) -> np.ndarray:
+    """[N, 8, A]: the ego box moved on at constant velocity for dt meets agent a at time t + dt."""
+    proj = traj.copy()
+    proj[..., :2] += vel * dt
+    pbox = box_corners(proj, EGO_LENGTH, EGO_WIDTH)
+    fbox = box_corners(scene.agents_at(t + dt), scene.agent_size[:, 0, None], scene.agent_size[:, 1, None])
+    return boxes_overlap(pbox[:, :, None], np.moveaxis(fbox, 0, 1)[None])
 
 
 def margin(scene: Scene, traj: np.ndarray, horizons=MARGIN_HORIZON) -> np.ndarray:
@@ -155,13 +158,7 @@ def margin(scene: Scene, traj: np.ndarray, horizons=MARGIN_HORIZON) -> np.ndarra
     front = _in_front(traj[:, :, None], np.moveaxis(obj, 0, 1)[None, ..., :2])
     clear = np.zeros(N)
     for dt in horizons:
-        proj = traj.copy()
-        proj[..., :2] += vel * dt
-        pbox = box_corners(proj, EGO_LENGTH, EGO_WIDTH)
-        fobj = scene.agents_at(t + dt)
-        fbox = box_corners(fobj, scene.agent_size[:, 0, None], scene.agent_size[:, 1, None])
-        phit = boxes_overlap(pbox[:, :, None], np.moveaxis(fbox, 0, 1)[None])
-        clear += ~(phit & front & moving[..., None]).any((1, 2))
+        clear += ~(_projected_hits(scene, traj, vel, t, dt) & front & moving[..., None]).any((1, 2))
     return clear / len(horizons)
 
 

@@ -25,42 +25,47 @@ def tiny_request(**kw):
     return request(*scene_arrays(golden("tiny"), 0), **kw)
 
 
-def raw_grpc_call(addr, path, message: bytes, headers=()):
-    """One unary gRPC call over a bare HTTP/2 connection (so any header value can be sent):
-    -> (response headers and trailers as a dict, whether the stream was reset)."""
+def open_stream(addr, path, messages, headers=(), end=True):
+    """A gRPC call on a bare HTTP/2 connection (so any header value can be sent) with
+    `messages` (bytes, framed here) -> (socket, connection, stream id)."""
     host, port = addr.rsplit(":", 1)
-    sock = socket.create_connection((host, int(port)), timeout=10)
+    sock = socket.create_connection((host, int(port)), timeout=30)
     conn = h2.connection.H2Connection(h2.config.H2Configuration(client_side=True, header_encoding="utf-8"))
     conn.initiate_connection()
     sid = conn.get_next_available_stream_id()
     conn.send_headers(sid, [(":method", "POST"), (":scheme", "http"), (":authority", addr), (":path", path),
                             ("content-type", "application/grpc"), ("te", "trailers"), *headers])
-    conn.send_data(sid, b"\x00" + struct.pack(">I", len(message)) + message, end_stream=True)
+    for i, m in enumerate(messages):
+        conn.send_data(sid, b"\x00" + struct.pack(">I", len(m)) + m, end_stream=end and i == len(messages) - 1)
     sock.sendall(conn.data_to_send())
-    got, reset, done = {}, False, False
-    while not done:
+    return sock, conn, sid
+
+
+def read_call(sock, conn, timeout=30):
+    """Reads until the call's status -> (headers and trailers as a dict, body bytes, reset?)."""
+    got, body, reset, end = {}, b"", False, time.time() + timeout
+    while "grpc-status" not in got and not reset and time.time() < end:
         data = sock.recv(65536)
         if not data:
             break
         for ev in conn.receive_data(data):
             if isinstance(ev, (h2.events.ResponseReceived, h2.events.TrailersReceived)):
                 got.update(dict(ev.headers))
-                done = done or isinstance(ev, h2.events.TrailersReceived) or "grpc-status" in dict(ev.headers)
             elif isinstance(ev, h2.events.DataReceived):
+                body += ev.data
                 conn.acknowledge_received_data(ev.flow_controlled_length, ev.stream_id)
             elif isinstance(ev, h2.events.StreamReset):
-                reset = done = True
-            elif isinstance(ev, h2.events.StreamEnded):
-                done = True
+                reset = True
         sock.sendall(conn.data_to_send())
     sock.close()
-    return got, reset
+    return got, body, reset
 
 
 @pytest.mark.parametrize("timeout", ["18446744073709551615S", "99999999H", "123456789m", "-1S", "1.5S", "S"])
 def test_any_grpc_timeout_header_gets_a_status_not_a_reset(server, timeout):
     msg = tiny_request(seed=1).SerializeToString()
-    got, reset = raw_grpc_call(server.addr, "/evadrive.v1.Planner/Plan", msg, [("grpc-timeout", timeout)])
+    got, _, reset = read_call(*open_stream(server.addr, "/evadrive.v1.Planner/Plan", [msg],
+                                           [("grpc-timeout", timeout)])[:2])
     assert not reset and got.get("grpc-status") == "0", got
     # the server is still there for everyone else
     assert server.planner.Plan(tiny_request(seed=2), timeout=30).trajectory.poses
@@ -116,30 +121,8 @@ def test_a_broken_plan_stream_is_told_why(server):
     answers to what was admitted before it."""
     good = tiny_request(seed=3, request_id="good").SerializeToString()
     bad = b"\xff\xff\xff"                                  # not a PlanRequest
-    host, port = server.addr.rsplit(":", 1)
-    sock = socket.create_connection((host, int(port)), timeout=30)
-    conn = h2.connection.H2Connection(h2.config.H2Configuration(client_side=True, header_encoding="utf-8"))
-    conn.initiate_connection()
-    sid = conn.get_next_available_stream_id()
-    conn.send_headers(sid, [(":method", "POST"), (":scheme", "http"), (":authority", server.addr),
-                            (":path", "/evadrive.v1.Planner/PlanStream"), ("content-type", "application/grpc"),
-                            ("te", "trailers")])
-    for m in (good, bad):
-        conn.send_data(sid, b"\x00" + struct.pack(">I", len(m)) + m)
-    sock.sendall(conn.data_to_send())
-    trailers, body, end = {}, b"", time.time() + 30
-    while "grpc-status" not in trailers and time.time() < end:
-        data = sock.recv(65536)
-        if not data:
-            break
-        for ev in conn.receive_data(data):
-            if isinstance(ev, (h2.events.ResponseReceived, h2.events.TrailersReceived)):
-                trailers.update(dict(ev.headers))
-            elif isinstance(ev, h2.events.DataReceived):
-                body += ev.data
-                conn.acknowledge_received_data(ev.flow_controlled_length, ev.stream_id)
-        sock.sendall(conn.data_to_send())
-    sock.close()
+    sock, conn, _ = open_stream(server.addr, "/evadrive.v1.Planner/PlanStream", [good, bad], end=False)
+    trailers, body, _ = read_call(sock, conn)
     assert trailers.get("grpc-status") not in (None, "0"), trailers
     assert "request stream ended" in unquote(trailers.get("grpc-message", "")), trailers
     first = planner_pb2.PlanStreamResponse.FromString(body[5:5 + struct.unpack(">I", body[1:5])[0]])
