@@ -225,7 +225,7 @@ def critic_loss(actor, critic, scenes, cache, batch, vocab, args, gen):
         _, _, a_exp = actor.propose(cache, batch["target"][:, None], eps, 0)
     r_exp = critic(a_exp, wbar)
     adv = (r * wbar[:, None]).sum(-1).mean() - (r_exp * wbar[:, None]).sum(-1).mean()
-    return bce + W["rank"] * rank + W["adv_critic"] * adv, {
+    return bce + args.rank_weight * rank + W["adv_critic"] * adv, {
         "bce": float(bce), "rank": float(rank), "adv_critic": float(adv),
         "target_pdms": float(np.mean([s["PDMS"] for s in scores]))}
 
@@ -287,6 +287,9 @@ def main(argv=None):
     ap.add_argument("--refine-step", type=float, default=1.0,
                     help="rounds t >= 1 pull each refined slot to its anchor moved this far towards the expert")
     ap.add_argument("--refine-weight", type=float, default=0.5)
+    ap.add_argument("--critic-only", action="store_true", help="train only the critic (a last APO critic cycle)")
+    ap.add_argument("--min-rounds", type=int, default=1, help="smallest K drawn per batch")
+    ap.add_argument("--rank-weight", type=float, default=W["rank"], help="weight of the listwise critic loss")
     ap.add_argument("--stop-after", type=int, default=0,
                     help="stop after this epoch (the schedule still spans --epochs; 0: run them all)")
     ap.add_argument("--threads", type=int, default=2)
@@ -324,7 +327,7 @@ def main(argv=None):
     steps = args.steps or len(train_scenes) // args.batch
     total = {"actor": 0, "critic": 0}
     for e in range(args.epochs):
-        total["actor" if (e // args.cycle) % 2 == 0 else "critic"] += steps
+        total["critic" if args.critic_only or (e // args.cycle) % 2 else "actor"] += steps
     sched = {k: torch.optim.lr_scheduler.LambdaLR(o, lambda i, n=max(total[k], 1): 0.5 * (1 + math.cos(math.pi * min(i / n, 1))))
              for k, o in (("actor", opt_a), ("critic", opt_c))}
     presets = np.array([PRESETS[k] for k in ("conservative", "balanced", "aggressive", "comfort")])
@@ -338,7 +341,7 @@ def main(argv=None):
     rows, ref, best = [], None, (-1.0, 0)
     for epoch in range(args.stop_after or args.epochs):
         cycle = epoch // args.cycle
-        phase = "actor" if cycle % 2 == 0 else "critic"
+        phase = "critic" if args.critic_only else ("actor" if cycle % 2 == 0 else "critic")
         full = cycle > 0 or args.init is not None
         if phase == "actor" and epoch % args.cycle == 0 and full:
             ref = copy.deepcopy(actor).eval()                 # pi_ref: the actor at the cycle's start
@@ -364,7 +367,7 @@ def main(argv=None):
             w[use_preset] = presets[order_rng.integers(0, 4, use_preset.sum())]
             wbar = cfg.preference_bar(w)
             batch["w"] = torch.from_numpy(w.astype(np.float32))
-            batch["K"] = int(order_rng.integers(1, k_max + 1))
+            batch["K"] = int(order_rng.integers(args.min_rounds, k_max + 1))
             pick = expert.preferred(tr["prop_score"][idx, :, 0], tr["prop_score"][idx, :, 1],
                                     tr["prop_score"][idx, :, 2], wbar)
             batch["target"] = torch.from_numpy(tr["proposals"][idx, pick])

@@ -24,3 +24,10 @@ def test_train_then_finetune(tmp_path):
     tuned, _, _ = export.load(out2)
     assert torch.equal(tuned.anchors, before["anchors"])             # the vocabulary is kept
     assert any(not torch.equal(v, before[k]) for k, v in tuned.state_dict().items())
+    out3 = tmp_path / "m3"                                           # a last critic cycle only
+    train.main(common + ["--epochs", "1", "--init", str(out), "--critic-only", "--min-rounds", "2",
+                         "--out", str(out3), "--log-dir", str(tmp_path / "l3")])
+    actor3, critic3, _ = export.load(out3)
+    assert all(torch.equal(v, before[k]) for k, v in actor3.state_dict().items())
+    _, critic1, _ = export.load(out)
+    assert any(not torch.equal(v, critic1.state_dict()[k]) for k, v in critic3.state_dict().items())
