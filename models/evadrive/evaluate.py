@@ -320,6 +320,9 @@ def evaluate(model: Path, n_scenes: int, seeds, workers: int, previous: Path = N
         "others": {n: mean(v) for n, v in other.items()},
         "baselines": _baseline_rows(base, scores, k_default),
         "comparisons": comparisons,
+        # the 95% interval of each K's mean PDMS (the plot's band): the bootstrap of the
+        # per-scene means, as paired_ci against 0
+        "pdms_ci": {str(k): list(paired_ci(scores[f"K = {k}"]["PDMS"], 0.0)[1:]) for k in ks},
         "critic": critic,
         "_plans": plans, "_worlds": worlds,
     }
@@ -568,13 +571,6 @@ def main(argv=None):
     seeds = [int(s) for s in a.seeds.split(",")]
     previous = a.previous if a.previous and str(a.previous) not in ("", ".") else None
     res = evaluate(a.model, a.n_scenes, seeds, a.workers, previous, a.latency_plans, a.addr)
-    ks = [int(k) for k in res["by_k"]]
-    res["pdms_ci"] = {}
-    for k in ks:
-        m = np.array([[_score1(sc, res["_plans"][(i, s, "balanced", k)].trajectory)["PDMS"] for s in seeds]
-                      for i, sc in enumerate(res["_worlds"])])
-        _, lo, hi = paired_ci(m, np.zeros_like(m))
-        res["pdms_ci"][str(k)] = [lo, hi]
     rel = lambda p: os.path.relpath(p, ROOT)  # noqa: E731
     command = (f".venv/bin/python -m evadrive.evaluate --model {rel(a.model)} --n-scenes {a.n_scenes} "
                f"--seeds {a.seeds} --out {rel(a.out)}")

@@ -179,7 +179,7 @@ def actor_loss(actor, critic, ref, cache, batch, vocab, args, gen, full: bool):
         terms["imit"] = terms["imit"] + traj_l1(pick(traj), expert).mean() \
             + W["y1"] * traj_l1(actor.poses.denorm(pick(y1)), expert).mean()
         if t > 0:   # refinement: each refined slot takes a step from its anchor towards the expert
-            if args.refine_step == 1.0:
+            if args.refine_step == 1.0:         # the expert itself, bit for bit (stage 1's recipe)
                 step = expert[:, None]
             else:
                 step = anchors.detach() + args.refine_step * (expert[:, None] - anchors.detach())
