@@ -165,6 +165,26 @@ def weighted_logit(r, w):
     return (torch.logit(r.clamp(1e-6, 1 - 1e-6)) * w[:, None, :]).sum(-1)
 
 
+def improvement_targets(anchors, batch, min_gain: float = 0.02):
+    """Per refined slot, the proposal nearest to its anchor among those whose preference utility
+    (expert.preferred's PDMS + caution(w) x margin) beats the anchor's by min_gain; the anchor
+    itself when none does. Rounds t >= 1 so learn a local improvement step, not a jump."""
+    import torch
+    props, pu, scenes, wbar = batch["props"], batch["prop_u"], batch["scenes"], batch["wbar"]
+    out = anchors.clone()
+    a_np = anchors.double().numpy()
+    for b, sc in enumerate(scenes):
+        sa = scorer.score(sc, a_np[b])
+        ua = sa["PDMS"] + expert.caution(wbar[b]) * scorer.margin(sc, a_np[b])
+        d = traj_l1(anchors[b][:, None], props[b][None])          # [N, n_props]
+        better = torch.from_numpy(pu[b][None, :] > ua[:, None] + min_gain)
+        d = torch.where(better, d, torch.full_like(d, float("inf")))
+        j = d.argmin(1)
+        ok = better.any(1)
+        out[b][ok] = props[b][j[ok]]
+    return out
+
+
 def actor_loss(actor, critic, ref, cache, batch, vocab, args, gen, full: bool):
     import torch
     expert = batch["target"]                      # the preference-conditioned expert plan
@@ -179,7 +199,9 @@ def actor_loss(actor, critic, ref, cache, batch, vocab, args, gen, full: bool):
         terms["imit"] = terms["imit"] + traj_l1(pick(traj), expert).mean() \
             + W["y1"] * traj_l1(actor.poses.denorm(pick(y1)), expert).mean()
         if t > 0:   # refinement: each refined slot takes a step from its anchor towards the expert
-            if args.refine_step == 1.0:         # the expert itself, bit for bit (stage 1's recipe)
+            if args.refine_target == "improve":  # the nearest proposal that is better than the anchor
+                step = improvement_targets(anchors.detach(), batch)
+            elif args.refine_step == 1.0:         # the expert itself, bit for bit (stage 1's recipe)
                 step = expert[:, None]
             else:
                 step = anchors.detach() + args.refine_step * (expert[:, None] - anchors.detach())
@@ -287,6 +309,8 @@ def main(argv=None):
     ap.add_argument("--refine-step", type=float, default=1.0,
                     help="rounds t >= 1 pull each refined slot to its anchor moved this far towards the expert")
     ap.add_argument("--refine-weight", type=float, default=0.5)
+    ap.add_argument("--refine-target", choices=("step", "improve"), default="step",
+                    help="rounds t >= 1: 'step' towards the expert, or 'improve': the nearest better proposal")
     ap.add_argument("--critic-only", action="store_true", help="train only the critic (a last APO critic cycle)")
     ap.add_argument("--min-rounds", type=int, default=1, help="smallest K drawn per batch")
     ap.add_argument("--rank-weight", type=float, default=W["rank"], help="weight of the listwise critic loss")
@@ -371,6 +395,12 @@ def main(argv=None):
             pick = expert.preferred(tr["prop_score"][idx, :, 0], tr["prop_score"][idx, :, 1],
                                     tr["prop_score"][idx, :, 2], wbar)
             batch["target"] = torch.from_numpy(tr["proposals"][idx, pick])
+            if args.refine_target == "improve":
+                ps = tr["prop_score"][idx]
+                batch["props"] = torch.from_numpy(tr["proposals"][idx])
+                batch["prop_u"] = ps[:, :, 0] + expert.caution(wbar)[:, None] * ps[:, :, 2]
+                batch["scenes"] = [train_scenes[i] for i in idx]
+                batch["wbar"] = wbar
             if phase == "actor":
                 cache = actor.encode_scene(batch["ego"], batch["hist"], batch["img"], torch.from_numpy(wbar))
                 loss, terms = actor_loss(actor, critic, ref, cache, batch, vocab, args, gen, full)
