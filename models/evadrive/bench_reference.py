@@ -1,7 +1,11 @@
-"""Times the PyTorch reference planner (float32, CPU): the Rust engine benchmark's peer.
+"""Times the PyTorch reference planner (CPU): the Rust engine benchmark's peer.
 
     python -m evadrive.bench_reference --model models/paper --threads 2 \
-        --batches 1,8,32 --iterations 1,2,3,4 --json OUT
+        --batches 1,8,32 --iterations 1,2,3,4 [--dtype float32|bfloat16] --json OUT
+
+`--dtype bfloat16` runs the float32 module under `torch.autocast("cpu", torch.bfloat16)` (the
+way a PyTorch user asks for bfloat16 on a CPU: linear layers and matmuls in bfloat16 on oneDNN,
+softmax and layer norm in float32), the peer of the engine's `--precision bf16`.
 
 Each (batch, K) point runs the whole request path of `planner.plan` (scene encoding, K rounds of
 actor + critic, the numpy Pareto loop, selection; trace off) under torch.inference_mode, after
@@ -28,12 +32,20 @@ def scenes(cfg, batch: int, K: int):
                     seed=1000 + s) for s in range(batch)]
 
 
-def run(model: Path, threads: int, batches, iterations, warmup: int, reps: int, min_time: float):
+def run(model: Path, threads: int, batches, iterations, warmup: int, reps: int, min_time: float,
+        dtype: str = "float32"):
+    import contextlib
+
     import torch
     from .export import load
-    from .planner import plan
+    from .planner import plan as plan_f32
     torch.set_num_threads(threads)
     actor, critic, cfg = load(model)          # float32
+
+    def plan(*a, **kw):
+        ctx = torch.autocast("cpu", dtype=torch.bfloat16) if dtype == "bfloat16" else contextlib.nullcontext()
+        with ctx:
+            return plan_f32(*a, **kw)
     points = []
     for B in batches:
         for K in iterations:
@@ -51,7 +63,8 @@ def run(model: Path, threads: int, batches, iterations, warmup: int, reps: int, 
                            "ms_min": 1e3 * min(times)})
             print(f"batch {B:3d}  K {K}  {ms:9.2f} ms/batch  {ms / B:8.2f} ms/scene  ({len(times)} reps)",
                   flush=True)
-    return {"implementation": "pytorch-reference", "model": cfg.name, "dtype": "float32",
+    return {"implementation": "pytorch-reference", "model": cfg.name, "dtype": dtype,
+            "autocast": dtype != "float32",
             "threads": threads, "torch": torch.__version__, "numpy": np.__version__,
             "machine": platform.machine(), "processor": platform.processor() or platform.machine(),
             "points": points}
@@ -66,11 +79,13 @@ def main(argv=None):
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--min-time", type=float, default=1.0, help="keep repeating up to this many seconds")
+    ap.add_argument("--dtype", choices=["float32", "bfloat16"], default="float32",
+                    help="bfloat16: the float32 module under torch.autocast('cpu', torch.bfloat16)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
     ints = lambda s: [int(x) for x in s.split(",") if x]  # noqa: E731
     result = run(args.model, args.threads, ints(args.batches), ints(args.iterations),
-                 args.warmup, args.reps, args.min_time)
+                 args.warmup, args.reps, args.min_time, args.dtype)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")

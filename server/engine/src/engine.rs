@@ -1,6 +1,6 @@
 //! The public entry point: load a model folder onto a backend, plan batches of scenes.
 
-use crate::backend::{cpu::CpuBackend, Backend, BackendKind};
+use crate::backend::{cpu::CpuBackend, Backend, BackendKind, Precision};
 use crate::error::{DeviceFault, LoadError, PlanError, RequestError};
 use crate::manifest::Manifest;
 use crate::multi_round::{self, LoopParams};
@@ -24,8 +24,25 @@ impl Engine {
     /// An engine over a verified model (see [`Model::from_bytes`] for one held in memory).
     /// Fails only for a GPU backend (no adapter, or a model the adapter cannot hold).
     pub fn from_model(model: &Model, kind: BackendKind) -> Result<Engine, LoadError> {
+        Engine::from_model_with(model, kind, Precision::F32)
+    }
+
+    /// As [`Engine::from_model`], the CPU backend in `precision` (also where `Auto` falls
+    /// back to it). `Bf16` on a GPU backend is an error: it is a CPU mode.
+    pub fn from_model_with(
+        model: &Model,
+        kind: BackendKind,
+        precision: Precision,
+    ) -> Result<Engine, LoadError> {
+        let cpu = || Box::new(CpuBackend::with_precision(model, precision)) as Box<dyn Backend>;
+        if precision != Precision::F32 && matches!(kind, BackendKind::Wgpu | BackendKind::WgpuSoftware) {
+            return Err(LoadError::Backend(format!(
+                "precision {} is a CPU backend mode",
+                precision.label()
+            )));
+        }
         let backend: Box<dyn Backend> = match kind {
-            BackendKind::Cpu => Box::new(CpuBackend::new(model)),
+            BackendKind::Cpu => cpu(),
             #[cfg(feature = "wgpu")]
             BackendKind::Wgpu | BackendKind::WgpuSoftware | BackendKind::Auto => {
                 use crate::backend::wgpu::{context, WgpuBackend};
@@ -40,7 +57,7 @@ impl Engine {
                 match WgpuBackend::new(model, policy) {
                     Ok(b) => Box::new(b),
                     // Auto: no hardware adapter, or one the model does not fit: the CPU.
-                    Err(_) if kind == BackendKind::Auto => Box::new(CpuBackend::new(model)),
+                    Err(_) if kind == BackendKind::Auto => cpu(),
                     Err(e) => return Err(LoadError::Backend(e.to_string())),
                 }
             }
@@ -51,7 +68,7 @@ impl Engine {
                 ))
             }
             #[cfg(not(feature = "wgpu"))]
-            BackendKind::Auto => Box::new(CpuBackend::new(model)),
+            BackendKind::Auto => cpu(),
         };
         Ok(Engine::with_backend(model, backend))
     }

@@ -16,7 +16,7 @@ pub mod rng;
 pub mod types;
 pub mod weights;
 
-pub use backend::{Backend, BackendKind};
+pub use backend::{Backend, BackendKind, Precision};
 pub use engine::Engine;
 pub use error::{DeviceFault, LoadError, PlanError, RequestError};
 pub use manifest::{Loop, Manifest};

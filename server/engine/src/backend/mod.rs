@@ -88,6 +88,37 @@ pub trait Backend: Send + Sync {
     }
 }
 
+/// The CPU backend's arithmetic for the layer products (models/README.md, bf16 section).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Precision {
+    /// float32 everywhere (faer).
+    #[default]
+    F32,
+    /// Layer products in bfloat16 with float32 accumulation, on AMX or AVX512-BF16 where the
+    /// CPU has them (else float32, reported as `f32-fallback`); everything else float32.
+    Bf16,
+}
+
+impl Precision {
+    pub fn label(self) -> &'static str {
+        match self {
+            Precision::F32 => "f32",
+            Precision::Bf16 => "bf16",
+        }
+    }
+}
+
+impl std::str::FromStr for Precision {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Precision, String> {
+        match s.to_ascii_lowercase().as_str() {
+            "f32" | "float32" => Ok(Precision::F32),
+            "bf16" | "bfloat16" => Ok(Precision::Bf16),
+            _ => Err(format!("precision {s:?}: expected f32 or bf16")),
+        }
+    }
+}
+
 /// Which backend `Engine::load` builds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum BackendKind {

@@ -2,8 +2,10 @@
 //! (`Par::Seq`) on a block whose size the scene alone fixes, so a row's bits never depend on
 //! the batch or the thread split. Parallelism is one level up (rayon over blocks).
 
+use super::bf16::{self, Isa, PackedB};
 use super::simd;
 use crate::weights::Model;
+use std::cell::Cell;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
@@ -72,12 +74,42 @@ pub fn gemm(dst: &mut [f32], ds: usize, a: View<'_>, b: View<'_>, alpha: f32, ac
     matmul(dst, accum, a, b, alpha, Par::Seq);
 }
 
+thread_local! {
+    /// The bf16 kernel the layers built on this thread pack their weights for (see
+    /// [`PackScope`]); `None`: float32.
+    static PACK_ISA: Cell<Option<Isa>> = const { Cell::new(None) };
+}
+
+/// While alive, every [`Linear`] built on this thread with both sizes at least
+/// [`BF16_MIN_DIM`] also keeps its weights in bfloat16 for `isa` and runs its products there.
+/// The CPU backend holds one while it loads a bf16 model; the previous setting comes back on drop.
+pub struct PackScope(Option<Isa>);
+
+impl PackScope {
+    pub fn new(isa: Option<Isa>) -> PackScope {
+        PackScope(PACK_ISA.with(|c| c.replace(isa)))
+    }
+}
+
+impl Drop for PackScope {
+    fn drop(&mut self) {
+        PACK_ISA.with(|c| c.set(self.0));
+    }
+}
+
+/// Layers with an input or output narrower than this (pose embeddings `3 -> d`, pose heads
+/// `d -> 3`, the critic's `d_critic -> 5`) stay float32: too small for the matrix units to
+/// matter, and the pose coordinates are where bfloat16's 8 bits would show most.
+pub const BF16_MIN_DIM: usize = 16;
+
 /// `Linear(n_in -> n_out)`: `y = x W^T + b`, `W [n_out, n_in]` as PyTorch stores it.
 #[derive(Debug, Clone)]
 pub struct Linear {
     pub weight: Vec<f32>,
     /// `W^T [n_in, n_out]` row-major: the layout faer's kernels read without packing.
     wt: Vec<f32>,
+    /// `W^T` in bfloat16 for the bf16 kernels, where this layer runs there.
+    packed: Option<PackedB>,
     pub bias: Vec<f32>,
     pub n_in: usize,
     pub n_out: usize,
@@ -90,9 +122,14 @@ impl Linear {
         let wt = (0..n_in * n_out)
             .map(|x| weight[(x % n_out) * n_in + x / n_out])
             .collect();
+        let packed = PACK_ISA
+            .with(Cell::get)
+            .filter(|_| n_in >= BF16_MIN_DIM && n_out >= BF16_MIN_DIM)
+            .and_then(|isa| PackedB::from_weight(&weight, n_in, n_out, isa));
         Linear {
             weight,
             wt,
+            packed,
             bias,
             n_in,
             n_out,
@@ -129,20 +166,33 @@ impl Linear {
         View::row_major(&self.wt, self.n_in, self.n_out, self.n_out)
     }
 
+    /// The bf16 kernel this layer's products run on, if any.
+    pub fn bf16_isa(&self) -> Option<Isa> {
+        self.packed.as_ref().map(|p| p.isa)
+    }
+
+    /// `y [rows, n_out] += x W^T`, on the bf16 kernel where the layer has one.
+    fn product_add(&self, x: &[f32], rows: usize, y: &mut [f32]) {
+        match &self.packed {
+            Some(p) => bf16::gemm(y, self.n_out, x, rows, self.n_in, p),
+            None => gemm(
+                y,
+                self.n_out,
+                View::row_major(x, rows, self.n_in, self.n_in),
+                self.wt(),
+                1.0,
+                true,
+            ),
+        }
+    }
+
     /// `y [rows, n_out] = x W^T + b`.
     pub fn forward(&self, x: &[f32], rows: usize) -> Vec<f32> {
         let mut y = Vec::with_capacity(rows * self.n_out);
         for _ in 0..rows {
             y.extend_from_slice(&self.bias);
         }
-        gemm(
-            &mut y,
-            self.n_out,
-            View::row_major(x, rows, self.n_in, self.n_in),
-            self.wt(),
-            1.0,
-            true,
-        );
+        self.product_add(x, rows, &mut y);
         y
     }
 
@@ -153,14 +203,7 @@ impl Linear {
                 *v += b;
             }
         }
-        gemm(
-            y,
-            self.n_out,
-            View::row_major(x, rows, self.n_in, self.n_in),
-            self.wt(),
-            1.0,
-            true,
-        );
+        self.product_add(x, rows, y);
     }
 
     /// `y = x W^T + b` for one row, in float64 (load-time constants).

@@ -8,6 +8,7 @@
 mod anchor_init;
 mod attention;
 mod attention_layer;
+pub mod bf16;
 pub mod config;
 mod critic;
 pub mod kernels;
@@ -16,14 +17,15 @@ pub mod simd;
 mod stage1;
 mod stage2;
 
-use crate::backend::{Backend, EncodedScene, RoundJob, SceneInput};
+use crate::backend::{Backend, EncodedScene, Precision, RoundJob, SceneInput};
 use crate::error::DeviceFault;
 use crate::manifest::O;
 use crate::weights::Model;
 use anchor_init::AnchorInit;
+use bf16::Isa;
 use config::Config;
 use critic::Critic;
-use kernels::{actor_getter, critic_getter};
+use kernels::{actor_getter, critic_getter, PackScope};
 use rayon::prelude::*;
 use scene::{CpuScene, SceneTokens};
 use stage1::Stage1;
@@ -36,6 +38,9 @@ pub struct CpuBackend {
     stage1: Stage1,
     stage2: Stage2,
     critic: Critic,
+    /// The bf16 kernel of the layer products; `None`: the float32 mode.
+    isa: Option<Isa>,
+    adapter: String,
 }
 
 /// One block's outputs: stage-I poses, candidates, rewards.
@@ -46,11 +51,44 @@ struct BlockOut {
 }
 
 impl CpuBackend {
+    /// The float32 mode.
     pub fn new(model: &Model) -> CpuBackend {
+        CpuBackend::with_precision(model, Precision::F32)
+    }
+
+    /// `bf16` takes the best kernel the machine has, or the one `EVADRIVE_CPU_ISA` forces
+    /// (`amx`, `avx512bf16`, `emulated`, `f32`; where the machine lacks it, the next one down).
+    pub fn with_precision(model: &Model, precision: Precision) -> CpuBackend {
+        match precision {
+            Precision::F32 => CpuBackend::build(model, None),
+            Precision::Bf16 => CpuBackend::with_isa(model, bf16::select()),
+        }
+    }
+
+    /// The bf16 mode on kernel `isa` (falling back where the machine lacks it).
+    pub fn with_isa(model: &Model, isa: Isa) -> CpuBackend {
+        CpuBackend::build(model, Some(isa.or_fallback()))
+    }
+
+    /// The bf16 kernel the layer products run on (`Some(Isa::F32)`: bf16 asked for, none
+    /// there); `None` in the float32 mode.
+    pub fn isa(&self) -> Option<Isa> {
+        self.isa
+    }
+
+    fn build(model: &Model, isa: Option<Isa>) -> CpuBackend {
         let m = &model.manifest;
         let c = Config::new(m);
         let a = actor_getter(model);
+        let adapter = match isa {
+            None => "cpu".to_string(),
+            Some(i) => format!("cpu bf16 {}", i.label()),
+        };
+        // Layers built while the scope lives keep bfloat16 weights for `isa`.
+        let _scope = PackScope::new(isa);
         CpuBackend {
+            isa,
+            adapter,
             tokens: SceneTokens::load(&a, &c),
             anchor_init: AnchorInit::load(&a, &c),
             stage1: Stage1::load(&a, &c, m.n_stage1_layers),
@@ -98,6 +136,12 @@ fn cpu_scene(s: &EncodedScene) -> &CpuScene {
 impl Backend for CpuBackend {
     fn name(&self) -> &'static str {
         "cpu-faer"
+    }
+
+    /// `cpu` in the float32 mode, `cpu bf16 <kernel>` in the bf16 mode (`amx-bf16`,
+    /// `avx512-bf16`, `bf16-emulated`, or `f32-fallback` where the CPU has no bf16 unit).
+    fn adapter(&self) -> String {
+        self.adapter.clone()
     }
 
     fn encode_scenes(&self, scenes: &[SceneInput<'_>]) -> Result<Vec<EncodedScene>, DeviceFault> {
