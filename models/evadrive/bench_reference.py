@@ -63,7 +63,21 @@ def run(model: Path, threads: int, batches, iterations, warmup: int, reps: int, 
                            "ms_min": 1e3 * min(times)})
             print(f"batch {B:3d}  K {K}  {ms:9.2f} ms/batch  {ms / B:8.2f} ms/scene  ({len(times)} reps)",
                   flush=True)
-    return {"implementation": "pytorch-reference", "model": cfg.name, "dtype": dtype,
+    # torch.matmul on the head's layer shapes in this dtype (the engine bench's GEMM table).
+    tdt = torch.bfloat16 if dtype == "bfloat16" else torch.float32
+    gemm = []
+    for (m, k, n) in [(512, 256, 256), (512, 256, 1024), (512, 1024, 256)]:
+        x, w = torch.randn(m, k, dtype=tdt), torch.randn(k, n, dtype=tdt)
+        for _ in range(3):
+            torch.matmul(x, w)
+        times, start = [], time.perf_counter()
+        while len(times) < 5 or (time.perf_counter() - start < min_time / 4 and len(times) < 200):
+            t0 = time.perf_counter()
+            torch.matmul(x, w)
+            times.append(time.perf_counter() - t0)
+        gemm.append({"m": m, "k": k, "n": n, "gflops": 2 * m * k * n / min(times) / 1e9})
+        print(f"torch.matmul {dtype} {m}x{k}x{n}: {gemm[-1]['gflops']:.1f} GFLOP/s", flush=True)
+    return {"implementation": "pytorch-reference", "model": cfg.name, "dtype": dtype, "gemm": gemm,
             "autocast": dtype != "float32",
             "threads": threads, "torch": torch.__version__, "numpy": np.__version__,
             "machine": platform.machine(), "processor": platform.processor() or platform.machine(),

@@ -10,6 +10,12 @@ pub enum BackendChoice {
     Wgpu,
 }
 
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PrecisionChoice {
+    F32,
+    Bf16,
+}
+
 /// MCAP chunk compression of recordings; the official readers (Python `mcap`, the `mcap` CLI,
 /// Foxglove) decode all three.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -55,6 +61,13 @@ pub struct Args {
     pub http_addr: Option<SocketAddr>,
     #[arg(long, env = "EVADRIVE_BACKEND", value_enum, default_value = "auto")]
     pub backend: BackendChoice,
+    /// The CPU backend's layer products: `f32`, or `bf16` (bfloat16 products with float32
+    /// accumulation on AMX or AVX512-BF16, detected at start; the float32 path where the CPU
+    /// has neither; `EVADRIVE_CPU_ISA=amx|avx512bf16|emulated|f32` forces a kernel). The kernel
+    /// in use is ModelInfo's `backend` and the `evadrive_model_info` metric's labels. A GPU
+    /// backend refuses `bf16`.
+    #[arg(long, env = "EVADRIVE_PRECISION", value_enum, default_value = "f32")]
+    pub precision: PrecisionChoice,
     /// Let `--backend wgpu` run on a software Vulkan adapter (lavapipe/llvmpipe, device type
     /// CPU), which it refuses otherwise: on a GPU machine whose container lacks the vendor's
     /// Vulkan driver it would quietly serve from the CPU. For tests and machines without a GPU.

@@ -1,9 +1,9 @@
 //! The one place the server touches the engine crate: loading, sizes, and batch planning.
 use std::path::Path;
 
-use evadrive_engine::{BackendKind, DeviceFault, Engine, Model, PlanError};
+use evadrive_engine::{BackendKind, DeviceFault, Engine, Model, PlanError, Precision};
 
-use crate::config::BackendChoice;
+use crate::config::{BackendChoice, PrecisionChoice};
 use crate::errors::ServeError;
 use crate::model::{Answer, Limits, ModelDims};
 use crate::validate::Scene;
@@ -15,7 +15,12 @@ pub fn load(
     folder: Option<&Path>,
     choice: BackendChoice,
     allow_software: bool,
+    precision: PrecisionChoice,
 ) -> anyhow::Result<(Engine, String, String)> {
+    let precision = match precision {
+        PrecisionChoice::F32 => Precision::F32,
+        PrecisionChoice::Bf16 => Precision::Bf16,
+    };
     let kind = match choice {
         BackendChoice::Auto => BackendKind::Auto,
         BackendChoice::Cpu => BackendKind::Cpu,
@@ -31,8 +36,8 @@ pub fn load(
         }
     }
     .map_err(|e| anyhow::anyhow!("loading the model: {e}"))?;
-    let engine = Engine::from_model(&model, kind)
-        .map_err(|e| anyhow::anyhow!("--backend {choice:?}: {e}"))?;
+    let engine = Engine::from_model_with(&model, kind, precision)
+        .map_err(|e| anyhow::anyhow!("--backend {choice:?} --precision {precision:?}: {e}"))?;
     let name = engine.backend_name().to_string();
     let adapter = engine.adapter();
     Ok((engine, name, adapter))

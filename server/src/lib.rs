@@ -45,8 +45,12 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
             .build_global()?;
     }
     let metrics = Arc::new(Metrics::new());
-    let (mut engine, backend, adapter) =
-        engine_adapter::load(args.model.as_deref(), args.backend, args.allow_software)?;
+    let (mut engine, backend, adapter) = engine_adapter::load(
+        args.model.as_deref(),
+        args.backend,
+        args.allow_software,
+        args.precision,
+    )?;
     if let Some(s) = args.device_timeout_s {
         engine.set_device_timeout(Duration::from_secs(s));
     }
@@ -152,6 +156,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         source: args.model.clone(),
         choice: args.backend,
         allow_software: args.allow_software,
+        precision: args.precision,
         device_timeout: args.device_timeout_s.map(Duration::from_secs),
         pending,
         busy: Default::default(),

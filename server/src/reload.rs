@@ -21,6 +21,7 @@ pub struct Reloader {
     pub source: Option<PathBuf>,
     pub choice: BackendChoice,
     pub allow_software: bool,
+    pub precision: crate::config::PrecisionChoice,
     pub device_timeout: Option<Duration>,
     /// Shared with the engine runner, which takes the new engine at its switch.
     pub pending: Pending,
@@ -34,10 +35,17 @@ impl Reloader {
         let _one = self.busy.lock().await;
         let old = self.core.dims();
         let (source, choice, timeout) = (self.source.clone(), self.choice, self.device_timeout);
-        let software = self.allow_software;
+        let (software, precision) = (self.allow_software, self.precision);
         let limits = old.limits.clone();
         let prepared = tokio::task::spawn_blocking(move || {
-            prepare(source.as_deref(), choice, software, timeout, limits)
+            prepare(
+                source.as_deref(),
+                choice,
+                software,
+                precision,
+                timeout,
+                limits,
+            )
         })
         .await
         .map_err(|e| format!("the reload task failed: {e}"))
@@ -87,11 +95,12 @@ fn prepare(
     source: Option<&Path>,
     choice: BackendChoice,
     allow_software: bool,
+    precision: crate::config::PrecisionChoice,
     timeout: Option<Duration>,
     limits: crate::model::Limits,
 ) -> Result<(evadrive_engine::Engine, ModelDims), String> {
-    let (mut engine, _, _) =
-        engine_adapter::load(source, choice, allow_software).map_err(|e| format!("{e:#}"))?;
+    let (mut engine, _, _) = engine_adapter::load(source, choice, allow_software, precision)
+        .map_err(|e| format!("{e:#}"))?;
     if let Some(t) = timeout {
         engine.set_device_timeout(t);
     }

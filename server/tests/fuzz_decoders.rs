@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use evadrive_server::config::BackendChoice;
+use evadrive_server::config::{BackendChoice, PrecisionChoice};
 use evadrive_server::model::{Limits, ModelDims};
 use evadrive_server::proto::kserve as kv;
 use evadrive_server::proto::planner as pb;
@@ -21,8 +21,13 @@ fn tiny() -> PathBuf {
 fn dims() -> &'static ModelDims {
     static DIMS: OnceLock<ModelDims> = OnceLock::new();
     DIMS.get_or_init(|| {
-        let (engine, _, _) =
-            engine_adapter::load(Some(&tiny()), BackendChoice::Cpu, false).expect("tiny");
+        let (engine, _, _) = engine_adapter::load(
+            Some(&tiny()),
+            BackendChoice::Cpu,
+            false,
+            PrecisionChoice::F32,
+        )
+        .expect("tiny");
         let limits = Limits {
             max_batch: 8,
             max_queue: 64,

@@ -35,7 +35,9 @@ impl Engine {
         precision: Precision,
     ) -> Result<Engine, LoadError> {
         let cpu = || Box::new(CpuBackend::with_precision(model, precision)) as Box<dyn Backend>;
-        if precision != Precision::F32 && matches!(kind, BackendKind::Wgpu | BackendKind::WgpuSoftware) {
+        if precision != Precision::F32
+            && matches!(kind, BackendKind::Wgpu | BackendKind::WgpuSoftware)
+        {
             return Err(LoadError::Backend(format!(
                 "precision {} is a CPU backend mode",
                 precision.label()

@@ -92,7 +92,8 @@ fn golden(config: &str, isa: Isa) {
                 );
             }
         }
-        finals += usize::from(r.final_index == g.i64s(&format!("case.{c}.final_index"))[0] as usize);
+        finals +=
+            usize::from(r.final_index == g.i64s(&format!("case.{c}.final_index"))[0] as usize);
     }
     eprintln!(
         "{config} bf16 {}: {compared}/{rounds} rounds compared; worst relative errors stage1 \
@@ -179,7 +180,11 @@ fn held_out_agreement_with_f32() {
              in {fronts}/100; worst trajectory relative error where the index agrees {worst_traj:.1e}",
             isa.label()
         );
-        assert!(finals >= 95, "{}: final index agreed in {finals}/100", isa.label());
+        assert!(
+            finals >= 95,
+            "{}: final index agreed in {finals}/100",
+            isa.label()
+        );
     }
 }
 
@@ -196,7 +201,12 @@ fn invariance(config: &str, isa: Isa) {
     batch[4] = target.clone();
     let alone = e.plan(std::slice::from_ref(&target)).unwrap();
     let mixed = e.plan(&batch).unwrap();
-    assert_eq!(alone[0], mixed[4], "{config} {}: alone vs. in a batch", isa.label());
+    assert_eq!(
+        alone[0],
+        mixed[4],
+        "{config} {}: alone vs. in a batch",
+        isa.label()
+    );
     let again = e.plan(&batch).unwrap();
     assert_eq!(again, mixed, "{config} {}: not deterministic", isa.label());
     let one_thread = rayon::ThreadPoolBuilder::new()
@@ -204,7 +214,12 @@ fn invariance(config: &str, isa: Isa) {
         .build()
         .unwrap()
         .install(|| e.plan(&batch).unwrap());
-    assert_eq!(one_thread, mixed, "{config} {}: 1 thread vs. the pool", isa.label());
+    assert_eq!(
+        one_thread,
+        mixed,
+        "{config} {}: 1 thread vs. the pool",
+        isa.label()
+    );
 }
 
 #[test]

@@ -4,14 +4,19 @@
 //!
 //!     cargo run --release -p evadrive-engine --bin engine-bench -- --model models/paper \
 //!         [--batches 1,8,32] [--iterations 1,2,3,4] [--min-time 0.5] [--sweeps 2] [--json OUT] \
-//!         [--torch TORCH.json --markdown BENCH.md]
+//!         [--precision f32,bf16] [--torch TORCH.json --markdown BENCH.md]
+//!
+//! `--precision` lists the CPU backend's modes to time, all in this run (the bf16 mode's kernel
+//! is the best the machine has, or `EVADRIVE_CPU_ISA`'s); PyTorch JSONs are matched by their
+//! `dtype` (float32 for f32, bfloat16 autocast for bf16).
 
 #[path = "shared/flops.rs"]
 mod flops;
 #[path = "shared/request.rs"]
 mod request;
 
-use evadrive_engine::{BackendKind, Engine, SceneRequest};
+use evadrive_engine::backend::cpu::bf16;
+use evadrive_engine::{BackendKind, Engine, Model, Precision, SceneRequest};
 use flops::flops;
 use rayon::prelude::*;
 use request::request;
@@ -26,6 +31,7 @@ struct Args {
     json: Option<String>,
     torch: Vec<String>,
     markdown: Option<String>,
+    precisions: Vec<Precision>,
 }
 
 fn args() -> Args {
@@ -38,6 +44,7 @@ fn args() -> Args {
         json: None,
         torch: Vec::new(),
         markdown: None,
+        precisions: vec![Precision::F32],
     };
     let list = |s: &str| {
         s.split(',')
@@ -56,6 +63,12 @@ fn args() -> Args {
             "--json" => a.json = Some(v),
             "--torch" => a.torch.push(v),
             "--markdown" => a.markdown = Some(v),
+            "--precision" => {
+                a.precisions = v
+                    .split(',')
+                    .map(|x| x.parse().expect("f32 or bf16"))
+                    .collect()
+            }
             f => panic!("unknown flag {f}"),
         }
     }
@@ -122,6 +135,21 @@ fn gemm_rate(m: usize, k: usize, n: usize, min_time: f64) -> (f64, f64) {
     (split, per_core)
 }
 
+/// The bf16 kernel's rate on `[m, k] x [k, n]` (weights packed once, activations rounded to
+/// bfloat16 in every call, as the engine runs it), one sequential product per core.
+fn bf16_gemm_rate(isa: bf16::Isa, m: usize, k: usize, n: usize, min_time: f64) -> f64 {
+    let threads = rayon::current_num_threads();
+    let a = vec![0.5f32; m * k];
+    let w = vec![0.25f32; n * k];
+    let b = bf16::PackedB::from_weight(&w, k, n, isa).expect("a bf16 kernel");
+    let mut dsts: Vec<Vec<f32>> = (0..threads).map(|_| vec![0.0f32; m * n]).collect();
+    let t = time_it(min_time / 4.0, || {
+        dsts.par_iter_mut()
+            .for_each(|d| bf16::gemm(d, n, &a, m, k, &b))
+    });
+    2.0 * (threads * m * n * k) as f64 / t / 1e9
+}
+
 const NOTES: &str = "
 Targets (issue 3) at K = 2, batch 8: >= 60% of the GEMM rate, >= 1.5x PyTorch; batch-1 K = 2
 within 1.3x of the per-scene time at batch 8 (last column).
@@ -152,6 +180,7 @@ Notes:
 ";
 
 struct Point {
+    precision: Precision,
     batch: usize,
     k: usize,
     ms_scene: f64,
@@ -161,25 +190,56 @@ struct Point {
 fn main() {
     let a = args();
     let load_before = loadavg();
-    let engine = Engine::load(&a.model, BackendKind::Cpu).expect("model");
-    let m = engine.manifest().clone();
+    let model = Model::load(&a.model).expect("model");
+    let engines: Vec<(Precision, Engine)> = a
+        .precisions
+        .iter()
+        .map(|&p| {
+            let e = Engine::from_model_with(&model, BackendKind::Cpu, p).expect("engine");
+            (p, e)
+        })
+        .collect();
+    let m = engines[0].1.manifest().clone();
     let threads = rayon::current_num_threads();
     let cpu = cpu_model();
     println!("machine: {cpu}, {threads} threads (rayon)");
+    let caps = bf16::caps();
+    let isa = bf16::select();
+    println!(
+        "bf16 units: amx {} ({}), avx512-bf16 {}; bf16 kernel: {}",
+        caps.amx,
+        if caps.amx { "granted" } else { caps.amx_note },
+        caps.avx512bf16,
+        isa.label()
+    );
+    for (p, e) in &engines {
+        println!(
+            "precision {}: backend {} ({})",
+            p.label(),
+            e.backend_name(),
+            e.adapter()
+        );
+    }
+    let bf16_isa =
+        (a.precisions.contains(&Precision::Bf16) && isa != bf16::Isa::F32).then_some(isa);
 
     // Each sweep measures the GEMM shapes, then every point; the machine is shared, so the
     // sweeps spread each point over time and the best of them is kept (fastest time, best rate).
     let shapes = [(512, 256, 256), (512, 256, 1024), (512, 1024, 256)];
-    let mut gemm_rows: Vec<(usize, usize, usize, f64, f64)> = shapes
+    // (m, k, n, faer split, faer per core, bf16 kernel per core)
+    let mut gemm_rows: Vec<(usize, usize, usize, f64, f64, f64)> = shapes
         .iter()
-        .map(|&(mm, k, n)| (mm, k, n, 0.0, 0.0))
+        .map(|&(mm, k, n)| (mm, k, n, 0.0, 0.0, 0.0))
         .collect();
     let (once, per_round) = flops(&m);
-    let grid: Vec<(usize, usize)> = a
-        .batches
-        .iter()
-        .flat_map(|&b| a.iterations.iter().map(move |&k| (b, k)))
-        .collect();
+    let mut grid: Vec<(usize, usize, usize)> = Vec::new();
+    for e in 0..engines.len() {
+        for &b in &a.batches {
+            for &k in &a.iterations {
+                grid.push((e, b, k));
+            }
+        }
+    }
     let mut best = vec![f64::INFINITY; grid.len()];
     for sweep in 0..a.sweeps {
         for row in gemm_rows.iter_mut() {
@@ -191,15 +251,28 @@ fn main() {
             );
             row.3 = row.3.max(split);
             row.4 = row.4.max(per_core);
+            if let Some(isa) = bf16_isa {
+                let r = bf16_gemm_rate(isa, row.0, row.1, row.2, a.min_time);
+                println!(
+                    "sweep {sweep} bf16 gemm {}x{}x{} ({}): {r:.1} GFLOP/s (one per core)",
+                    row.0,
+                    row.1,
+                    row.2,
+                    isa.label()
+                );
+                row.5 = row.5.max(r);
+            }
         }
-        for (i, &(b, k)) in grid.iter().enumerate() {
+        for (i, &(e, b, k)) in grid.iter().enumerate() {
+            let (p, engine) = &engines[e];
             let reqs: Vec<SceneRequest> = (0..b).map(|s| request(&m, s, k)).collect();
             let t = time_it(a.min_time, || {
                 engine.plan(&reqs).expect("valid");
             });
             best[i] = best[i].min(t);
             println!(
-                "sweep {sweep} batch {b:3}  K {k}  {:8.2} ms/scene",
+                "sweep {sweep} {:4} batch {b:3}  K {k}  {:8.2} ms/scene",
+                p.label(),
                 t * 1e3 / b as f64
             );
         }
@@ -209,14 +282,17 @@ fn main() {
     let points: Vec<Point> = grid
         .iter()
         .zip(&best)
-        .map(|(&(b, k), &t)| {
+        .map(|(&(e, b, k), &t)| {
             let gflops = (once + k as f64 * per_round) * b as f64 / t / 1e9;
+            let precision = engines[e].0;
             println!(
-                "best batch {b:3}  K {k}  {:8.2} ms/scene  {gflops:6.1} GFLOP/s  {:5.1}% of GEMM",
+                "best {:4} batch {b:3}  K {k}  {:8.2} ms/scene  {gflops:6.1} GFLOP/s  {:5.1}% of faer f32 GEMM",
+                precision.label(),
                 t * 1e3 / b as f64,
                 100.0 * gflops / gemm_ref
             );
             Point {
+                precision,
                 batch: b,
                 k,
                 ms_scene: t * 1e3 / b as f64,
@@ -234,9 +310,14 @@ fn main() {
             serde_json::from_str(&std::fs::read_to_string(p).expect("torch json")).expect("json")
         })
         .collect();
-    let torch_ms = |b: usize, k: usize| -> Option<f64> {
+    let torch_dtype = |p: Precision| match p {
+        Precision::F32 => "float32",
+        Precision::Bf16 => "bfloat16",
+    };
+    let torch_ms = |p: Precision, b: usize, k: usize| -> Option<f64> {
         torch
             .iter()
+            .filter(|t| t["dtype"].as_str().unwrap_or("float32") == torch_dtype(p))
             .filter_map(|t| {
                 t["points"].as_array()?.iter().find_map(|p| {
                     (p["batch"].as_u64()? == b as u64 && p["iterations"].as_u64()? == k as u64)
@@ -246,20 +327,37 @@ fn main() {
             })
             .reduce(f64::min)
     };
-    let ms = |b: usize, k: usize| {
+    let ms = |pr: Precision, b: usize, k: usize| {
         points
             .iter()
-            .find(|p| p.batch == b && p.k == k)
+            .find(|p| p.precision == pr && p.batch == b && p.k == k)
             .map(|p| p.ms_scene)
+    };
+    // The issue-15 ratios at K = 2, batch 8, from this run.
+    let summary = match (ms(Precision::F32, 8, 2), ms(Precision::Bf16, 8, 2)) {
+        (Some(f), Some(h)) => {
+            let torch_bf16 = torch_ms(Precision::Bf16, 8, 2);
+            let line = format!(
+                "K = 2, batch 8: bf16 {h:.2} ms/scene, f32 {f:.2} ms/scene: bf16 is {:.2}x f32; \
+                 PyTorch bf16 autocast {}: bf16 is {}; bf16 batch 1 / batch 8 per scene {}",
+                f / h,
+                torch_bf16.map_or("-".into(), |t| format!("{t:.2} ms/scene")),
+                torch_bf16.map_or("-".into(), |t| format!("{:.2}x PyTorch", t / h)),
+                ms(Precision::Bf16, 1, 2).map_or("-".into(), |b1| format!("{:.2}", b1 / h))
+            );
+            println!("{line}");
+            Some(line)
+        }
+        _ => None,
     };
 
     if let Some(path) = &a.json {
         let pts: Vec<serde_json::Value> = points
             .iter()
-            .map(|p| serde_json::json!({"batch": p.batch, "iterations": p.k, "ms_per_scene": p.ms_scene, "gflops": p.gflops}))
+            .map(|p| serde_json::json!({"precision": p.precision.label(), "batch": p.batch, "iterations": p.k, "ms_per_scene": p.ms_scene, "gflops": p.gflops}))
             .collect();
         let v = serde_json::json!({"implementation": "evadrive-engine cpu", "cpu": cpu, "threads": threads,
-            "gemm_gflops": gemm_ref, "flops_once": once, "flops_per_round": per_round, "points": pts});
+            "bf16_kernel": bf16_isa.map(|i| i.label()), "gemm_gflops": gemm_ref, "flops_once": once, "flops_per_round": per_round, "points": pts});
         std::fs::write(path, serde_json::to_string_pretty(&v).unwrap()).expect("write json");
     }
 
@@ -268,12 +366,24 @@ fn main() {
         md.push_str("# evadrive-engine CPU benchmark (paper configuration)\n\n");
         md.push_str("Reproduce: `server/engine/bench.sh` (runs the PyTorch reference, then this table).\n\n");
         md.push_str(&format!(
-            "Machine: {cpu}, {threads} threads (rayon; PyTorch with `--threads {}`), float32.\n\n",
+            "Machine: {cpu}, {threads} threads (rayon; PyTorch with `--threads {}`); precisions {}; \
+             bf16 units: AMX {}, AVX512-BF16 {}; bf16 kernel `{}`.\n\n",
             torch
                 .first()
                 .and_then(|t| t["threads"].as_u64())
-                .unwrap_or(0)
+                .unwrap_or(0),
+            a.precisions
+                .iter()
+                .map(|p| p.label())
+                .collect::<Vec<_>>()
+                .join(", "),
+            if caps.amx { "yes" } else { caps.amx_note },
+            if caps.avx512bf16 { "yes" } else { "no" },
+            isa.label()
         ));
+        if let Some(line) = &summary {
+            md.push_str(&format!("**{line}.**\n\n"));
+        }
         md.push_str(&format!(
             "Load average (1, 5, 15 min) before / after the Rust run: {load_before} / {load_after}. \
              The machine is shared with other sessions' builds and load tests, so times are the fastest repetition over two sweeps (Rust; GEMM rates the best of the sweeps) and the fastest `ms_min` over the PyTorch runs (PyTorch ran before and, for K = 2, again after the Rust run).\n\n"
@@ -284,24 +394,52 @@ fn main() {
             once / 1e9,
             per_round / 1e9
         ));
-        md.push_str("GEMM rate (faer `matmul`, same run, all cores):\n\n| shape m x k x n | one product, split | one product per core |\n|---|---|---|\n");
-        for (mm, k, n, s, p) in &gemm_rows {
+        let torch_gemm = |dtype: &str, mm: usize, k: usize, n: usize| -> String {
+            torch
+                .iter()
+                .filter(|t| t["dtype"].as_str() == Some(dtype))
+                .filter_map(|t| {
+                    t["gemm"].as_array()?.iter().find_map(|g| {
+                        (g["m"].as_u64()? == mm as u64
+                            && g["k"].as_u64()? == k as u64
+                            && g["n"].as_u64()? == n as u64)
+                            .then(|| g["gflops"].as_f64())
+                            .flatten()
+                    })
+                })
+                .reduce(f64::max)
+                .map_or("-".into(), |g| format!("{g:.1} GFLOP/s"))
+        };
+        md.push_str(&format!(
+            "GEMM rate (same run, all cores; bf16 kernel `{}`; PyTorch `torch.matmul` from its JSON):\n\n\
+             | shape m x k x n | faer f32, one product split | faer f32, one per core | bf16 kernel, one per core | torch f32 | torch bf16 |\n|---|---|---|---|---|---|\n",
+            bf16_isa.map_or("none", |i| i.label())
+        ));
+        for (mm, k, n, s, p, h) in &gemm_rows {
             md.push_str(&format!(
-                "| {mm} x {k} x {n} | {s:.1} GFLOP/s | {p:.1} GFLOP/s |\n"
+                "| {mm} x {k} x {n} | {s:.1} GFLOP/s | {p:.1} GFLOP/s | {} | {} | {} |\n",
+                if *h > 0.0 {
+                    format!("{h:.1} GFLOP/s")
+                } else {
+                    "-".into()
+                },
+                torch_gemm("float32", *mm, *k, *n),
+                torch_gemm("bfloat16", *mm, *k, *n),
             ));
         }
         md.push_str(&format!(
             "\nReference GEMM rate (mean of the better column): **{gemm_ref:.1} GFLOP/s**.\n\n"
         ));
-        md.push_str("| batch | K | Rust ms/scene | GFLOP/s | % of GEMM | torch ms/scene | speed-up | batch-1 / batch-8 per scene |\n|---|---|---|---|---|---|---|---|\n");
+        md.push_str("| precision | batch | K | Rust ms/scene | GFLOP/s | % of faer f32 GEMM | torch ms/scene (same dtype) | speed-up | batch-1 / batch-8 per scene |\n|---|---|---|---|---|---|---|---|---|\n");
         for p in &points {
-            let t = torch_ms(p.batch, p.k);
-            let ratio = match (ms(1, p.k), ms(8, p.k)) {
+            let t = torch_ms(p.precision, p.batch, p.k);
+            let ratio = match (ms(p.precision, 1, p.k), ms(p.precision, 8, p.k)) {
                 (Some(b1), Some(b8)) if p.batch == 1 => format!("{:.2}", b1 / b8),
                 _ => String::new(),
             };
             md.push_str(&format!(
-                "| {} | {} | {:.2} | {:.1} | {:.0}% | {} | {} | {} |\n",
+                "| {} | {} | {} | {:.2} | {:.1} | {:.0}% | {} | {} | {} |\n",
+                p.precision.label(),
                 p.batch,
                 p.k,
                 p.ms_scene,

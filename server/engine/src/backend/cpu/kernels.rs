@@ -5,9 +5,9 @@
 use super::bf16::{self, Isa, PackedB};
 use super::simd;
 use crate::weights::Model;
-use std::cell::Cell;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
+use std::cell::Cell;
 
 /// A strided matrix view: element `(i, j)` is `data[i rs + j cs]`.
 #[derive(Debug, Clone, Copy)]

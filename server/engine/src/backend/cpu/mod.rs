@@ -134,8 +134,16 @@ fn cpu_scene(s: &EncodedScene) -> &CpuScene {
 }
 
 impl Backend for CpuBackend {
+    /// `cpu-faer` in the float32 mode; in the bf16 mode `cpu-bf16-<kernel>` (ModelInfo's
+    /// `backend`, the log and the `evadrive_model_info` metric show it).
     fn name(&self) -> &'static str {
-        "cpu-faer"
+        match self.isa {
+            None => "cpu-faer",
+            Some(Isa::Amx) => "cpu-bf16-amx",
+            Some(Isa::Avx512Bf16) => "cpu-bf16-avx512",
+            Some(Isa::Emulated) => "cpu-bf16-emulated",
+            Some(Isa::F32) => "cpu-bf16-f32-fallback",
+        }
     }
 
     /// `cpu` in the float32 mode, `cpu bf16 <kernel>` in the bf16 mode (`amx-bf16`,
