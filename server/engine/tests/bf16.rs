@@ -14,8 +14,8 @@ use evadrive_engine::{BackendKind, Engine, Model, Precision, SceneRequest, Scene
 
 /// Per-output tolerances of the bf16 mode against the float64 goldens, `max|x - ref| /
 /// max(max|ref|, 1)` over a round (models/README.md §18).
-const TOL_STAGE1: f64 = 2e-2;
-const TOL_CANDIDATES: f64 = 2e-2;
+const TOL_STAGE1: f64 = 5e-3;
+const TOL_CANDIDATES: f64 = 1.5e-2;
 const TOL_REWARDS: f64 = 2e-2;
 
 /// The kernels to test here: the emulation always, each hardware kernel where present.
@@ -52,8 +52,9 @@ fn rel_err(x: &[f32], reference: &[f64]) -> f64 {
         / scale
 }
 
-/// Rounds whose inputs (anchors, noise) are the golden's are compared: round 0 always, a later
-/// round while the earlier choices agreed (a bf16 near-tie may pick other guidance or elites).
+/// Round 0 is always compared; a later round only while every earlier round chose the golden's
+/// guidance and elites (its anchors are then the golden's up to the candidates' error; with
+/// another choice they are other trajectories altogether).
 fn golden(config: &str, isa: Isa) {
     let e = engine(config, isa);
     let g = Golden::open(config);
@@ -66,13 +67,20 @@ fn golden(config: &str, isa: Isa) {
         for (t, round) in r.rounds.iter().enumerate() {
             rounds += 1;
             let key = |x: &str| format!("case.{c}.round.{t}.{x}");
-            if rel_err(&round.anchors, &g.f64s(&key("anchors"))) > 1e-6 {
-                same_inputs = false;
-            }
             if !same_inputs {
-                break;
+                continue;
             }
             compared += 1;
+            let as_usize = |v: Vec<i64>| v.into_iter().map(|x| x as usize).collect::<Vec<_>>();
+            if t + 1 < r.rounds.len() {
+                let elites = if g.has(&key("elites")) {
+                    as_usize(g.i64s(&key("elites")))
+                } else {
+                    Vec::new()
+                };
+                same_inputs =
+                    round.guidance == as_usize(g.i64s(&key("guidance"))) && round.elites == elites;
+            }
             let errs = [
                 rel_err(&round.stage1_poses, &g.f64s(&key("stage1_poses"))),
                 rel_err(&round.candidates, &g.f64s(&key("candidates"))),

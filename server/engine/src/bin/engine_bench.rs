@@ -176,7 +176,19 @@ Notes:
   a core (batch 1, K = 1: 32 ms in a quiet moment earlier, much slower in a loaded one), so its
   K != 2 points, measured once, are pessimistic; the K = 2 points are the best of two runs.
 - PyTorch numbers come from `python -m evadrive.bench_reference` (the reference module in float32,
-  `torch.set_num_threads(2)`), run by `bench.sh` on the same machine just before the Rust run.
+  `torch.set_num_threads(2)`; `--dtype bfloat16`: the same module under
+  `torch.autocast(\"cpu\", torch.bfloat16)`), run by `bench.sh` on the same machine just before
+  the Rust run; each precision is compared with PyTorch in the same dtype.
+- bf16 (issue 15, models/README.md §18): layer products in bfloat16 with float32 accumulation on
+  AMX tiles (`asm!` micro-kernels: 32 x 32 output blocks, four accumulator tiles) or AVX512-BF16
+  (`vdpbf16ps`, 8 x 32 blocks), weights packed once at load; on a CPU with neither the mode is
+  the float32 path (`f32-fallback`). `EVADRIVE_CPU_ISA=emulated` times the portable kernel with
+  the same arithmetic, which is a correctness tool (plain scalar float32), not a fast path. The
+  bf16 GEMM column includes rounding the activations to bfloat16 in every product, as the engine
+  runs it. Chosen over oneDNN (`libdnnl-dev` behind a feature): no C++ dependency in the static
+  binary and the container, and a fixed summation order we control (batch invariance); the two
+  were not measured against each other on AMX hardware (the machine this table was made on has
+  none, see Machine above).
 ";
 
 struct Point {

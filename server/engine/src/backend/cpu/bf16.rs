@@ -12,7 +12,8 @@
 //! - [`Isa::Avx512Bf16`]: `vdpbf16ps` (`_mm512_dpbf16_ps`), 8 x 32 output blocks.
 //! - [`Isa::Emulated`]: the same bfloat16 inputs and the same order of float32 additions as
 //!   `vdpbf16ps` on plain float32 arithmetic (a product of two bfloat16 values is exact in
-//!   float32, so `acc + a * b` rounds once, as the instruction does). Never chosen by itself
+//!   float32, so `acc + a * b` rounds once, as the instruction does; the instruction also treats
+//!   denormals as zero, the emulation does not). Never chosen by itself
 //!   (slower than float32): it gives bfloat16 numerics on any machine, for tests and accuracy runs.
 //! - [`Isa::F32`]: no bfloat16 unit; the layer products stay on the float32 path (faer), so
 //!   the mode is exactly the float32 mode.
@@ -320,7 +321,11 @@ fn emulated_gemm(dst: &mut [f32], ds: usize, a: &[u16], m: usize, b: &PackedB) {
     }
 }
 
+// The AVX-512 intrinsics are stable since Rust 1.89, above the workspace's declared 1.85; the
+// crate already needs 1.89 for `target_feature(enable = "avx512f")` (simd.rs), and the container
+// builds with 1.95.
 #[cfg(target_arch = "x86_64")]
+#[allow(clippy::incompatible_msrv)]
 mod avx512 {
     use super::{add_block, PackedB, AVX_MR};
     use std::arch::x86_64::*;
