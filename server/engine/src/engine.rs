@@ -28,7 +28,8 @@ impl Engine {
     }
 
     /// As [`Engine::from_model`], the CPU backend in `precision` (also where `Auto` falls
-    /// back to it). `Bf16` on a GPU backend is an error: it is a CPU mode.
+    /// back to it; `Auto` on a hardware adapter runs the GPU in float32). `Bf16` with
+    /// `Wgpu`/`WgpuSoftware` is an error: it is a CPU mode.
     pub fn from_model_with(
         model: &Model,
         kind: BackendKind,
