@@ -379,7 +379,7 @@ fn main() {
         md.push_str("Reproduce: `server/engine/bench.sh` (runs the PyTorch reference, then this table).\n\n");
         md.push_str(&format!(
             "Machine: {cpu}, {threads} threads (rayon; PyTorch with `--threads {}`); precisions {}; \
-             bf16 units: AMX {}, AVX512-BF16 {}; bf16 kernel `{}`.\n\n",
+             bf16 units: AMX: {}; AVX512-BF16: {}; bf16 kernel `{}`.\n\n",
             torch
                 .first()
                 .and_then(|t| t["threads"].as_u64())
