@@ -37,6 +37,25 @@ fn input_bytes(m: &Manifest, reqs: &[SceneRequest]) -> u64 {
     (4 * (s * per_scene + rounds * s * (m.d_model + span) + draws)) as u64
 }
 
+/// Dispatches, passes and copies of a round: `OpCounts`.
+fn r(dispatches: usize, passes: usize, copies: usize) -> OpCounts {
+    OpCounts {
+        dispatches,
+        passes,
+        copies,
+    }
+}
+
+/// Dispatches in a round of the tiny configuration (2 stage-I layers, 1 decoder layer) before
+/// the elitist splice, and of the paper configuration (2 and 2). Per round: anchor init 1
+/// (both layers), the stage-I keys and values of A0 1 (in the paper configuration with layer
+/// 0's queries: d = 256 is a multiple of the tile width; tiny's d = 32 is not), per stage-I
+/// layer 5 (queries, attention, output, FFN up, down), the pose head 1 (with stage II's Z),
+/// MHCA_S 3, per decoder layer 5, output head 2, critic 2, Pareto 1. Issue #20 asks for 30
+/// or fewer; before it, 42 (tiny) and 49 (paper).
+const TINY: usize = 26;
+const PAPER: usize = 30;
+
 #[test]
 fn bytes_dispatches_and_passes_per_call() {
     if common::wgpu_engine("tiny").is_none() {
@@ -70,14 +89,22 @@ fn bytes_dispatches_and_passes_per_call() {
     );
     assert_eq!((st2.chunks, st2.submits), (1, 1));
 
-    // tiny is elitist: rounds t >= 1 add the three splice dispatches; the passes are split by
-    // the copies a0 -> x (anchor init), aar -> z (stage II) and the round's history copies.
-    let r = |dispatches, passes| OpCounts { dispatches, passes };
-    assert_eq!(st2.encode_ops, r(8, 1), "scene encoding");
+    // tiny is elitist: rounds t >= 1 add the splice dispatch. Issue #20 item 4: layer norms in
+    // the next GEMM's prologue, the pointwise steps in GEMM prologues and epilogues, the
+    // stage-I keys and values of A0 stacked, no copy inside a round (one pass), the round's
+    // three history copies after its Pareto step; round 0 goes on in the encoding's pass (a
+    // pass is counted where it starts). Before: 42 and 45 dispatches in 4 passes with 6
+    // copies a round.
+    assert_eq!(st2.encode_ops, r(8, 1, 0), "scene encoding");
     assert_eq!(
         st2.round_ops,
-        vec![r(42, 4), r(45, 4), r(45, 4), r(45, 4)],
-        "dispatches and passes per round"
+        vec![
+            r(TINY, 0, 3),
+            r(TINY + 1, 1, 3),
+            r(TINY + 1, 1, 3),
+            r(TINY + 1, 1, 3)
+        ],
+        "dispatches, passes and copies per round"
     );
     // Before issue #20's host path: every scene uploaded k_max N N Gumbel floats.
     let old_gumbel = (reqs.len() * m.max_iterations * m.n_candidates * m.n_candidates * 4) as u64;
@@ -107,6 +134,34 @@ fn bytes_dispatches_and_passes_per_call() {
         let (b, _) = split.plan_with_stats(&params, &reqs[..n], opts);
         assert_eq!(a.unwrap(), b.unwrap(), "{n} scenes");
     }
+}
+
+/// The paper configuration's counts, from a call with every dispatch encoded empty (the
+/// arithmetic would take seconds a round on lavapipe).
+#[test]
+fn paper_dispatches_per_round() {
+    if common::wgpu_engine("tiny").is_none() {
+        return;
+    }
+    let model = Model::load(common::model_dir("paper")).unwrap();
+    let m = model.manifest.clone();
+    let params = LoopParams::new(&model);
+    let gpu = WgpuBackend::new(&model, AdapterPolicy::Any).unwrap();
+    let reqs: Vec<SceneRequest> = (0..2)
+        .map(|i| common::synthetic_request(&m, 7 + i, 3, 8))
+        .collect();
+    let opts = PlanOptions {
+        skip_compute: true,
+        ..PlanOptions::default()
+    };
+    let (got, st) = gpu.plan_with_stats(&params, &reqs, opts);
+    got.unwrap();
+    assert_eq!(st.encode_ops, r(8, 1, 0), "scene encoding");
+    assert_eq!(
+        st.round_ops,
+        vec![r(PAPER, 0, 3), r(PAPER, 1, 3), r(PAPER, 1, 3)],
+        "dispatches, passes and copies per round (before: 49 in 4 passes, 6 copies)"
+    );
 }
 
 #[test]

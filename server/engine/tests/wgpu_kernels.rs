@@ -132,6 +132,95 @@ fn gemm_shapes_strides_epilogues() {
     }
 }
 
+/// Issue #20 item 4: the GEMM's A prologues (a layer norm of each A row, for all columns or
+/// only those before a tile-aligned split, with the normalised A written out; the critic's
+/// max-pool) against float64, and the two tile kernels bit for bit.
+#[test]
+fn gemm_prologues() {
+    let Some(lab) = lab() else { return };
+    let mut rng = Rng(0xa11);
+    // (rows, k, n, ln_cols): a split must be a multiple of both tiles' width (128).
+    let shapes = [
+        (1, 1, 1, 0),
+        (3, 5, 7, 0),
+        (65, 33, 63, 0),
+        (130, 100, 129, 0),
+        (70, 64, 300, 128),
+        (8200, 19, 130, 128),
+    ];
+    for &(rows, k, n, ln_cols) in &shapes {
+        for pool in [None, Some(3)] {
+            let src_rows = rows * pool.unwrap_or(1);
+            let (a_ld, a_off) = (k + 3, 2);
+            // An offset and scale per row so the statistics matter.
+            let mut a = rng.vec(a_off + src_rows * a_ld);
+            for (i, v) in a.iter_mut().enumerate() {
+                *v = *v * (1.0 + (i / a_ld % 5) as f32) + (i / a_ld % 7) as f32 - 3.0;
+            }
+            let w = rng.vec(n * k);
+            let b = rng.vec(n);
+            let (g, beta) = (rng.vec(k), rng.vec(k));
+            let eps = 1e-5;
+            let ln = pool.is_none().then_some((&g[..], &beta[..], eps));
+            let run = |tile| {
+                let op = Operand {
+                    data: &a,
+                    off: a_off,
+                    ld: a_ld,
+                };
+                lab.gemm_prologue(tile, rows, op, &w, &b, RELU, ln, ln_cols, pool)
+            };
+            let (got, written) = run(64);
+            let ctx = format!("gemm {rows}x{k}x{n} ln_cols {ln_cols} pool {pool:?}");
+            assert!(
+                run(128) == (got.clone(), written.clone()),
+                "{ctx}: 64 vs 128 tiles"
+            );
+            // The prologue's A in float64: raw, normalised, pooled.
+            let row = |r: usize| &a[a_off + r * a_ld..a_off + r * a_ld + k];
+            let mut raw = vec![0.0f64; rows * k];
+            let mut normed = vec![0.0f64; rows * k];
+            for r in 0..rows {
+                match pool {
+                    Some(p) => {
+                        for kk in 0..k {
+                            let m = (0..p).map(|q| row(r * p + q)[kk]).fold(f32::MIN, f32::max);
+                            raw[r * k + kk] = m as f64;
+                        }
+                    }
+                    None => {
+                        let x: Vec<f64> = row(r).iter().map(|&v| v as f64).collect();
+                        let mean = x.iter().sum::<f64>() / k as f64;
+                        let var = x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / k as f64;
+                        for kk in 0..k {
+                            raw[r * k + kk] = x[kk];
+                            normed[r * k + kk] = (x[kk] - mean) / (var + eps as f64).sqrt()
+                                * g[kk] as f64
+                                + beta[kk] as f64;
+                        }
+                    }
+                }
+            }
+            let mut want = vec![0.0f64; rows * n];
+            for r in 0..rows {
+                for j in 0..n {
+                    let normalised = ln.is_some() && (ln_cols == 0 || j < ln_cols);
+                    let av = if normalised { &normed } else { &raw };
+                    let mut v = b[j] as f64;
+                    for kk in 0..k {
+                        v += av[r * k + kk] * w[j * k + kk] as f64;
+                    }
+                    want[r * n + j] = v.max(0.0);
+                }
+            }
+            close(&got, &want, 1e-5, &ctx);
+            if ln.is_some() {
+                close(&written, &normed, 1e-5, &format!("{ctx}: written A"));
+            }
+        }
+    }
+}
+
 #[test]
 fn layer_norm_widths() {
     let Some(lab) = lab() else { return };

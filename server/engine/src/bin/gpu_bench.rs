@@ -13,7 +13,7 @@
 //! printed first.
 //!
 //! `--host` measures instead the host side of each call (everything before the wait for the
-//! device and after it), bytes uploaded, and dispatches and passes per round, with every
+//! device and after it), bytes uploaded, and dispatches, passes and copies per round, with every
 //! dispatch encoded empty (zero workgroups) so that a software adapter need not run the
 //! arithmetic; `--host-compute` the same with the arithmetic.
 
@@ -227,10 +227,15 @@ fn host_table(
     writeln!(
         out,
         "| K | batch | host ms | before wait | after wait | wait ms | MiB uploaded | MiB read | \
-         chunks | submits | dispatches/round | passes/round | encode dispatches/passes |"
+         chunks | submits | dispatches/round | passes/round | copies/round | \
+         encode dispatches/passes |"
     )
     .unwrap();
-    writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|---|---|").unwrap();
+    writeln!(
+        out,
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    )
+    .unwrap();
     print!("{out}");
     for &k in ks {
         for &b in batches {
@@ -260,7 +265,7 @@ fn host_table(
                         .join(", ")
                 };
             let line = format!(
-                "| {k} | {b} | {:.2} | {:.2} | {:.2} | {:.2} | {:.3} | {:.3} | {} | {} | {} | {} | {}/{} |",
+                "| {k} | {b} | {:.2} | {:.2} | {:.2} | {:.2} | {:.3} | {:.3} | {} | {} | {} | {} | {} | {}/{} |",
                 ms(st.host()),
                 ms(st.host_before_wait),
                 ms(st.host_after_wait),
@@ -271,6 +276,7 @@ fn host_table(
                 st.submits,
                 per_round(&|c| c.dispatches),
                 per_round(&|c| c.passes),
+                per_round(&|c| c.copies),
                 st.encode_ops.dispatches,
                 st.encode_ops.passes,
             );

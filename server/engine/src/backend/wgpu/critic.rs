@@ -1,9 +1,10 @@
 //! The critic (models/README.md §5):
 //! `r = sigmoid(mlp.2(relu(mlp.0(max_p A_hat) + pref_embed(wbar))))`, the per-scene
-//! `pref_embed(wbar)` computed on the host (`set.cpref`).
+//! `pref_embed(wbar)` computed on the host (`set.cpref`); the max-pool runs in `mlp.0`'s A
+//! prologue.
 
-use super::ops::{gemm, linear, pointwise, Extra, Mat, RELU, SIGMOID};
-use super::pipelines::{Kernel, Recorder};
+use super::ops::{gemm_pro, linear, Extra, Mat, Prologue, RELU, SIGMOID};
+use super::pipelines::Recorder;
 use super::pool::Set;
 use super::Net;
 
@@ -11,30 +12,23 @@ use super::Net;
 pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
     let (d, w) = (&net.dims, &net.w);
     let cands = jobs * d.n;
-    pointwise(
-        rec,
-        Kernel::MaxPool,
-        cands * d.d,
-        (&set.u, 0),
-        (&set.u, 0),
-        (&set.pooled, 0),
-        [d.p as u32, d.d as u32],
-        [0.0; 4],
-        [0.0; 4],
-    );
-    gemm(
+    gemm_pro(
         rec,
         &w.buf,
         &set.rowmap,
         w.critic0,
         cands,
-        Mat::at(&set.pooled, 0, d.d),
+        Mat::at(&set.u, 0, d.d),
         Mat::at(&set.ch, 0, d.dc),
         RELU,
         Extra::PerScene {
             buf: &set.cpref,
             off: 0,
             div: d.n as u32,
+        },
+        Prologue {
+            pool: Some(d.p),
+            ..Default::default()
         },
     );
     linear(

@@ -152,7 +152,7 @@ fn plan_sorted(
             (&set.cpref, d.dc * s),
             (&set.rowmap, s),
             (&set.info, pareto::INFO * s),
-            (&set.anchors, span * s),
+            (&set.hist_anchors, span * s),
             (&set.ctab, rounds * s * d.d),
             (&set.eps, rounds * s * span),
             (&set.gumbel, gumbel_floats),
@@ -286,18 +286,22 @@ fn plan_sorted(
             for (t, &a) in active.iter().enumerate() {
                 // The first `a` scenes (K > t) run this round; round t's history keeps stride `s`.
                 let (t64, ra, ca) = (t as u64, (a * span * 4) as u64, (a * n * O * 4) as u64);
+                // Round t's anchors are in its rows of the anchor history (the upload put
+                // round 0's there, round t-1's Pareto step the others); the history copies
+                // come after the Pareto step (which reads but does not change them), so the
+                // round is one compute pass.
                 let mt = rec.mark();
-                rec.copy(&set.anchors, 0, &set.hist_anchors, t64 * rb, ra);
-                record_round(&mut rec, net, &set, a, t * s * span, t * s * d.d);
+                let anchors = (&set.hist_anchors, t * s * span);
+                record_round(&mut rec, net, &set, a, t * s * span, t * s * d.d, anchors);
                 if d.elitist && t > 0 {
                     pareto::splice(&mut rec, net, &set, a, s, t);
+                }
+                for _ in 0..=opts.pareto_repeat {
+                    pareto::record(&mut rec, net, &set, a, s, t);
                 }
                 rec.copy(&set.y1, 0, &set.hist_y1, t64 * rb, ra);
                 rec.copy(&set.cand, 0, &set.hist_cand, t64 * rb, ra);
                 rec.copy(&set.rewards, 0, &set.hist_rewards, t64 * cb, ca);
-                for _ in 0..=opts.pareto_repeat {
-                    pareto::record(&mut rec, net, &set, a, s, t);
-                }
                 round_ops.push(rec.counts(mt..rec.mark()));
             }
             let mut g = rec.build(&net.gpu, &net.pipes);

@@ -109,6 +109,72 @@ impl KernelLab {
         self.run(rec, &cb)
     }
 
+    /// `gemm` (no extra vector) with an A prologue: the layer norm (gamma, beta, eps) of each
+    /// A row, for the output columns before `ln_cols` (0: all), the normalised A also written
+    /// out (returned second, `rows x k`); or the max over `pool` consecutive A rows.
+    #[allow(clippy::too_many_arguments)]
+    pub fn gemm_prologue(
+        &self,
+        tile: u32,
+        rows: usize,
+        a: Operand<'_>,
+        w: &[f32],
+        bias: &[f32],
+        flags: u32,
+        ln: Option<(&[f32], &[f32], f32)>,
+        ln_cols: usize,
+        pool: Option<usize>,
+    ) -> (Vec<f32>, Vec<f32>) {
+        let (n, k) = (bias.len(), w.len() / bias.len());
+        let mut blob: Vec<f32> = (0..k * n).map(|x| w[(x % n) * k + x / n]).collect();
+        blob.extend_from_slice(bias);
+        let ln = ln.map(|(g, b, eps)| {
+            let at = blob.len() as u32;
+            blob.extend_from_slice(g);
+            blob.extend_from_slice(b);
+            (
+                Ln {
+                    g: at,
+                    b: at + k as u32,
+                },
+                eps,
+            )
+        });
+        let wb = self.buffer(&blob);
+        let lin = Lin {
+            w: 0,
+            b: (k * n) as u32,
+            n_in: k as u32,
+            n_out: n as u32,
+        };
+        let ab = self.buffer(a.data);
+        let cb = self.buffer(&vec![0.0f32; rows * n]);
+        let out = self.buffer(&vec![0.0f32; rows * k]);
+        let map = self.buffer(&[0u32]);
+        let mut rec = Recorder::default();
+        ops::gemm_full(
+            &mut rec,
+            &wb,
+            &map,
+            lin,
+            rows,
+            Mat::at(&ab, a.off, a.ld),
+            Mat::at(&cb, 0, n),
+            flags,
+            Extra::None,
+            ops::Prologue {
+                ln,
+                ln_cols: if ln.is_some() { ln_cols as u32 } else { 0 },
+                write: ln.is_some().then(|| Mat::at(&out, 0, k)),
+                pool,
+                ..Default::default()
+            },
+            tile,
+        );
+        let got = self.read(rec, &[(&cb, 0, cb.size()), (&out, 0, out.size())]);
+        (f32s(&got[0]), f32s(&got[1]))
+    }
+
     pub fn layer_norm(&self, x: &[f32], d: usize, g: &[f32], b: &[f32], eps: f32) -> Vec<f32> {
         let mut blob = g.to_vec();
         blob.extend_from_slice(b);

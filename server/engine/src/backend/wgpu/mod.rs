@@ -412,7 +412,7 @@ impl Backend for WgpuBackend {
             write(&net.gpu, &set.eps, &noise);
             write(&net.gpu, &set.ctab, &ctab);
             let mut rec = Recorder::default();
-            record_round(&mut rec, net, &set, n, 0, 0);
+            record_round(&mut rec, net, &set, n, 0, 0, (&set.anchors, 0));
             let len = (n * d.n * d.p * 3 * 4) as u64;
             let out = submit_and_read(
                 &net.gpu,
@@ -446,9 +446,10 @@ fn record_round(
     jobs: usize,
     eps_off: usize,
     ct_off: usize,
+    anchors: (&wgpu::Buffer, usize),
 ) {
-    anchor_init::record(rec, net, set, jobs, ct_off);
-    stage1::record(rec, net, set, jobs);
-    stage2::record(rec, net, set, jobs, eps_off);
+    anchor_init::record(rec, net, set, jobs, ct_off, anchors);
+    stage1::record(rec, net, set, jobs, eps_off);
+    stage2::record(rec, net, set, jobs);
     critic::record(rec, net, set, jobs);
 }

@@ -9,6 +9,34 @@ use wgpu::Buffer;
 pub const RELU: u32 = 1;
 pub const ACCUMULATE: u32 = 2;
 pub const SIGMOID: u32 = 4;
+// The other flags of `kernels/gemm_common.wgsl`, set from `Extra` and `Prologue`.
+const RESID: u32 = 8;
+const POSW: u32 = 64;
+const LN: u32 = 128;
+const WT: u32 = 256;
+const NORMPOSE: u32 = 512;
+const NOISEMIX: u32 = 1024;
+const DECODE: u32 = 2048;
+const POOL: u32 = 4096;
+const EMBED3: u32 = 8192;
+const ZOUT: u32 = 16384;
+
+/// The stage-I pose head's epilogue (`ZOUT` in `kernels/gemm_common.wgsl`): from the head's
+/// outputs `Y1` (N = 3, one column tile) and its normalised input `A_AR`, stage II's
+/// `Z = A_AR + pose_embed(c_a Y1 + c_s eps) + pose_const[p]` into `z`.
+#[derive(Clone, Copy)]
+pub struct ZOut<'a> {
+    pub embed: Lin,
+    /// The `[P, d]` table at this float of the weights buffer.
+    pub pos: u32,
+    pub poses: u32,
+    /// The noise at float `eps_off` of `eps`, `[rows, 3]`.
+    pub eps: &'a Buffer,
+    pub eps_off: u32,
+    pub c_a: f32,
+    pub c_s: f32,
+    pub z: Mat<'a>,
+}
 /// A group size no row index reaches: rows are contiguous.
 const FLAT: u32 = u32::MAX;
 
@@ -59,6 +87,18 @@ pub enum Extra<'a> {
         off: u32,
         div: u32,
     },
+    /// Row `r % rows` of the positional table at float `pos` of the weights buffer (leaves
+    /// the extra binding to the prologue).
+    PositionalW {
+        pos: u32,
+        rows: u32,
+    },
+    /// `buf[off + r n + j]` added after the sum (a residual from another buffer than `c`,
+    /// which `ACCUMULATE` would read).
+    Resid {
+        buf: &'a Buffer,
+        off: u32,
+    },
     /// Row `r % rows` of the positional table at float `pos` of the weights buffer, then the
     /// per-scene vector as `PerScene` (anchor init: `time_embed[p]`, then `c_t`).
     PositionalPerScene {
@@ -80,6 +120,32 @@ impl<'a> Extra<'a> {
             modulo: rows as u32,
         }
     }
+}
+
+/// What the GEMM does to A as it loads it (`kernels/gemm_common.wgsl`), besides reading it.
+#[derive(Clone, Copy, Default)]
+pub struct Prologue<'a> {
+    /// Layer norm of each A row (width `k`), with eps.
+    pub ln: Option<(Ln, f32)>,
+    /// Layer norm only for the output columns before this (0: all), a multiple of the tile
+    /// width: one product of normalised and raw A (stacked weights).
+    pub ln_cols: u32,
+    /// The normalised A also written here (by the first column tile's workgroups).
+    pub write: Option<Mat<'a>>,
+    /// Each A row the max over `pool` consecutive rows of `a` (the critic's max-pool).
+    pub pool: Option<usize>,
+    /// Pose normalisation of A's 3 columns under (offset, scale).
+    pub norm_pose: Option<([f32; 4], [f32; 4])>,
+    /// `A = c_a a + c_s buf[off + r k + kk]` (the noising step), (buf, off, c_a, c_s).
+    pub noise: Option<(&'a Buffer, u32, f32, f32)>,
+    /// `A = relu(norm_pose(a) fold + b + buf[off + rowmap[r / x_div] k + kk])` (anchor init's
+    /// first layer from the 3 pose columns, the per-scene vectors in the epilogue's extra
+    /// buffer), with `norm_pose`'s offset and scale.
+    pub embed3: Option<(Lin, &'a Buffer, u32)>,
+    /// After the stores, stage II's `Z` from the outputs (see `ZOut`).
+    pub zout: Option<ZOut<'a>>,
+    /// The epilogue's decode of `[x, y, heading]` columns under (offset, scale).
+    pub decode: Option<([f32; 4], [f32; 4])>,
 }
 
 /// The GEMM tile for a shape: 128 x 128 (`gemm128.wgsl`) where there are enough tiles to fill
@@ -127,6 +193,68 @@ pub fn gemm_with_tile(
     extra: Extra<'_>,
     tile: u32,
 ) {
+    gemm_full(
+        rec,
+        weights,
+        rowmap,
+        lin,
+        rows,
+        a,
+        c,
+        flags,
+        extra,
+        Prologue::default(),
+        tile,
+    );
+}
+
+/// `gemm` with a prologue (what A goes through as it is loaded) and decode epilogue.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_pro(
+    rec: &mut Recorder,
+    weights: &Buffer,
+    rowmap: &Buffer,
+    lin: Lin,
+    rows: usize,
+    a: Mat<'_>,
+    c: Mat<'_>,
+    flags: u32,
+    extra: Extra<'_>,
+    pro: Prologue<'_>,
+) {
+    let tile = gemm_tile(rows, lin.n_out as usize);
+    gemm_full(
+        rec, weights, rowmap, lin, rows, a, c, flags, extra, pro, tile,
+    );
+}
+
+fn extra_is_none(e: &Extra<'_>) -> bool {
+    matches!(e, Extra::None)
+}
+
+/// The prologue and the epilogue share the GEMM's one extra binding.
+fn same_extra(xb: Option<&Buffer>, buf: &Buffer) {
+    assert!(
+        xb.is_none_or(|b| b == buf),
+        "a GEMM prologue and epilogue need different extra buffers"
+    );
+}
+
+/// Every GEMM dispatch: `c = epilogue(prologue(a) W^T + b)`.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_full(
+    rec: &mut Recorder,
+    weights: &Buffer,
+    rowmap: &Buffer,
+    lin: Lin,
+    rows: usize,
+    a: Mat<'_>,
+    c: Mat<'_>,
+    flags: u32,
+    extra: Extra<'_>,
+    pro: Prologue<'_>,
+    tile: u32,
+) {
     let kernel = if tile == 128 {
         Kernel::Gemm128
     } else {
@@ -134,28 +262,118 @@ pub fn gemm_with_tile(
     };
     let tiles_n = lin.n_out.div_ceil(tile);
     let tiles_m = (rows as u32).div_ceil(tile);
-    let (mode, xb, x_off, x_div, x_mod, pos_off) = match extra {
-        Extra::None => (0, weights, 0, 1, 1, 0),
+    let mut flags = flags;
+    // (extra buffer, x_off, x_div, x_mod, pos_off, pos_mod)
+    let (mut xb, mut x_off, mut x_div, mut x_mod, mut pos_off, mut pos_mod) = (None, 0, 1, 1, 0, 1);
+    match extra {
+        Extra::None => {}
         Extra::Cyclic {
             buf,
             off,
             div,
             modulo,
-        } => (1, buf, off, div, modulo, 0),
-        Extra::PerScene { buf, off, div } => (2, buf, off, div, 1, 0),
+        } => {
+            flags |= 1 << 4;
+            (xb, x_off, x_div, x_mod) = (Some(buf), off, div, modulo);
+        }
+        Extra::PerScene { buf, off, div } => {
+            flags |= 2 << 4;
+            (xb, x_off, x_div) = (Some(buf), off, div);
+        }
+        Extra::PositionalW { pos, rows } => {
+            flags |= POSW;
+            (pos_off, pos_mod) = (pos, rows);
+        }
+        Extra::Resid { buf, off } => {
+            flags |= RESID;
+            (xb, x_off) = (Some(buf), off);
+        }
         Extra::PositionalPerScene {
             pos,
             rows,
             buf,
             off,
             div,
-        } => (3, buf, off, div, rows, pos),
-    };
-    let params = vec![
+        } => {
+            flags |= POSW | (2 << 4);
+            (xb, x_off, x_div, pos_off, pos_mod) = (Some(buf), off, div, pos, rows);
+        }
+    }
+    let (mut ln_g, mut ln_b, mut eps, mut pool) = (0, 0, 0.0f32, 1u32);
+    let (mut wt_off, mut wt_ld, mut e_off) = (0, 0, 0);
+    let (mut e3_w, mut e3_b, mut e3_x) = (0, 0, 0);
+    let (mut f0, mut f1) = ([0.0f32; 4], [1.0f32; 4]);
+    let mut wt_buf = c.buf;
+    if let Some((ln, e)) = pro.ln {
+        flags |= LN;
+        (ln_g, ln_b, eps) = (ln.g, ln.b, e);
+    }
+    if pro.ln_cols != 0 {
+        assert!(
+            pro.ln.is_some() && pro.ln_cols % tile == 0,
+            "a layer-norm column split off the tile grid"
+        );
+    }
+    if let Some(m) = pro.write {
+        assert!(
+            pro.ln.is_some() && m.grp == FLAT,
+            "write-through of a flat LN'd A"
+        );
+        flags |= WT;
+        (wt_buf, wt_off, wt_ld) = (m.buf, m.off, m.ld);
+    }
+    if let Some(q) = pro.pool {
+        flags |= POOL;
+        pool = q as u32;
+    }
+    if let Some((o, sc)) = pro.norm_pose.or(pro.decode) {
+        (f0, f1) = (o, sc);
+    }
+    if pro.norm_pose.is_some() && pro.embed3.is_none() {
+        flags |= NORMPOSE;
+    }
+    if pro.decode.is_some() {
+        flags |= DECODE;
+    }
+    if let Some((buf, off, ca, cs)) = pro.noise {
+        same_extra(xb, buf);
+        xb = Some(buf);
+        flags |= NOISEMIX;
+        e_off = off;
+        (f0[0], f0[1]) = (ca, cs);
+    }
+    if let Some((fold, buf, off)) = pro.embed3 {
+        assert!(pro.norm_pose.is_some() && fold.n_out == lin.n_in && fold.n_in == 3);
+        same_extra(xb, buf);
+        xb = Some(buf);
+        flags |= EMBED3;
+        (e3_w, e3_b, e3_x) = (fold.w, fold.b, off);
+    }
+    if let Some(zo) = pro.zout {
+        assert!(
+            pro.ln.is_some()
+                && pro.write.is_none()
+                && lin.n_out == 3
+                && zo.embed.n_in == 3
+                && zo.embed.n_out == lin.n_in
+                && zo.z.grp == FLAT
+                && extra_is_none(&extra),
+            "the pose head's Z epilogue"
+        );
+        same_extra(xb, zo.eps);
+        xb = Some(zo.eps);
+        flags |= ZOUT;
+        (e3_w, e3_b, e_off) = (zo.embed.w, zo.embed.b, zo.eps_off);
+        (pos_off, pos_mod) = (zo.pos, zo.poses);
+        (f0[0], f0[1]) = (zo.c_a, zo.c_s);
+        (wt_buf, wt_off, wt_ld) = (zo.z.buf, zo.z.off, zo.z.ld);
+    }
+    let xb = xb.unwrap_or(weights);
+    let mut params = vec![
         rows as u32,
         lin.n_in,
         lin.n_out,
-        flags | (mode << 4),
+        flags,
         a.off,
         a.ld,
         a.grp,
@@ -171,12 +389,25 @@ pub fn gemm_with_tile(
         x_mod,
         tiles_n,
         pos_off,
+        pos_mod,
+        ln_g,
+        ln_b,
+        eps.to_bits(),
+        pool,
+        wt_off,
+        wt_ld,
+        e_off,
+        e3_w,
+        e3_b,
+        e3_x,
+        pro.ln_cols,
         0,
     ];
+    params.extend(f0.iter().chain(&f1).map(|v| v.to_bits()));
     rec.dispatch(
         kernel,
         params,
-        &[a.buf, weights, xb, rowmap, c.buf],
+        &[a.buf, weights, xb, rowmap, c.buf, wt_buf],
         tiles_m * tiles_n,
     );
 }

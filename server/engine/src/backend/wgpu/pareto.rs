@@ -11,7 +11,8 @@ pub const INFO: usize = 16;
 
 /// Ranks, front, crowding, guidance, elites, next anchors and (last round) the final pick of
 /// round `t` for the first `jobs` scenes; results land in `set.pout` (`stride` scenes per
-/// round), the next anchors in `set.anchors`.
+/// round), the next anchors in round `t + 1`'s rows of `set.hist_anchors` (where that round's
+/// anchor init reads them).
 pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, stride: usize, t: usize) {
     let d = &net.dims;
     let params = vec![
@@ -26,7 +27,7 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, stride: usi
         d.n_elite as u32,
         d.elitist as u32,
         d.tau_w.to_bits(),
-        0,
+        ((t + 1) * stride * d.n * d.p * 3) as u32,
     ];
     rec.dispatch(
         Kernel::Pareto,
@@ -36,7 +37,7 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, stride: usi
             &set.cand,
             &set.gumbel,
             &set.info,
-            &set.anchors,
+            &set.hist_anchors,
             &set.pout,
         ],
         jobs as u32,
@@ -45,33 +46,35 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, stride: usi
 
 /// Round `t >= 1` of the elitist loop: slots `n < E'` of the first `jobs` scenes take round
 /// `t-1`'s elite rows of `Y1`, `T_pred` and `r` from the history buffers (`stride` scenes per
-/// round), before they are recorded as round `t`'s.
+/// round), before they are recorded as round `t`'s; one dispatch for the three.
 pub fn splice(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, stride: usize, t: usize) {
     let d = &net.dims;
     let span = d.p * 3;
-    for (src, dst, width) in [
-        (&set.hist_y1, &set.y1, span),
-        (&set.hist_cand, &set.cand, span),
-        (&set.hist_rewards, &set.rewards, O),
-    ] {
-        let params = vec![
-            d.n as u32,
-            width as u32,
-            jobs as u32,
-            ((t - 1) * stride * d.n * width) as u32,
-            ((t - 1) * stride) as u32,
-            0,
-            0,
-            0,
-        ];
-        let floats = (jobs * d.n * width) as u32;
-        rec.dispatch(
-            Kernel::Splice,
-            params,
-            &[src, &set.pout, dst],
-            floats.div_ceil(256),
-        );
-    }
+    let params = vec![
+        d.n as u32,
+        span as u32,
+        O as u32,
+        jobs as u32,
+        ((t - 1) * stride * d.n * span) as u32,
+        ((t - 1) * stride * d.n * O) as u32,
+        ((t - 1) * stride) as u32,
+        0,
+    ];
+    let floats = (jobs * d.n * (2 * span + O)) as u32;
+    rec.dispatch(
+        Kernel::Splice,
+        params,
+        &[
+            &set.hist_y1,
+            &set.hist_cand,
+            &set.hist_rewards,
+            &set.pout,
+            &set.y1,
+            &set.cand,
+            &set.rewards,
+        ],
+        floats.div_ceil(256),
+    );
 }
 
 /// Words per scene and round in `set.pout`: ranks, crowding, guidance, final, E', elites.

@@ -124,12 +124,13 @@ pub struct Recorder {
     pub skip_compute: bool,
 }
 
-/// Dispatches and compute passes (runs of consecutive dispatches, which `encode` puts in one
-/// pass) among a span of recorded operations.
+/// Dispatches, compute passes (runs of consecutive dispatches, which `encode` puts in one
+/// pass) and buffer copies (each ends a pass) among a span of recorded operations.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct OpCounts {
     pub dispatches: usize,
     pub passes: usize,
+    pub copies: usize,
 }
 
 /// What one `submit_and_read` spent and sent: the wait for the device, parameter bytes.
@@ -198,11 +199,15 @@ impl Recorder {
     pub fn counts(&self, range: std::ops::Range<usize>) -> OpCounts {
         let mut c = OpCounts::default();
         for i in range {
-            if let Some(Op::Dispatch { .. }) = self.ops.get(i) {
-                c.dispatches += 1;
-                if i == 0 || !matches!(self.ops.get(i - 1), Some(Op::Dispatch { .. })) {
-                    c.passes += 1;
+            match self.ops.get(i) {
+                Some(Op::Dispatch { .. }) => {
+                    c.dispatches += 1;
+                    if i == 0 || !matches!(self.ops.get(i - 1), Some(Op::Dispatch { .. })) {
+                        c.passes += 1;
+                    }
                 }
+                Some(Op::Copy { .. }) => c.copies += 1,
+                None => {}
             }
         }
         c

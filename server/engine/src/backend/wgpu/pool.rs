@@ -24,6 +24,7 @@ const GRAPHS: usize = 16;
 /// Every buffer one chunk of `cap` scenes needs (sizes in floats unless noted).
 pub struct Set {
     pub cap: usize,
+    sbias_at: usize,
     // Scene inputs and tokens.
     pub ego: wgpu::Buffer,
     pub hist: wgpu::Buffer,
@@ -34,32 +35,26 @@ pub struct Set {
     /// Stage-I layers' `[k; v]` of the memory, then MHCA_S's of the image rows.
     pub skv: wgpu::Buffer,
     pub egoe: wgpu::Buffer,
-    /// The ego half of `anchor_init.mlp.0` per scene `[cap, d]`.
-    pub sbias: wgpu::Buffer,
     /// Job -> scene of this set (u32), for the round's jobs.
     pub rowmap: wgpu::Buffer,
-    /// Anchor init's `c_t` per round and scene, `[k_max, cap, d]` (host-computed).
+    /// Anchor init's `c_t` per round and scene, `[k_max, cap, d]` (host-computed), then the
+    /// ego half of `anchor_init.mlp.0` per scene `[cap, d]` (from the encoding; `sbias_off`).
     pub ctab: wgpu::Buffer,
     /// The critic's `pref_embed(wbar)` per scene, `[cap, d_critic]` (host-computed).
     pub cpref: wgpu::Buffer,
     // One round's activations, `R = cap N P` rows.
     pub anchors: wgpu::Buffer,
-    pub anchn: wgpu::Buffer,
     pub eps: wgpu::Buffer,
     pub x: wgpu::Buffer,
     pub u: wgpu::Buffer,
     pub o: wgpu::Buffer,
     pub a0: wgpu::Buffer,
-    pub aar: wgpu::Buffer,
     pub z: wgpu::Buffer,
     pub q: wgpu::Buffer,
     pub kva: wgpu::Buffer,
     pub h: wgpu::Buffer,
     pub y1: wgpu::Buffer,
-    pub xt: wgpu::Buffer,
-    pub oo: wgpu::Buffer,
     pub cand: wgpu::Buffer,
-    pub pooled: wgpu::Buffer,
     pub ch: wgpu::Buffer,
     pub rewards: wgpu::Buffer,
     // The device loop: Gumbel noise, per-scene settings, Pareto outputs and round history.
@@ -110,6 +105,10 @@ pub fn per_scene(d: &Dims) -> Vec<(&'static str, usize)> {
         ("scene keys/values", (d.n1 * mem + d.l) * 2 * d.d),
         ("activations", rows * d.d),
         ("fused q/k/v", rows * 3 * d.d),
+        (
+            "stage-I queries, keys and values of A0",
+            rows * (1 + 2 * d.n1) * d.d,
+        ),
         ("FFN hidden", rows * d.f.max(d.d)),
         ("Gumbel noise", d.k_max * d.n * d.n),
         ("round history and noise", d.k_max * rows * 3),
@@ -137,6 +136,11 @@ pub fn max_chunk(gpu: &Gpu, d: &Dims) -> Result<usize, GpuError> {
 }
 
 impl Set {
+    /// Where the per-scene ego half of `anchor_init.mlp.0` starts in `ctab` (floats).
+    pub fn sbias_off(&self) -> usize {
+        self.sbias_at
+    }
+
     fn new(gpu: &Gpu, d: &Dims, cap: usize) -> Set {
         let buf = |floats: usize| {
             gpu.device.create_buffer(&wgpu::BufferDescriptor {
@@ -151,6 +155,7 @@ impl Set {
         let (rows, mem) = (cap * d.n * d.p, d.mh + d.l);
         Set {
             cap,
+            sbias_at: d.k_max * cap * d.d,
             ego: buf(cap * d.e),
             hist: buf(cap * d.mh * 3),
             histn: buf(cap * d.mh * 3),
@@ -158,27 +163,21 @@ impl Set {
             mem: buf(cap * mem * d.d),
             skv: buf(cap * (d.n1 * mem + d.l) * 2 * d.d),
             egoe: buf(cap * d.d),
-            sbias: buf(cap * d.d),
             rowmap: buf(cap),
-            ctab: buf(d.k_max * cap * d.d),
+            ctab: buf((d.k_max + 1) * cap * d.d),
             cpref: buf(cap * d.dc),
             anchors: buf(rows * 3),
-            anchn: buf(rows * 3),
             eps: buf(d.k_max * rows * 3),
             x: buf(rows * d.d),
             u: buf(rows * d.d),
             o: buf(rows * d.d),
             a0: buf(rows * d.d),
-            aar: buf(rows * d.d),
             z: buf(rows * d.d),
             q: buf(rows * 3 * d.d),
-            kva: buf(rows * 2 * d.d),
+            kva: buf(rows * (1 + 2 * d.n1) * d.d),
             h: buf(rows * d.f.max(d.d)),
             y1: buf(rows * 3),
-            xt: buf(rows * 3),
-            oo: buf(rows * 3),
             cand: buf(rows * 3),
-            pooled: buf(cap * d.n * d.d),
             ch: buf(cap * d.n * d.dc),
             rewards: buf(cap * d.n * 5),
             gumbel: buf(cap * d.k_max * d.n * d.n),

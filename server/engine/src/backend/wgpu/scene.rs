@@ -1,5 +1,6 @@
 //! Scene tokens, once per request (models/README.md §4): `H'`, `F'`, every stage-I layer's
-//! and MHCA_S's keys and values, and the ego half of `anchor_init.mlp.0`; all stay on the device.
+//! and MHCA_S's keys and values, and the ego half of `anchor_init.mlp.0` (behind the `c_t`
+//! table in `set.ctab`); all stay on the device.
 
 use super::ops::{gemm, linear, pose_map, Extra, Mat};
 use super::pipelines::{Kernel, Recorder};
@@ -90,7 +91,7 @@ pub fn encode(rec: &mut Recorder, net: &Net, set: &Set, scenes: usize) {
         w.ego_half,
         scenes,
         Mat::at(&set.egoe, 0, d.d),
-        Mat::at(&set.sbias, 0, d.d),
+        Mat::at(&set.ctab, set.sbias_off(), d.d),
         0,
     );
 }

@@ -1,38 +1,54 @@
 //! Stage I, autoregressive intent (models/README.md §4, MHCA_T): per layer
 //! `X += MHA(norm1(X), [A0 (causal); H'; F'])`, `X += FFN(norm2(X))`; then `A_AR = norm(X)`
 //! and `Y1 = pose_head(A_AR)`.
+//!
+//! Layer norms run inside the GEMM that reads them (the `LN` prologue); `X` starts as `A0`
+//! without a copy (layer 0 reads `A0` and its first residual update writes `X`); every
+//! layer's keys and values of `A0` and layer 0's queries come from one stacked product.
 
-use super::ops::{attention, linear, mlp2, norm, scene_kv, AttnShape, Kv, Mat, ACCUMULATE};
+use super::ops::{
+    attention, gemm_pro, gemm_tile, linear, scene_kv, AttnShape, Extra, Kv, Mat, Prologue, ZOut,
+    ACCUMULATE, RELU,
+};
 use super::pipelines::Recorder;
 use super::pool::Set;
 use super::scene::stage1_kv_off;
-use super::weights::{Layer, Lin};
+use super::weights::{Layer, Lin, Ln};
 use super::Net;
 
-/// `x += o W_o + b` (the attention's output projection into the residual stream).
-pub fn project_add(
+/// `c = epilogue(norm(a) W + b)`, `norm(a)` also into `write` where given.
+#[allow(clippy::too_many_arguments)]
+pub fn normed(
     rec: &mut Recorder,
     net: &Net,
     set: &Set,
-    lin: Lin,
+    (ln, lin): (Ln, Lin),
     rows: usize,
-    x: &wgpu::Buffer,
+    a: Mat<'_>,
+    c: Mat<'_>,
+    flags: u32,
+    write: Option<Mat<'_>>,
 ) {
-    let d = net.dims.d;
-    linear(
+    gemm_pro(
         rec,
-        net,
-        set,
+        &net.w.buf,
+        &set.rowmap,
         lin,
         rows,
-        Mat::at(&set.o, 0, d),
-        Mat::at(x, 0, d),
-        ACCUMULATE,
+        a,
+        c,
+        flags,
+        Extra::None,
+        Prologue {
+            ln: Some((ln, net.dims.eps)),
+            write,
+            ..Default::default()
+        },
     );
 }
 
-/// A layer's residual updates after its attention (output in `set.o`): `x += o W_o + b`, then
-/// `x += FFN(norm2(x))`.
+/// A layer's residual updates after its attention (output in `set.o`): `x = from + o W_o + b`
+/// (`from` is `x` itself, or `A0` in stage I's first layer), then `x += FFN(norm2(x))`.
 pub fn finish_layer(
     rec: &mut Recorder,
     net: &Net,
@@ -40,25 +56,35 @@ pub fn finish_layer(
     layer: &Layer,
     rows: usize,
     x: &wgpu::Buffer,
+    from: &wgpu::Buffer,
 ) {
     let d = &net.dims;
-    project_add(rec, net, set, layer.attn.o, rows, x);
-    norm(rec, net, layer.norm2, rows, x, &set.u);
-    mlp2(
+    let (o, xm) = (Mat::at(&set.o, 0, d.d), Mat::at(x, 0, d.d));
+    if from == x {
+        linear(rec, net, set, layer.attn.o, rows, o, xm, ACCUMULATE);
+    } else {
+        let resid = Extra::Resid { buf: from, off: 0 };
+        let (wb, map) = (&net.w.buf, &set.rowmap);
+        super::ops::gemm(rec, wb, map, layer.attn.o, rows, o, xm, 0, resid);
+    }
+    let hidden = Mat::at(&set.h, 0, d.f);
+    normed(
         rec,
         net,
         set,
-        (layer.up, layer.down),
+        (layer.norm2, layer.up),
         rows,
-        Mat::at(&set.u, 0, d.d),
-        Mat::at(&set.h, 0, d.f),
-        Mat::at(x, 0, d.d),
-        ACCUMULATE,
+        xm,
+        hidden,
+        RELU,
+        None,
     );
+    linear(rec, net, set, layer.down, rows, hidden, xm, ACCUMULATE);
 }
 
-/// Stage I of `jobs` jobs: `set.x` holds `A0` on entry; `A_AR` ends in `set.aar`, `Y1` in `set.y1`.
-pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
+/// Stage I of `jobs` jobs from `A0` in `set.a0`; `X` ends in `set.x`, `Y1` in `set.y1`, and
+/// stage II's `Z` (from `A_AR`, `Y1` and the noise at float `eps_off` of `set.eps`) in `set.z`.
+pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, eps_off: usize) {
     let (d, w) = (&net.dims, &net.w);
     let rows = jobs * d.n * d.p;
     let shape = AttnShape {
@@ -67,58 +93,109 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
         heads: d.heads,
         dh: d.dh,
     };
-    for (i, layer) in w.stage1.iter().enumerate() {
-        norm(rec, net, layer.norm1, rows, &set.x, &set.u);
-        linear(
+    // The anchor part of the memory is A0 itself (not normalised), the same for every layer:
+    // one product gives every layer's keys and values of A0 into `set.kva` from column `d`,
+    // and layer 0's queries (of norm1(A0), the layer norm stopping at column d) before them,
+    // where d is a multiple of the tile width; else the queries take a product of their own.
+    let kv_ld = (1 + 2 * d.n1) * d.d;
+    let qkva = Mat::at(&set.kva, 0, kv_ld);
+    let tile = gemm_tile(rows, w.stage1_qkv.n_out as usize) as usize;
+    let stacked = !w.stage1.is_empty() && d.d % tile == 0;
+    if stacked {
+        gemm_pro(
             rec,
-            net,
-            set,
-            layer.attn.q,
-            rows,
-            Mat::at(&set.u, 0, d.d),
-            Mat::at(&set.q, 0, d.d),
-            0,
-        );
-        // The anchor part of the memory is A0 itself (not normalised).
-        linear(
-            rec,
-            net,
-            set,
-            layer.attn.kv,
+            &w.buf,
+            &set.rowmap,
+            w.stage1_qkv,
             rows,
             Mat::at(&set.a0, 0, d.d),
-            Mat::at(&set.kva, 0, 2 * d.d),
+            qkva,
+            0,
+            Extra::None,
+            Prologue {
+                ln: Some((w.stage1[0].norm1, d.eps)),
+                ln_cols: d.d as u32,
+                ..Default::default()
+            },
+        );
+    } else {
+        let a0 = Mat::at(&set.a0, 0, d.d);
+        linear(
+            rec,
+            net,
+            set,
+            w.stage1_kv,
+            rows,
+            a0,
+            Mat::at(&set.kva, d.d, kv_ld),
             0,
         );
+    }
+    for (i, layer) in w.stage1.iter().enumerate() {
+        let input = if i == 0 { &set.a0 } else { &set.x };
+        let q = if i == 0 {
+            qkva
+        } else {
+            Mat::at(&set.q, 0, d.d)
+        };
+        if i > 0 || !stacked {
+            normed(
+                rec,
+                net,
+                set,
+                (layer.norm1, layer.attn.q),
+                rows,
+                Mat::at(input, 0, d.d),
+                q,
+                0,
+                None,
+            );
+        }
         let off = stage1_kv_off(net, set, i);
         attention(
             rec,
             &set.rowmap,
             &shape,
-            Mat::at(&set.q, 0, d.d),
+            q,
             Some((
                 Kv {
                     buf: &set.kva,
-                    k_off: 0,
-                    v_off: d.d,
-                    ld: 2 * d.d,
+                    k_off: (1 + 2 * i) * d.d,
+                    v_off: (2 + 2 * i) * d.d,
+                    ld: kv_ld,
                 },
                 true,
             )),
             Some(scene_kv(net, set, off, d.mh + d.l)),
             Mat::at(&set.o, 0, d.d),
         );
-        finish_layer(rec, net, set, layer, rows, &set.x);
+        finish_layer(rec, net, set, layer, rows, &set.x, input);
     }
-    norm(rec, net, w.s1_norm, rows, &set.x, &set.aar);
-    linear(
+    let x = if w.stage1.is_empty() { &set.a0 } else { &set.x };
+    // Y1 = pose_head(norm(X)); its epilogue starts stage II: Z = A_AR + pose_embed(x_t) + ...
+    gemm_pro(
         rec,
-        net,
-        set,
+        &w.buf,
+        &set.rowmap,
         w.pose_head,
         rows,
-        Mat::at(&set.aar, 0, d.d),
+        Mat::at(x, 0, d.d),
         Mat::at(&set.y1, 0, 3),
         0,
+        Extra::None,
+        Prologue {
+            ln: Some((w.s1_norm, d.eps)),
+            zout: Some(ZOut {
+                embed: w.pose_embed,
+                pos: w.pose_const,
+                poses: d.p as u32,
+                eps: &set.eps,
+                eps_off: eps_off as u32,
+                c_a: d.c_a,
+                c_s: d.c_s,
+                z: Mat::at(&set.z, 0, d.d),
+            }),
+            ..Default::default()
+        },
     );
 }

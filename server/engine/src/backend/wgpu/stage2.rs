@@ -1,20 +1,23 @@
 //! Stage II, one-step diffusion refinement (models/README.md §4): `x_t = c_a Y1 + c_s eps`,
 //! `Z = pose_embed(x_t) + tvec + pose_pos[p] + A_AR`, MHCA_S over the image tokens, the
 //! decoder's self-attention layers, `A_hat = norm(Z)` and the output MLP to `T_pred`.
+//!
+//! `Z` (noising step, pose embedding, `A_AR` residual) is written by stage I's pose-head GEMM
+//! (its `ZOUT` epilogue); each layer norm runs in the following GEMM's A prologue, the
+//! decode in the last GEMM's epilogue.
 
 use super::ops::{
-    attention, gemm, linear, mlp2, norm, pointwise, pose_map, scene_kv, AttnShape, Extra, Kv, Mat,
-    ACCUMULATE,
+    attention, gemm_pro, linear, scene_kv, AttnShape, Extra, Kv, Mat, Prologue, ACCUMULATE, RELU,
 };
-use super::pipelines::{Kernel, Recorder};
+use super::pipelines::Recorder;
 use super::pool::Set;
 use super::scene::cross_kv_off;
-use super::stage1::{finish_layer, project_add};
+use super::stage1::{finish_layer, normed};
 use super::Net;
 
-/// Stage II of `jobs` jobs with the noise at float `eps_off` of `set.eps`: `A_hat` ends in
+/// Stage II of `jobs` jobs from `Z` in `set.z` (stage I's pose head wrote it): `A_hat` ends in
 /// `set.u`, `T_pred` in `set.cand`.
-pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, eps_off: usize) {
+pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
     let (d, w, wb) = (&net.dims, &net.w, &net.w.buf);
     let rows = jobs * d.n * d.p;
     let shape = AttnShape {
@@ -23,41 +26,17 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, eps_off: us
         heads: d.heads,
         dh: d.dh,
     };
-    pointwise(
-        rec,
-        Kernel::NoiseMix,
-        rows * 3,
-        (&set.y1, 0),
-        (&set.eps, eps_off),
-        (&set.xt, 0),
-        [0, 0],
-        [d.c_a, d.c_s, 0.0, 0.0],
-        [0.0; 4],
-    );
-    rec.copy(&set.aar, 0, &set.z, 0, (rows * d.d * 4) as u64);
-    gemm(
-        rec,
-        wb,
-        &set.rowmap,
-        w.pose_embed,
-        rows,
-        Mat::at(&set.xt, 0, 3),
-        Mat::at(&set.z, 0, d.d),
-        ACCUMULATE,
-        Extra::positional(wb, w.pose_const, d.p),
-    );
-
     // MHCA_S: every candidate reads its scene's image keys.
-    norm(rec, net, w.cross_norm, rows, &set.z, &set.u);
-    linear(
+    normed(
         rec,
         net,
         set,
-        w.cross.q,
+        (w.cross_norm, w.cross.q),
         rows,
-        Mat::at(&set.u, 0, d.d),
+        Mat::at(&set.z, 0, d.d),
         Mat::at(&set.q, 0, d.d),
         0,
+        None,
     );
     let off = cross_kv_off(net, set);
     attention(
@@ -69,19 +48,20 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, eps_off: us
         Some(scene_kv(net, set, off, d.l)),
         Mat::at(&set.o, 0, d.d),
     );
-    project_add(rec, net, set, w.cross.o, rows, &set.z);
+    let (o, zm) = (Mat::at(&set.o, 0, d.d), Mat::at(&set.z, 0, d.d));
+    linear(rec, net, set, w.cross.o, rows, o, zm, ACCUMULATE);
 
     for layer in &w.decoder {
-        norm(rec, net, layer.norm1, rows, &set.z, &set.u);
-        linear(
+        normed(
             rec,
             net,
             set,
-            layer.attn.qkv,
+            (layer.norm1, layer.attn.qkv),
             rows,
-            Mat::at(&set.u, 0, d.d),
+            zm,
             Mat::at(&set.q, 0, 3 * d.d),
             0,
+            None,
         );
         attention(
             rec,
@@ -100,19 +80,33 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, eps_off: us
             None,
             Mat::at(&set.o, 0, d.d),
         );
-        finish_layer(rec, net, set, layer, rows, &set.z);
+        finish_layer(rec, net, set, layer, rows, &set.z, &set.z);
     }
-    norm(rec, net, w.s2_norm, rows, &set.z, &set.u);
-    mlp2(
+    // A_hat = norm(Z) into set.u on the way (the critic pools it).
+    normed(
         rec,
         net,
         set,
-        (w.head0, w.head2),
+        (w.s2_norm, w.head0),
         rows,
-        Mat::at(&set.u, 0, d.d),
+        zm,
         Mat::at(&set.o, 0, d.d),
-        Mat::at(&set.oo, 0, 3),
-        0,
+        RELU,
+        Some(Mat::at(&set.u, 0, d.d)),
     );
-    pose_map(rec, net, Kernel::Decode, rows * 3, &set.oo, &set.cand);
+    gemm_pro(
+        rec,
+        wb,
+        &set.rowmap,
+        w.head2,
+        rows,
+        Mat::at(&set.o, 0, d.d),
+        Mat::at(&set.cand, 0, 3),
+        0,
+        Extra::None,
+        Prologue {
+            decode: Some((d.pose_offset, d.pose_scale)),
+            ..Default::default()
+        },
+    );
 }

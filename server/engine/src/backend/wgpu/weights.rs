@@ -54,6 +54,12 @@ pub struct DevWeights {
     pub mlp2: Lin,
     pub time_embed: u32,
     pub stage1: Vec<Layer>,
+    /// Every stage-I layer's `[k; v]` stacked (`d -> 2 n1 d`): their keys and values of `A0`,
+    /// which all layers read unnormalised, in one product.
+    pub stage1_kv: Lin,
+    /// `[q; stage1_kv]`: layer 0's queries (of `norm1(A0)`) stacked before those keys and values
+    /// (`d -> (1 + 2 n1) d`), one product where the layer norm can stop at column `d`.
+    pub stage1_qkv: Lin,
     pub s1_norm: Ln,
     pub pose_head: Lin,
     /// `stage2.pose_embed` (with its bias).
@@ -193,6 +199,12 @@ impl DevWeights {
             .map(|i| (tvec[i % d] + pos[i] as f64) as f32)
             .collect();
 
+        let s1_kv: Vec<_> = (0..m.n_stage1_layers)
+            .flat_map(|i| {
+                let pre = format!("stage1.layers.{i}.attn");
+                [wb(&format!("{pre}.k")), wb(&format!("{pre}.v"))]
+            })
+            .collect();
         let w = DevWeights {
             image_proj: lin(&mut bl, "image_proj", m.d_image, d),
             image_pos: bl.push(&a("image_pos")),
@@ -206,6 +218,17 @@ impl DevWeights {
             stage1: (0..m.n_stage1_layers)
                 .map(|i| layer(&mut bl, &format!("stage1.layers.{i}")))
                 .collect(),
+            stage1_kv: {
+                let (w, b) = stack(&s1_kv);
+                bl.lin(&w, &b, d, 2 * m.n_stage1_layers * d)
+            },
+            stage1_qkv: {
+                let q0 = m.n_stage1_layers.min(1);
+                let mut parts: Vec<_> = (0..q0).map(|_| wb("stage1.layers.0.attn.q")).collect();
+                parts.extend(s1_kv.iter().cloned());
+                let (w, b) = stack(&parts);
+                bl.lin(&w, &b, d, (q0 + 2 * m.n_stage1_layers) * d)
+            },
             s1_norm: ln(&mut bl, "stage1.norm"),
             pose_head: lin(&mut bl, "stage1.pose_head", d, 3),
             pose_embed: lin(&mut bl, "stage2.pose_embed", 3, d),

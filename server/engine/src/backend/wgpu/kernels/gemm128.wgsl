@@ -17,6 +17,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     if (m0 >= p.rows) { return; }
     let tx = lid.x;
     let ty = lid.y;
+    if (ln_on(n0)) { ln_stats(li, m0); }
     var acc: array<vec4<f32>, 16>; // [row i][column quad h]: acc[i * 2 + h]
     for (var k0 = 0u; k0 < p.k; k0 += BK) {
         load_tiles(li, m0, n0, k0);
@@ -44,4 +45,5 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             store(r, j, acc[i * 2u + q / 4u][q % 4u]);
         }
     }
+    if ((p.flags & ZOUT) != 0u) { zout(li, m0); }
 }

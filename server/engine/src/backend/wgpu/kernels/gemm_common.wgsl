@@ -9,7 +9,17 @@ struct Params {
     a_off: u32, a_ld: u32, a_grp: u32, a_gs: u32,
     c_off: u32, c_ld: u32, c_grp: u32, c_gs: u32,
     w_off: u32, b_off: u32, x_off: u32, x_div: u32,
-    x_mod: u32, tiles_n: u32, pos_off: u32, _p1: u32,
+    x_mod: u32, tiles_n: u32, pos_off: u32, pos_mod: u32,
+    // LN: gamma and beta (weights buffer), eps; POOL: rows pooled; WT: where LN(A) goes.
+    ln_g: u32, ln_b: u32, eps: f32, pool: u32,
+    wt_off: u32, wt_ld: u32,
+    // NOISEMIX: extra[e_off + r k + kk]; EMBED3: the folded W^T [3, k], bias, per-scene vectors.
+    e_off: u32, e3_w: u32, e3_b: u32, e3_x: u32,
+    // LN only in the column tiles before ln_cols (0: all), a multiple of both tiles' width:
+    // products of a row's normalised and raw A stacked in one dispatch.
+    ln_cols: u32, _p1: u32,
+    // NORMPOSE / DECODE / EMBED3: pose offset and scale; NOISEMIX: (c_a, c_s).
+    f0: vec4<f32>, f1: vec4<f32>,
 }
 
 // Binding 0 (`pu`), `p` and `load_params`: prelude.wgsl, prepended by pipelines.rs.
@@ -19,15 +29,46 @@ struct Params {
 @group(0) @binding(3) var<storage, read> extra: array<f32>;
 @group(0) @binding(4) var<storage, read> rowmap: array<u32>;
 @group(0) @binding(5) var<storage, read_write> c: array<f32>;
+// WT's output (LN(A) as the prologue computed it); bound to `c` again when unused.
+@group(0) @binding(6) var<storage, read_write> aout: array<f32>;
 
+// Epilogue flags.
 const RELU: u32 = 1u;
 const ACCUMULATE: u32 = 2u;
 const SIGMOID: u32 = 4u;
-// flags bits 4-5: 1 = extra[x_off + ((r / x_div) % x_mod) n + j], 2 = extra[x_off + rowmap[r / x_div] n + j],
-// 3 = w[pos_off + (r % x_mod) n + j] (a positional table of the weights), then mode 2's term.
+// v += extra[x_off + r n + j] (a residual from another buffer; extra modes off).
+const RESID: u32 = 8u;
+// flags bits 4-5: 1 = extra[x_off + ((r / x_div) % x_mod) n + j], 2 = extra[x_off + rowmap[r / x_div] n + j].
+// v += w[pos_off + (r % pos_mod) n + j] (a positional table of the weights), before the mode's term.
+const POSW: u32 = 64u;
+// A prologues (applied as A is loaded; at most one of LN, POOL, NORMPOSE/NOISEMIX, EMBED3):
+// layer norm of each A row (statistics computed by the workgroup first, see ln_stats).
+const LN: u32 = 128u;
+// The LN'd A written to aout too, by the workgroups of the first column tile.
+const WT: u32 = 256u;
+// norm(v) = 2 (v + f0[kk]) / f1[kk] - 1 (pose columns).
+const NORMPOSE: u32 = 512u;
+// v = f0.x v + f0.y extra[e_off + r k + kk] (the noising step).
+const NOISEMIX: u32 = 1024u;
+// Epilogue: (x, y) = denorm(v), heading = pi tanh(v), as pointwise.wgsl's decode.
+const DECODE: u32 = 2048u;
+// A[r, kk] = max_q a[r pool + q, kk] (the critic's temporal max-pool).
+const POOL: u32 = 4096u;
+// A[r, kk] = relu(sum_c norm(a[r, c]) w[e3_w + c k + kk] + w[e3_b + kk] + extra[e3_x + rowmap[r / x_div] k + kk]):
+// anchor init's first layer (K = 3) computed as the second one loads it.
+const EMBED3: u32 = 8192u;
+// After the store (N <= BN: the workgroup holds its rows' whole outputs C, the stage-I pose
+// head): Z = LN(A) + (f0.x C + f0.y extra[e_off + r 3 + c]) W_e + b_e + w[pos_off + (r % pos_mod) k + j]
+// into aout, W_e^T [3, k] at e3_w, b_e at e3_b (stage II's noising step, pose embedding and
+// A_AR residual, in stage II's order of additions); see zout.
+const ZOUT: u32 = 16384u;
 
 var<workgroup> as_: array<vec4<f32>, 256>; // [BK][BM / 4]: a thread's 4 rows are one vec4
 var<workgroup> bs: array<vec4<f32>, 256>; // [BK][BN / 4]
+// LN: four partial sums per row, then each row's mean and 1 / std.
+var<workgroup> ln_part: array<f32, 512>;
+var<workgroup> ln_mean: array<f32, 128>;
+var<workgroup> ln_rstd: array<f32, 128>;
 
 fn a_index(r: u32, kk: u32) -> u32 {
     return p.a_off + ((r / p.a_grp) * p.a_gs + r % p.a_grp) * p.a_ld + kk;
@@ -35,6 +76,78 @@ fn a_index(r: u32, kk: u32) -> u32 {
 
 fn c_index(r: u32, j: u32) -> u32 {
     return p.c_off + ((r / p.c_grp) * p.c_gs + r % p.c_grp) * p.c_ld + j;
+}
+
+// Row sums of the tile's rows in a fixed order whatever the tile: partial q of row r sums
+// the elements kk = q, q + 4, ... in order, the row's total is (s0 + s1) + (s2 + s3). Both
+// tiles run the same arithmetic per row (the 64-row tile one partial per thread, the 128-row
+// two), so they give the same bits, and a row's statistics use that row only.
+fn row_sums(li: u32, m0: u32, centred: bool) {
+    for (var e = li; e < BM * 4u; e += 256u) {
+        let mm = e / 4u;
+        let r = m0 + mm;
+        var s = 0.0;
+        if (r < p.rows) {
+            var mean = 0.0;
+            if (centred) { mean = ln_mean[mm]; }
+            for (var kk = e % 4u; kk < p.k; kk += 4u) {
+                let x = a[a_index(r, kk)];
+                if (centred) { let d = x - mean; s += d * d; } else { s += x; }
+            }
+        }
+        ln_part[e] = s;
+    }
+    workgroupBarrier();
+}
+
+// LN: mean and 1 / sqrt(var + eps) of each of the tile's rows (two passes, as layernorm.wgsl).
+fn ln_stats(li: u32, m0: u32) {
+    row_sums(li, m0, false);
+    for (var mm = li; mm < BM; mm += 256u) {
+        let q = mm * 4u;
+        ln_mean[mm] = ((ln_part[q] + ln_part[q + 1u]) + (ln_part[q + 2u] + ln_part[q + 3u])) / f32(p.k);
+    }
+    workgroupBarrier();
+    row_sums(li, m0, true);
+    for (var mm = li; mm < BM; mm += 256u) {
+        let q = mm * 4u;
+        let v = ((ln_part[q] + ln_part[q + 1u]) + (ln_part[q + 2u] + ln_part[q + 3u])) / f32(p.k);
+        ln_rstd[mm] = 1.0 / sqrt(v + p.eps);
+    }
+    workgroupBarrier();
+}
+
+fn norm_pose(v: f32, col: u32) -> f32 {
+    return 2.0 * (v + p.f0[col]) / p.f1[col] - 1.0;
+}
+
+// Whether the workgroup of the column tile at n0 normalises its A rows.
+fn ln_on(n0: u32) -> bool {
+    return (p.flags & LN) != 0u && (p.ln_cols == 0u || n0 < p.ln_cols);
+}
+
+// A[r, kg] through the prologue; mm is r's row in the tile, n0 the tile's first column.
+fn a_value(r: u32, kg: u32, mm: u32, n0: u32) -> f32 {
+    let f = p.flags;
+    if ((f & POOL) != 0u) {
+        var m = a[a_index(r * p.pool, kg)];
+        for (var q = 1u; q < p.pool; q++) { m = max(m, a[a_index(r * p.pool + q, kg)]); }
+        return m;
+    }
+    if ((f & EMBED3) != 0u) {
+        var s = 0.0;
+        for (var q = 0u; q < 3u; q++) {
+            s = fma(norm_pose(a[a_index(r, q)], q), w[p.e3_w + q * p.k + kg], s);
+        }
+        var v = s + w[p.e3_b + kg];
+        v += extra[p.e3_x + rowmap[r / p.x_div] * p.k + kg];
+        return max(v, 0.0);
+    }
+    var v = a[a_index(r, kg)];
+    if (ln_on(n0)) { v = (v - ln_mean[mm]) * ln_rstd[mm] * w[p.ln_g + kg] + w[p.ln_b + kg]; }
+    if ((f & NORMPOSE) != 0u) { v = norm_pose(v, kg); }
+    if ((f & NOISEMIX) != 0u) { v = p.f0.x * v + p.f0.y * extra[p.e_off + r * p.k + kg]; }
+    return v;
 }
 
 // The tiles of the K step at k0 into workgroup memory (the caller puts the barriers around it).
@@ -47,7 +160,10 @@ fn load_tiles(li: u32, m0: u32, n0: u32, k0: u32) {
         let r = m0 + mm;
         let kg = k0 + kk;
         var v = 0.0;
-        if (r < p.rows && kg < p.k) { v = a[a_index(r, kg)]; }
+        if (r < p.rows && kg < p.k) {
+            v = a_value(r, kg, mm, n0);
+            if ((p.flags & WT) != 0u && n0 == 0u) { aout[p.wt_off + r * p.wt_ld + kg] = v; }
+        }
         as_[kk * (BM / 4u) + mm / 4u][mm % 4u] = v;
     }
     // B tile: BK x BN, one vec4 (4 columns) per thread.
@@ -68,15 +184,45 @@ fn load_tiles(li: u32, m0: u32, n0: u32, k0: u32) {
 fn store(r: u32, j: u32, sum: f32) {
     let mode = (p.flags >> 4u) & 3u;
     var v = sum + w[p.b_off + j];
+    if ((p.flags & POSW) != 0u) { v += w[p.pos_off + (r % p.pos_mod) * p.n + j]; }
     if (mode == 1u) {
         v += extra[p.x_off + ((r / p.x_div) % p.x_mod) * p.n + j];
-    } else if (mode >= 2u) {
-        if (mode == 3u) { v += w[p.pos_off + (r % p.x_mod) * p.n + j]; }
+    } else if (mode == 2u) {
         v += extra[p.x_off + rowmap[r / p.x_div] * p.n + j];
     }
     let ci = c_index(r, j);
     if ((p.flags & ACCUMULATE) != 0u) { v += c[ci]; }
+    if ((p.flags & RESID) != 0u) { v += extra[p.x_off + r * p.n + j]; }
     if ((p.flags & RELU) != 0u) { v = max(v, 0.0); }
     if ((p.flags & SIGMOID) != 0u) { v = 1.0 / (1.0 + exp(-v)); }
+    if ((p.flags & DECODE) != 0u) {
+        if (j < 2u) {
+            v = (v + 1.0) * p.f1[j] / 2.0 - p.f0[j];
+        } else {
+            let t = exp(-2.0 * abs(v));
+            v = 3.14159265358979 * sign(v) * (1.0 - t) / (1.0 + t);
+        }
+    }
     c[ci] = v;
+}
+
+// ZOUT's epilogue over the tile's rows: every thread of the workgroup calls it after its stores.
+fn zout(li: u32, m0: u32) {
+    storageBarrier();
+    let d = p.k;
+    for (var e = li; e < BM * d; e += 256u) {
+        let mm = e / d;
+        let j = e % d;
+        let r = m0 + mm;
+        if (r >= p.rows) { break; }
+        var s = 0.0;
+        for (var q = 0u; q < 3u; q++) {
+            let xt = p.f0.x * c[c_index(r, q)] + p.f0.y * extra[p.e_off + r * 3u + q];
+            s = fma(xt, w[p.e3_w + q * d + j], s);
+        }
+        var v = s + w[p.e3_b + j];
+        v += w[p.pos_off + (r % p.pos_mod) * d + j];
+        v += (a[a_index(r, j)] - ln_mean[mm]) * ln_rstd[mm] * w[p.ln_g + j] + w[p.ln_b + j];
+        aout[p.wt_off + r * p.wt_ld + j] = v;
+    }
 }

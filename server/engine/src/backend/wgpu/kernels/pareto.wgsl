@@ -11,7 +11,8 @@ struct Params {
     // jobs: scenes this round; stride: scenes per round in `pout` (the chunk's).
     jobs: u32, tau: f32, inf_bits: u32, stride: u32,
     // n_elite: E (0 in the paper loop); elitist: 1 for the elitist loop; tau_w: tau_preference.
-    n_elite: u32, elitist: u32, tau_w: f32, _p0: u32,
+    // anchors_off: where the next anchors go in `anchors` (round t + 1's first float).
+    n_elite: u32, elitist: u32, tau_w: f32, anchors_off: u32,
 }
 
 // Binding 0 (`pu`), `p` and `load_params`: prelude.wgsl, prepended by pipelines.rs.
@@ -243,7 +244,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             } else {
                 c = guide[(slot - n_el) % m_scene];
             }
-            anchors[j * n * len + e] = cand[(j * n + c) * len + e % len];
+            anchors[p.anchors_off + j * n * len + e] = cand[(j * n + c) * len + e % len];
         }
     } else if (li == 0u) {
         pout[out + 3u * n + 1u] = 0u;
