@@ -14,8 +14,6 @@ const RESID: u32 = 8;
 const POSW: u32 = 64;
 const LN: u32 = 128;
 const WT: u32 = 256;
-const NORMPOSE: u32 = 512;
-const NOISEMIX: u32 = 1024;
 const DECODE: u32 = 2048;
 const POOL: u32 = 4096;
 const EMBED3: u32 = 8192;
@@ -87,12 +85,6 @@ pub enum Extra<'a> {
         off: u32,
         div: u32,
     },
-    /// Row `r % rows` of the positional table at float `pos` of the weights buffer (leaves
-    /// the extra binding to the prologue).
-    PositionalW {
-        pos: u32,
-        rows: u32,
-    },
     /// `buf[off + r n + j]` added after the sum (a residual from another buffer than `c`,
     /// which `ACCUMULATE` would read).
     Resid {
@@ -134,10 +126,8 @@ pub struct Prologue<'a> {
     pub write: Option<Mat<'a>>,
     /// Each A row the max over `pool` consecutive rows of `a` (the critic's max-pool).
     pub pool: Option<usize>,
-    /// Pose normalisation of A's 3 columns under (offset, scale).
+    /// Pose offset and scale for `embed3`'s normalisation of A's 3 columns.
     pub norm_pose: Option<([f32; 4], [f32; 4])>,
-    /// `A = c_a a + c_s buf[off + r k + kk]` (the noising step), (buf, off, c_a, c_s).
-    pub noise: Option<(&'a Buffer, u32, f32, f32)>,
     /// `A = relu(norm_pose(a) fold + b + buf[off + rowmap[r / x_div] k + kk])` (anchor init's
     /// first layer from the 3 pose columns, the per-scene vectors in the epilogue's extra
     /// buffer), with `norm_pose`'s offset and scale.
@@ -153,6 +143,10 @@ pub struct Prologue<'a> {
 /// measured on a GPU: `EVADRIVE_WGPU_GEMM=64|128` forces one (for `bench-gpu.sh` A/B runs).
 pub fn gemm_tile(rows: usize, n: usize) -> u32 {
     static FORCED: std::sync::OnceLock<Option<u32>> = std::sync::OnceLock::new();
+    let set = FORCE_TILE.load(std::sync::atomic::Ordering::Relaxed);
+    if set != 0 {
+        return set;
+    }
     let forced = *FORCED.get_or_init(|| {
         std::env::var("EVADRIVE_WGPU_GEMM")
             .ok()
@@ -160,6 +154,17 @@ pub fn gemm_tile(rows: usize, n: usize) -> u32 {
             .filter(|t| *t == 64 || *t == 128)
     });
     forced.unwrap_or(if rows >= 8192 && n >= 128 { 128 } else { 64 })
+}
+
+static FORCE_TILE: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+
+/// Every GEMM recorded from now on (in this process) with the 64 or 128 tile kernel, or
+/// (`None`) as `gemm_tile` chooses: the end-to-end check that both tiles give the same bits
+/// (`tests/wgpu_tiles.rs`). Recordings already cached keep their tiles.
+pub fn force_gemm_tile(tile: Option<u32>) {
+    let t = tile.unwrap_or(0);
+    assert!(matches!(t, 0 | 64 | 128), "tile 64 or 128");
+    FORCE_TILE.store(t, std::sync::atomic::Ordering::Relaxed);
 }
 
 /// `c = epilogue(a W^T + b)` over `rows` rows.
@@ -280,10 +285,6 @@ pub fn gemm_full(
             flags |= 2 << 4;
             (xb, x_off, x_div) = (Some(buf), off, div);
         }
-        Extra::PositionalW { pos, rows } => {
-            flags |= POSW;
-            (pos_off, pos_mod) = (pos, rows);
-        }
         Extra::Resid { buf, off } => {
             flags |= RESID;
             (xb, x_off) = (Some(buf), off);
@@ -329,18 +330,8 @@ pub fn gemm_full(
     if let Some((o, sc)) = pro.norm_pose.or(pro.decode) {
         (f0, f1) = (o, sc);
     }
-    if pro.norm_pose.is_some() && pro.embed3.is_none() {
-        flags |= NORMPOSE;
-    }
     if pro.decode.is_some() {
         flags |= DECODE;
-    }
-    if let Some((buf, off, ca, cs)) = pro.noise {
-        same_extra(xb, buf);
-        xb = Some(buf);
-        flags |= NOISEMIX;
-        e_off = off;
-        (f0[0], f0[1]) = (ca, cs);
     }
     if let Some((fold, buf, off)) = pro.embed3 {
         assert!(pro.norm_pose.is_some() && fold.n_out == lin.n_in && fold.n_in == 3);

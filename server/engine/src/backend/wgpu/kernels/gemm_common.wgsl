@@ -13,12 +13,13 @@ struct Params {
     // LN: gamma and beta (weights buffer), eps; POOL: rows pooled; WT: where LN(A) goes.
     ln_g: u32, ln_b: u32, eps: f32, pool: u32,
     wt_off: u32, wt_ld: u32,
-    // NOISEMIX: extra[e_off + r k + kk]; EMBED3: the folded W^T [3, k], bias, per-scene vectors.
+    // ZOUT: the noise at extra[e_off + r 3 + c]; EMBED3 (ZOUT): W^T [3, k] and bias, and
+    // (EMBED3) the per-scene vectors in extra.
     e_off: u32, e3_w: u32, e3_b: u32, e3_x: u32,
     // LN only in the column tiles before ln_cols (0: all), a multiple of both tiles' width:
     // products of a row's normalised and raw A stacked in one dispatch.
     ln_cols: u32, _p1: u32,
-    // NORMPOSE / DECODE / EMBED3: pose offset and scale; NOISEMIX: (c_a, c_s).
+    // DECODE / EMBED3: pose offset and scale; ZOUT: (c_a, c_s).
     f0: vec4<f32>, f1: vec4<f32>,
 }
 
@@ -41,15 +42,11 @@ const RESID: u32 = 8u;
 // flags bits 4-5: 1 = extra[x_off + ((r / x_div) % x_mod) n + j], 2 = extra[x_off + rowmap[r / x_div] n + j].
 // v += w[pos_off + (r % pos_mod) n + j] (a positional table of the weights), before the mode's term.
 const POSW: u32 = 64u;
-// A prologues (applied as A is loaded; at most one of LN, POOL, NORMPOSE/NOISEMIX, EMBED3):
+// A prologues (applied as A is loaded; at most one of LN, POOL, EMBED3):
 // layer norm of each A row (statistics computed by the workgroup first, see ln_stats).
 const LN: u32 = 128u;
 // The LN'd A written to aout too, by the workgroups of the first column tile.
 const WT: u32 = 256u;
-// norm(v) = 2 (v + f0[kk]) / f1[kk] - 1 (pose columns).
-const NORMPOSE: u32 = 512u;
-// v = f0.x v + f0.y extra[e_off + r k + kk] (the noising step).
-const NOISEMIX: u32 = 1024u;
 // Epilogue: (x, y) = denorm(v), heading = pi tanh(v), as pointwise.wgsl's decode.
 const DECODE: u32 = 2048u;
 // A[r, kk] = max_q a[r pool + q, kk] (the critic's temporal max-pool).
@@ -90,8 +87,9 @@ fn row_sums(li: u32, m0: u32, centred: bool) {
         if (r < p.rows) {
             var mean = 0.0;
             if (centred) { mean = ln_mean[mm]; }
+            let base = a_index(r, 0u);
             for (var kk = e % 4u; kk < p.k; kk += 4u) {
-                let x = a[a_index(r, kk)];
+                let x = a[base + kk];
                 if (centred) { let d = x - mean; s += d * d; } else { s += x; }
             }
         }
@@ -117,6 +115,7 @@ fn ln_stats(li: u32, m0: u32) {
     workgroupBarrier();
 }
 
+// norm(v) = 2 (v + f0[col]) / f1[col] - 1 (pose column col; pointwise.wgsl's norm_pose).
 fn norm_pose(v: f32, col: u32) -> f32 {
     return 2.0 * (v + p.f0[col]) / p.f1[col] - 1.0;
 }
@@ -145,8 +144,6 @@ fn a_value(r: u32, kg: u32, mm: u32, n0: u32) -> f32 {
     }
     var v = a[a_index(r, kg)];
     if (ln_on(n0)) { v = (v - ln_mean[mm]) * ln_rstd[mm] * w[p.ln_g + kg] + w[p.ln_b + kg]; }
-    if ((f & NORMPOSE) != 0u) { v = norm_pose(v, kg); }
-    if ((f & NOISEMIX) != 0u) { v = p.f0.x * v + p.f0.y * extra[p.e_off + r * p.k + kg]; }
     return v;
 }
 

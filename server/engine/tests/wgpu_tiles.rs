@@ -1,0 +1,42 @@
+//! The two GEMM tile kernels (64 x 64 and 128 x 128) give the same bits end to end: the tiny
+//! configuration's whole device loop with every GEMM forced to one tile, then the other, with
+//! every prologue and epilogue the loop uses (layer norms, write-through, the pose head's Z,
+//! anchor init's folded first layer, the max-pool, the decode). Its own test binary: the tile
+//! override is process-wide.
+#![cfg(feature = "wgpu")]
+
+mod common;
+
+use evadrive_engine::backend::wgpu::context::AdapterPolicy;
+use evadrive_engine::backend::wgpu::ops::force_gemm_tile;
+use evadrive_engine::backend::wgpu::{PlanOptions, WgpuBackend};
+use evadrive_engine::multi_round::LoopParams;
+use evadrive_engine::{Model, SceneRequest};
+
+#[test]
+fn tile_kernels_agree_end_to_end() {
+    if common::wgpu_engine("tiny").is_none() {
+        return;
+    }
+    let model = Model::load(common::model_dir("tiny")).unwrap();
+    let m = model.manifest.clone();
+    let params = LoopParams::new(&model);
+    let reqs: Vec<SceneRequest> = [(4, 3), (2, 16), (1, 1), (3, 8)]
+        .iter()
+        .enumerate()
+        .map(|(i, &(k, g))| common::synthetic_request(&m, 90 + i as u64, k, g))
+        .collect();
+    let plan = |tile| {
+        force_gemm_tile(Some(tile));
+        // A fresh backend: recordings are cached with their tiles.
+        let gpu = WgpuBackend::new(&model, AdapterPolicy::Any).unwrap();
+        let out = gpu
+            .plan_with_stats(&params, &reqs, PlanOptions::default())
+            .0;
+        force_gemm_tile(None);
+        out.unwrap()
+    };
+    let small = plan(64);
+    let large = plan(128);
+    assert!(small == large, "64 vs 128 tile kernels differ end to end");
+}
