@@ -5,8 +5,8 @@
 # Each run replaces its own section of BENCH-GPU.md (between the "bench-gpu.sh gpu" or
 # "bench-gpu.sh lavapipe" markers): the adapter, `uptime`, the timing table, then the host side
 # per call with the dispatches, passes and copies per round (gpu-bench --host-compute).
-# Under 5 minutes once built: every gpu-bench run has a timeout (a hung device is an error, not
-# a hang). CPU=1 adds the CPU backend's time; BIN=PATH uses a prebuilt gpu-bench (no cargo);
+# Under 5 minutes on a GPU once built (lavapipe on a loaded 2-core VM: up to ~8): every
+# gpu-bench run has a timeout (a hung device is an error, not a hang). CPU=1 adds the CPU backend's time; BIN=PATH uses a prebuilt gpu-bench (no cargo);
 # EVADRIVE_WGPU_GEMM=64|128 forces one GEMM tile kernel (A/B the size threshold in ops::gemm_tile).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -19,7 +19,7 @@ command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,clocks.max.sm,me
 cpu=(); [ "${CPU:-0}" = 1 ] && cpu=(--cpu)
 if [ "${1:-}" = "--lavapipe" ]; then
   section=lavapipe
-  timeout 200 "$bin" --allow-software --model models/tiny --batches 1,8,32 --iterations 1,2,3,4 \
+  timeout 420 "$bin" --allow-software --model models/tiny --batches 1,8,32 --iterations 1,2,3,4 \
     --min-time 0.3 --cpu --markdown "$tmp/table.md"
   timeout 60 "$bin" --allow-software --model models/paper --host --batches 1,32,256 --iterations 2 \
     --min-time 1 --markdown "$tmp/host.md"
