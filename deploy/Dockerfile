@@ -42,7 +42,8 @@ COPY --from=planner /src/recipe.json recipe.json
 RUN cargo chef cook --release --locked -p evadrive-server \
         ${EVADRIVE_FEATURES:+--features "${EVADRIVE_FEATURES}"} --recipe-path recipe.json
 COPY . .
-# build.rs compiles proto/ with protox (no protoc); models/demo is embedded with include_bytes!.
+# proto/build.rs (crate evadrive-proto) compiles the .proto files with protox (no protoc);
+# models/demo is embedded with include_bytes!.
 RUN cargo build --release --locked -p evadrive-server \
         ${EVADRIVE_FEATURES:+--features "${EVADRIVE_FEATURES}"} \
     && install -m 0755 target/release/evadrive-server /usr/local/bin/evadrive-server

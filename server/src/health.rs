@@ -7,10 +7,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
+use evadrive_proto::kserve::grpc_inference_service_server::GrpcInferenceServiceServer;
+use evadrive_proto::planner::planner_server::PlannerServer;
+
 use crate::kserve::KserveService;
 use crate::planner::PlannerService;
-use crate::proto::kserve::grpc_inference_service_server::GrpcInferenceServiceServer;
-use crate::proto::planner::planner_server::PlannerServer;
 
 /// SERVING after the warm-up batch; NOT_SERVING before it, while draining and after an engine
 /// fault.

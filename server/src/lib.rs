@@ -11,7 +11,6 @@ pub mod kserve_http;
 pub mod metrics;
 pub mod model;
 pub mod planner;
-pub mod proto;
 pub mod queue;
 pub mod record;
 pub mod reload;
@@ -20,6 +19,10 @@ pub mod service;
 pub mod telemetry;
 pub mod validate;
 pub mod wire;
+
+/// The generated gRPC code and descriptor sets, in their own crate (shared with the client); the
+/// server's modules use `evadrive_proto` directly, this keeps `evadrive_server::proto` working.
+pub use evadrive_proto as proto;
 
 use std::sync::Arc;
 use std::time::Duration;

@@ -2,6 +2,7 @@
 use std::pin::Pin;
 use std::sync::Arc;
 
+use evadrive_proto::planner as pb;
 use futures::{Stream, StreamExt};
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
@@ -9,7 +10,6 @@ use tonic::{Request, Response, Status, Streaming};
 
 use crate::errors::{check_name, echo, ServeError, MAX_NAME_BYTES};
 use crate::model::{Answer, ModelDims};
-use crate::proto::planner as pb;
 use crate::queue::Delivered;
 use crate::record::Origin;
 use crate::service::{grpc_timeout, Core};

@@ -1,7 +1,9 @@
 //! Turns wire requests into engine scenes, checking every field; errors name the field.
+use evadrive_proto::planner as pb;
+use evadrive_proto::wire;
+
 use crate::errors::ServeError;
 use crate::model::ModelDims;
-use crate::proto::planner as pb;
 
 /// One scene, validated, as the engine takes it.
 pub type Scene = evadrive_engine::SceneRequest;
@@ -152,12 +154,9 @@ pub fn plan_request(dims: &ModelDims, r: &pb::PlanRequest) -> Result<Scene, Serv
     let preference = match r.preference.as_ref().and_then(|p| p.kind.as_ref()) {
         None => preset(dims, "balanced").unwrap_or([0.2; 5]),
         Some(pb::preference::Kind::Preset(p)) => {
-            let name = match pb::Preset::try_from(*p) {
-                Ok(pb::Preset::Conservative) => "conservative",
-                Ok(pb::Preset::Balanced) => "balanced",
-                Ok(pb::Preset::Aggressive) => "aggressive",
-                Ok(pb::Preset::Comfort) => "comfort",
-                _ => {
+            let name = match pb::Preset::try_from(*p).ok().and_then(wire::preset_name) {
+                Some(name) => name,
+                None => {
                     return Err(ServeError::invalid(
                         "preference.preset",
                         format!("unknown preset {p}"),

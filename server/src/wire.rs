@@ -1,44 +1,10 @@
-//! Native-API messages built from plain arrays: one place for the clients, the recorder, the
-//! benchmarks and the tests.
-use crate::proto::planner as pb;
+//! The engine's scenes as native-API requests. The message helpers themselves are
+//! `evadrive_proto::wire` (re-exported here); only the conversion from the engine's
+//! [`SceneRequest`] lives in the server, as the proto crate knows no engine types.
 use evadrive_engine::SceneRequest;
+use evadrive_proto::planner as pb;
 
-/// Little-endian f32 bytes, the wire form of image features.
-pub fn f32_le_bytes(v: &[f32]) -> Vec<u8> {
-    v.iter().flat_map(|x| x.to_le_bytes()).collect()
-}
-
-/// A scene with its `[tokens, channels]` image features sent as f32.
-pub fn scene(
-    ego_status: Vec<f32>,
-    history: Vec<f32>,
-    tokens: usize,
-    channels: usize,
-    image: &[f32],
-) -> pb::Scene {
-    pb::Scene {
-        ego_status,
-        history,
-        image_features: Some(pb::ImageFeatures {
-            tokens: tokens as u32,
-            channels: channels as u32,
-            dtype: pb::Dtype::F32 as i32,
-            data: f32_le_bytes(image),
-        }),
-    }
-}
-
-pub fn weights(w: [f32; 5]) -> pb::Preference {
-    pb::Preference {
-        kind: Some(pb::preference::Kind::Weights(pb::Weights {
-            nc: w[0],
-            dac: w[1],
-            ep: w[2],
-            ttc: w[3],
-            c: w[4],
-        })),
-    }
-}
+pub use evadrive_proto::wire::*;
 
 /// The request that plans `s` (its image features are `[tokens, channels]`).
 pub fn plan_request(

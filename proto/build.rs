@@ -1,9 +1,9 @@
-//! Compiles proto/ with protox (no system protoc) and keeps the descriptor sets (reflection; the
-//! recorder's MCAP schemas, Foxglove's included).
+//! Compiles the .proto files beside it with protox (no system protoc) and keeps the descriptor
+//! sets (reflection; the recorder's MCAP schemas, Foxglove's included).
 use std::{env, path::PathBuf};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let proto_root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../proto");
+    let proto_root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let files = [
         "evadrive/v1/planner.proto",
         // Recording-only messages (the recorder's /evadrive/trace).
