@@ -224,6 +224,8 @@ fn batch_of(inputs: &HashMap<&str, Input>) -> Result<usize, ServeError> {
 
 /// Ids and names within [`MAX_NAME_BYTES`]; requested outputs known and without duplicates
 /// (each copy would otherwise clone a whole output: a small request, a huge answer).
+///
+/// [`MAX_NAME_BYTES`]: crate::errors::MAX_NAME_BYTES
 pub(super) fn check_request_names(req: &InferRequest) -> Result<(), ServeError> {
     check_name("id", req.id)?;
     check_name("model_name", req.model_name)?;

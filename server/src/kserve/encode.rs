@@ -17,7 +17,7 @@ fn i32_bytes(v: impl IntoIterator<Item = i32>) -> Vec<u8> {
     v.into_iter().flat_map(i32::to_le_bytes).collect()
 }
 
-/// Every output of the answers, in [`OUTPUT_NAMES`] order.
+/// Every output of the answers, in [`OUTPUT_NAMES`](super::schema::OUTPUT_NAMES) order.
 pub fn outputs(dims: &ModelDims, answers: &[crate::model::Answer]) -> Vec<OutputTensor> {
     let b = answers.len() as i64;
     let (n, p) = (dims.n_candidates, dims.n_poses);

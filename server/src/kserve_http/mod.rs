@@ -29,6 +29,11 @@
 //! limit, content encoding, binary section), `request.rs` (the JSON request and its tensor data),
 //! `response.rs` (the answer's JSON and binary outputs), `error.rs` (the error answer) and
 //! `serve.rs` (the listener, plain or TLS, and graceful shutdown).
+//!
+//! [`kserve::InferRequest`]: crate::kserve::InferRequest
+//! [`kserve::OutputTensor`]: crate::kserve::OutputTensor
+//! [`kserve::infer_traced`]: crate::kserve::infer_traced
+//! [`ServeError::http_status`]: crate::errors::ServeError::http_status
 mod body;
 mod error;
 mod request;

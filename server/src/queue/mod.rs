@@ -18,8 +18,8 @@
 //! and reports the fault on [`Queue::faults`], so the server goes NOT_SERVING and exits
 //! non-zero for its orchestrator to restart it, instead of serving from a broken engine.
 //!
-//! `runner.rs` holds the engine's side of the interface ([`BatchRunner`], [`Delivered`]);
-//! `tests.rs` drives the queue with fake runners.
+//! `runner.rs` holds the interface with the engine ([`BatchRunner`], [`Fatal`]) and what a caller
+//! gets back ([`Delivered`]); `tests.rs` drives the queue with fake runners.
 mod runner;
 #[cfg(test)]
 mod tests;
