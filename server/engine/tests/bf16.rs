@@ -7,6 +7,7 @@
 
 mod common;
 
+use common::golden_check::rel_err;
 use common::Golden;
 use evadrive_engine::backend::cpu::bf16::{caps, Isa};
 use evadrive_engine::backend::cpu::CpuBackend;
@@ -27,7 +28,7 @@ fn kernels() -> Vec<Isa> {
         } else {
             let why = match isa {
                 Isa::Amx => caps().amx_note,
-                _ => "the CPU has no AVX512-BF16",
+                _ => "the CPU has no AVX512-BF16 (or the kernel failed its start-up self-check)",
             };
             eprintln!("\n*** SKIPPED the {} kernel: {why} ***\n", isa.label());
         }
@@ -40,16 +41,6 @@ fn engine(config: &str, isa: Isa) -> Engine {
     let backend = CpuBackend::with_isa(&model, isa);
     assert_eq!(backend.isa(), Some(isa));
     Engine::with_backend(&model, Box::new(backend))
-}
-
-fn rel_err(x: &[f32], reference: &[f64]) -> f64 {
-    assert_eq!(x.len(), reference.len());
-    let scale = reference.iter().fold(1.0f64, |m, v| m.max(v.abs()));
-    x.iter()
-        .zip(reference)
-        .map(|(&a, &b)| (a as f64 - b).abs())
-        .fold(0.0, f64::max)
-        / scale
 }
 
 /// Round 0 is always compared; a later round only while every earlier round chose the golden's

@@ -8,7 +8,7 @@ use super::Golden;
 use evadrive_engine::SceneResult;
 
 /// `max|x - ref| / max(max|ref|, 1)`.
-fn rel_err(x: &[f32], reference: &[f64]) -> f64 {
+pub fn rel_err(x: &[f32], reference: &[f64]) -> f64 {
     assert_eq!(x.len(), reference.len());
     let scale = reference.iter().fold(1.0f64, |m, v| m.max(v.abs()));
     x.iter()
