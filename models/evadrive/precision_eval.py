@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import subprocess
 import tempfile
@@ -46,7 +47,7 @@ class PrecisionServer(ev.Server):
 def compare(model: Path, n_scenes: int, seeds, workers: int, log_dir: Path) -> dict:
     items = ev.held_out(n_scenes)
     worlds = [sc for sc, _ in items]
-    out = {"model": str(model), "n_scenes": n_scenes, "seeds": list(seeds), "machine": platform.machine(),
+    out = {"model": str(model.relative_to(ROOT)) if model.is_relative_to(ROOT) else str(model), "n_scenes": n_scenes, "seeds": list(seeds), "machine": platform.machine(),
            "cpu": _cpu_name()}
     plans, info = {}, {}
     for precision in ("f32", "bf16"):
@@ -108,6 +109,7 @@ def report(res: dict, out: Path, command: str) -> None:
         "| bf16 | " + " | ".join(f"{res['mean']['bf16'][k]:.4f}" for k in ev.KEYS) + " |",
         "| bf16 - f32 | " + " | ".join(f(res["diff"][k]) for k in ev.KEYS) + " |",
         "",
+        f"- kernels: f32 `{res['info']['f32']['backend']}`, bf16 `{res['info']['bf16']['backend']}` (ModelInfo's backend)",
         f"- final index agrees with f32: {100 * res['final_index_agreement']:.1f}% of plans",
         f"- every round's Pareto front agrees (as a set): {100 * res['front_agreement']:.1f}%",
         f"- where the final index agrees: worst trajectory difference "
@@ -133,7 +135,8 @@ def main(argv=None):
     seeds = [int(s) for s in a.seeds.split(",")]
     with tempfile.TemporaryDirectory() as logs:
         res = compare(a.model, a.n_scenes, seeds, a.workers, Path(logs))
-    cmd = (f".venv/bin/python -m evadrive.precision_eval --model {a.model.relative_to(ROOT) if a.model.is_relative_to(ROOT) else a.model}"
+    isa = os.environ.get("EVADRIVE_CPU_ISA", "")
+    cmd = ((f"EVADRIVE_CPU_ISA={isa} " if isa else "") + f".venv/bin/python -m evadrive.precision_eval --model {a.model.relative_to(ROOT) if a.model.is_relative_to(ROOT) else a.model}"
            f" --n-scenes {a.n_scenes} --seeds {a.seeds}")
     report(res, a.out, cmd)
     print((a.out / "PRECISION.md").read_text())
