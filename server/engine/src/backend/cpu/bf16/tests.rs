@@ -155,7 +155,7 @@ fn gemm_rows_independent_and_deterministic() {
 }
 
 /// The hardware kernels against the emulation: the same arithmetic is intended (pairs,
-/// odd product first); reported, not asserted, as AMX's internal order is not specified.
+/// odd product first); bit equality is reported, closeness asserted.
 #[test]
 fn hardware_vs_emulated() {
     let (m, k, n) = (64, 256, 64);
@@ -173,6 +173,20 @@ fn hardware_vs_emulated() {
             "{}: {same}/{} outputs bit-identical to the emulation",
             isa.label(),
             m * n
+        );
+        // Bits may differ (AMX's internal order is not specified) but not values: both sum the
+        // same bf16 products in float32, |x|, |w| <= 1, so each is within (k + 2) u k of exact
+        // (u = EPSILON / 2), and they are within twice that of each other.
+        let bound = (k as f32 + 2.0) * f32::EPSILON * k as f32;
+        let worst = got
+            .iter()
+            .zip(&want)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f32::max);
+        assert!(
+            worst <= bound,
+            "{}: worst difference {worst} > {bound}",
+            isa.label()
         );
     }
 }
