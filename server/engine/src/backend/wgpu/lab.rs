@@ -94,7 +94,7 @@ impl KernelLab {
         };
         let map = self.buffer(&[0u32]);
         let mut rec = Recorder::default();
-        ops::gemm_with_tile(
+        ops::gemm_full(
             &mut rec,
             &wb,
             &map,
@@ -104,6 +104,7 @@ impl KernelLab {
             Mat::at(&cb, c.off, c.ld),
             flags,
             ex,
+            ops::Prologue::default(),
             tile,
         );
         self.run(rec, &cb)

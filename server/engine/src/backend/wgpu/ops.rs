@@ -181,23 +181,6 @@ pub fn gemm(
     extra: Extra<'_>,
 ) {
     let tile = gemm_tile(rows, lin.n_out as usize);
-    gemm_with_tile(rec, weights, rowmap, lin, rows, a, c, flags, extra, tile);
-}
-
-/// `gemm` with the tile (64 or 128) chosen by the caller.
-#[allow(clippy::too_many_arguments)]
-pub fn gemm_with_tile(
-    rec: &mut Recorder,
-    weights: &Buffer,
-    rowmap: &Buffer,
-    lin: Lin,
-    rows: usize,
-    a: Mat<'_>,
-    c: Mat<'_>,
-    flags: u32,
-    extra: Extra<'_>,
-    tile: u32,
-) {
     gemm_full(
         rec,
         weights,
