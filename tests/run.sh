@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The project's test command: builds the workspace, then runs the model contract tests (Python),
 # the Rust tests, and the service tests that drive the real server binary over loopback
-# (tests/server; tests/record: recording, clients, replay, load generator).
+# (tests/api, tests/model, tests/tools, tests/recording, tests/deploy; tests/harness is their package).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # What the tests need from Debian, installed when missing (as root, or through sudo): python3-venv
@@ -19,6 +19,6 @@ bash tests/setup-python.sh
 cargo build --release --workspace --all-targets
 .venv/bin/python -m pytest -q models/tests
 cargo test --workspace --release
-.venv/bin/python -m pytest -q tests/server
-.venv/bin/python -m pytest -q tests/record
+.venv/bin/python -m pytest -q tests/api tests/model
+.venv/bin/python -m pytest -q tests/tools tests/recording
 .venv/bin/python -m pytest -q tests/deploy

@@ -2,7 +2,7 @@
 """Writes proto/foxglove/*.proto (SceneUpdate and what it imports) from the descriptors of PyPI's
 foxglove-schemas-protobuf, so the field numbers are the published ones. Run from the repo root:
     .venv/bin/python proto/foxglove/generate.py
-tests/record/test_foxglove_schema.py checks the committed files still match the package."""
+tests/recording/test_foxglove_schema.py checks the committed files still match the package."""
 import sys, importlib
 from google.protobuf import descriptor_pb2
 from google.protobuf.descriptor import FieldDescriptor as F

@@ -11,7 +11,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from conftest import COMPOSE, DASHBOARD, ROOT, compose_cli
+from harness.paths import COMPOSE, DASHBOARD, ROOT
+
+from harness.deploy import compose_cli
 
 GRAFANA_ENV_EXAMPLE = COMPOSE / "grafana.env.example"
 

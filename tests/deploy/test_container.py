@@ -11,7 +11,6 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 import tempfile
 import time
 import urllib.parse
@@ -22,11 +21,10 @@ import grpc
 import pytest
 import yaml
 
-from conftest import ALERTS, BINARY, COMPOSE, DEPLOY, ROOT
+from harness.paths import ALERTS, BINARY, COMPOSE, DEPLOY, ROOT
 
-sys.path.insert(0, str(ROOT / "tests" / "server"))
-from harness import Server, free_port, health_pb2, health_pb2_grpc, planner_pb2, planner_pb2_grpc  # noqa: E402
-from scenes import demo_scenes, request, scene_arrays  # noqa: E402
+from harness import Server, free_port, health_pb2, health_pb2_grpc, planner_pb2, planner_pb2_grpc
+from harness.scenes import demo_scenes, request, scene_arrays
 
 IMAGE = "localhost/evadrive-server:test"
 BASE = "docker.io/library/debian:bookworm-slim"

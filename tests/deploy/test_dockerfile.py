@@ -5,7 +5,9 @@ The image itself is built and run in test_container.py; this is lint and structu
 import re
 import subprocess
 
-from conftest import DEPLOY, ROOT, tool
+from harness.paths import DEPLOY, ROOT
+
+from harness.deploy import tool
 
 DOCKERFILE = DEPLOY / "Dockerfile"
 

@@ -11,7 +11,11 @@ import kubernetes_validate
 import pytest
 import yaml
 
-from conftest import K8S, load_all, tool
+from harness.paths import K8S
+
+# Oldest and newest Kubernetes we claim (native gRPC probes are GA since 1.27).
+
+from harness.deploy import load_all, tool
 
 # Oldest and newest Kubernetes we claim (native gRPC probes are GA since 1.27).
 K8S_VERSIONS = ["1.29.0", "1.37.0"]

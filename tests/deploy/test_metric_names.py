@@ -8,7 +8,6 @@ import os
 import re
 import socket
 import subprocess
-import sys
 import tempfile
 import time
 import urllib.request
@@ -17,7 +16,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from conftest import ALERTS, BINARY, DASHBOARD, K8S, ROOT
+from harness.paths import ALERTS, BINARY, DASHBOARD, K8S, ROOT
 
 NAME = re.compile(r"(?<![A-Za-z0-9_:])(evadrive_[A-Za-z0-9_]+)")
 # Series Prometheus itself makes, not the server.
@@ -84,19 +83,13 @@ def exported(text):
 
 
 def stub_modules():
-    """Python stubs of proto/evadrive/v1/planner.proto, or None without grpcio-tools."""
+    """Python stubs of proto/evadrive/v1/planner.proto (the harness's), or None without grpcio-tools."""
     try:
         import grpc  # noqa: F401
-        from grpc_tools import protoc
+        import grpc_tools  # noqa: F401
     except ImportError:
         return None
-    out = Path(tempfile.mkdtemp(prefix="evadrive-deploy-stubs-"))
-    include = Path(protoc.__file__).parent / "_proto"
-    rc = protoc.main(["protoc", f"-I{ROOT / 'proto'}", f"-I{include}", f"--python_out={out}",
-                      f"--grpc_python_out={out}", "evadrive/v1/planner.proto"])
-    assert rc == 0
-    sys.path.insert(0, str(out))
-    from evadrive.v1 import planner_pb2, planner_pb2_grpc
+    from harness import planner_pb2, planner_pb2_grpc
     return planner_pb2, planner_pb2_grpc
 
 

@@ -4,7 +4,9 @@ import subprocess
 
 import yaml
 
-from conftest import ALERTS, COMPOSE, K8S, tool
+from harness.paths import ALERTS, COMPOSE, K8S
+
+from harness.deploy import tool
 
 
 def promtool(*args, cwd=None):

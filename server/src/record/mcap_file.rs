@@ -22,7 +22,7 @@ use super::descriptors::schema_set;
 /// as it compresses it (only the chunk's message index is held), but a chunk is readable only
 /// once closed: a killed server loses the open one. Larger chunks do not pay: from 256 KiB to
 /// 16 MiB the ratio moved by under 0.5% on the demo and paper scene sets
-/// (tests/record/compression_ratio.py), as requests share little with each other; 1 MiB holds
+/// (tests/recording/compression_ratio.py), as requests share little with each other; 1 MiB holds
 /// about two paper-size requests (0.5 MiB of features each) or about 60 demo ones.
 pub const CHUNK_BYTES: u64 = 1 << 20;
 

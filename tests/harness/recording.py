@@ -7,7 +7,7 @@ from pathlib import Path
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from conftest import CLIENT
+from .paths import CLIENT
 
 
 def files(d):

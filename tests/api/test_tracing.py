@@ -17,7 +17,7 @@ from opentelemetry.proto.collector.trace.v1 import trace_service_pb2, trace_serv
 from opentelemetry.proto.trace.v1 import trace_pb2
 
 from harness import Server, planner_pb2
-from scenes import golden, request, scene_arrays
+from harness.scenes import golden, request, scene_arrays
 
 PLAN = "evadrive.v1.Planner/Plan"
 INFER = "inference.GRPCInferenceService/ModelInfer"

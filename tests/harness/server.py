@@ -13,8 +13,7 @@ import grpc
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-ROOT = Path(__file__).resolve().parents[2]
-BINARY = Path(os.environ.get("EVADRIVE_SERVER_BIN", ROOT / "target" / "release" / "evadrive-server"))
+from .paths import BINARY, ROOT
 
 
 def _generate_stubs():

@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import ROOT
+from harness.paths import ROOT
 from harness import Server
-from scenes import golden, scene_arrays
+from harness.scenes import golden, scene_arrays
 
 import evadrive_client
 from evadrive_client import API_VERSION, PRESETS, SERVICE, Planner, __version__

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from harness import planner_pb2
-from scenes import golden, request, scene_arrays
+from harness.scenes import golden, request, scene_arrays
 
 
 def good():

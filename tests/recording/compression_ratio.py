@@ -3,7 +3,7 @@ bytes on disk of each setting over the uncompressed recording of the same reques
 recorder thread's CPU time per uncompressed MiB, and (re-writing the uncompressed recording
 with PyPI's mcap writer) how the ratio moves with the chunk size.
 
-    .venv/bin/python tests/record/compression_ratio.py [--paper-requests 60]
+    cd tests && ../.venv/bin/python -m recording.compression_ratio [--paper-requests 60]
 
 Every request carries a different scene (the same features twice in one chunk would compress
 away and flatter the ratio): demo, the 100 held-out scenes of models/scenes/demo.safetensors;
@@ -14,17 +14,14 @@ import argparse
 import io
 import os
 import platform
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent / "server"))
-from harness import ROOT, Server, planner_pb2 as pb  # noqa: E402
-from scenes import demo_scenes, golden, request, scene_arrays  # noqa: E402
+from harness import ROOT, Server, planner_pb2 as pb
+from harness.scenes import demo_scenes, golden, request, scene_arrays
 
 PRESETS = [pb.PRESET_BALANCED, pb.PRESET_AGGRESSIVE, pb.PRESET_CONSERVATIVE, pb.PRESET_COMFORT]
 

@@ -10,7 +10,7 @@ import json
 import subprocess
 import time
 
-from conftest import LOADTEST
+from harness.paths import LOADTEST
 from harness import Server
 
 VEHICLES, HZ, SOAK, WINDOW, WARM = 10, 10, 40, 2, 6

@@ -7,10 +7,10 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import ROOT
+from harness.paths import ROOT
 from harness import Server
-import record_helpers as rh
-from scenes import golden, scene_arrays
+from harness import recording as rh
+from harness.scenes import golden, scene_arrays
 
 from evadrive_client import AsyncPlanner, Plan, Planner, PlannerError  # noqa: E402
 

@@ -7,7 +7,7 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from harness import Server, free_port, planner_pb2 as pb
-import record_helpers as rh
+from harness import recording as rh
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +35,7 @@ def test_info_health_and_plan(rec_server):
 def test_plan_from_json_file_and_from_a_recording(rec_server, tmp_path):
     s, d = rec_server
     import numpy as np
-    from scenes import golden, scene_arrays
+    from harness.scenes import golden, scene_arrays
     ego, hist, img = scene_arrays(golden("tiny"), 2)
     f = tmp_path / "scene.json"
     f.write_text(json.dumps({"ego_status": ego.tolist(), "history": hist.tolist(), "image_features": img.tolist()}))

@@ -9,7 +9,7 @@ import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from harness import Server
-from scenes import golden, request, scene_arrays
+from harness.scenes import golden, request, scene_arrays
 
 
 def test_metrics_pass_promtool_and_count_requests(server):

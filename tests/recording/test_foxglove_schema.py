@@ -6,7 +6,7 @@ from pathlib import Path
 
 from google.protobuf import descriptor_pb2
 
-from conftest import ROOT
+from harness.paths import ROOT
 
 
 def _ours():

@@ -18,7 +18,7 @@ import pytest
 from grpc_health.v1 import health_pb2
 
 from harness import Server, planner_pb2
-from scenes import golden, request, scene_arrays
+from harness.scenes import golden, request, scene_arrays
 
 
 def tiny_request(**kw):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from harness import planner_pb2
-from scenes import golden, request, scene_arrays, trajectory
+from harness.scenes import golden, request, scene_arrays, trajectory
 
 
 def stack(g, scenes):

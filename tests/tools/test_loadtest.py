@@ -3,7 +3,7 @@ import csv
 import json
 import subprocess
 
-from conftest import LOADTEST
+from harness.paths import LOADTEST
 from harness import Server
 
 

@@ -4,7 +4,7 @@ from pathlib import Path
 import numpy as np
 from safetensors.numpy import load_file
 
-from harness import planner_pb2
+from .server import planner_pb2
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -18,7 +18,7 @@ from safetensors.numpy import load_file, save_file
 
 from evadrive.export import model_version
 from harness import ROOT, Server, planner_pb2
-from scenes import golden, request, scene_arrays
+from harness.scenes import golden, request, scene_arrays
 
 TINY = ROOT / "models" / "tiny"
 

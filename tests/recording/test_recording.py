@@ -7,13 +7,13 @@ import time
 import numpy as np
 import pytest
 
-from conftest import ARTIFACTS
+from harness.paths import ARTIFACTS
 from harness import Server, planner_pb2 as pb
-import record_helpers as rh
+from harness import recording as rh
 
 
-from scenes import golden, request, scene_arrays
-from scenes import request as make_request   # `request` is pytest's in the parametrized fixture
+from harness.scenes import golden, request, scene_arrays
+from harness.scenes import request as make_request   # `request` is pytest's in the parametrized fixture
 
 
 # --record-compression as given (None: the flag left out, zstd by default) and the chunk

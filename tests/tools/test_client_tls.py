@@ -9,7 +9,7 @@ import urllib.request
 import pytest
 
 from harness import BINARY, Server
-import record_helpers as rh
+from harness import recording as rh
 
 
 def _openssl(*args):

@@ -7,7 +7,7 @@ import grpc
 import numpy as np
 
 from harness import Server
-from scenes import golden, request, scene_arrays, trajectory
+from harness.scenes import golden, request, scene_arrays, trajectory
 
 
 def paper_requests(n, k=4):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from harness import planner_pb2
-from scenes import demo_scenes, golden, request, scene_arrays, trajectory
+from harness.scenes import demo_scenes, golden, request, scene_arrays, trajectory
 
 PRESETS = ["conservative", "balanced", "aggressive", "comfort"]
 
