@@ -17,7 +17,11 @@ pub mod reload;
 pub mod retention;
 pub mod service;
 pub mod telemetry;
+#[cfg(test)]
+mod test_model;
 pub mod validate;
+#[cfg(test)]
+mod validate_tests;
 pub mod wire;
 
 /// The generated gRPC code and descriptor sets, in their own crate (shared with the client); the

@@ -18,6 +18,8 @@
 //! transport's request -> validated scenes), `encode.rs` (answers -> output tensors), `infer.rs`
 //! (the transport-neutral inference and metadata) and `grpc.rs` (the gRPC service).
 mod decode;
+#[cfg(test)]
+mod decode_tests;
 mod encode;
 mod grpc;
 mod infer;
