@@ -5,7 +5,7 @@
 
 Every plan comes from the gRPC server (started here on loopback from `target/release/
 evadrive-server --model MODEL` unless `--addr` names a running one); Python only rebuilds each
-world scene (`world.generate`) and scores trajectories (`scorer.score`). Reported, per setting,
+world scene (`labelled.generate`) and scores trajectories (`scorer.score`). Reported, per setting,
 the mean PDMS and every sub-score over scenes x seeds:
 - K = 1..4 at the balanced preset, with the mean Pareto-front size of each round (Table 6);
 - the four presets at the model's default K (Table 7);
@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from . import scenes as scene_sets
-from . import scorer, world
+from . import labelled, scorer, world
 from .expert import constant_velocity
 
 ROOT = Path(__file__).resolve().parent.parent.parent
@@ -130,7 +130,7 @@ def custom_weights() -> list:
 def _make_world(args):
     split, i = args
     from . import features
-    sc = world.generate(split, i)
+    sc = labelled.generate(split, i)
     return sc, features.encode(sc)
 
 

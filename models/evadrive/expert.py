@@ -6,7 +6,7 @@ Public API:
 - `solve(scene) -> (plan [8, 3], progress_bound)`: the proposal with the best PDMS (ties: more
   progress), and EP's normaliser: the largest progress of the proposals with NC = DAC = 1
   (any proposal's if none is safe), as NAVSIM normalises by PDM-Closed.
-- `plan(scene) -> [8, 3]`: the expert plan (scene.expert, computed by world.generate).
+- `plan(scene) -> [8, 3]`: the expert plan (scene.expert, computed by labelled.generate).
 - `constant_velocity(scene) -> [8, 3]`: the constant-velocity baseline.
 
 Each proposal follows the route lane: the lateral offset from the route centreline blends from

@@ -4,7 +4,7 @@
 
 Layout: the scene part of README §12, `scene.{s}.ego_status [E]`, `scene.{s}.history [M_h, 3]`,
 `scene.{s}.image_features [L, D_f]` (float32, exactly what a gRPC scene carries), plus
-`scene.{s}.world_index` (int64 [1]: `world.generate(split, index)` rebuilds the world scene, for
+`scene.{s}.world_index` (int64 [1]: `labelled.generate(split, index)` rebuilds the world scene, for
 the scorer and the pictures) and `scene.{s}.expert` (float32 [P, 3], the expert plan).
 Metadata: `{"config", "split", "n_scenes", "format_version": "1"}`.
 `read(path) -> (metadata, [dict per scene])`.
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import features, st_io, world
+from . import features, labelled, st_io
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def write(path, split: str = "test", n: int = 100, config: str = "demo") -> Path:
     tensors = {}
     for s in range(n):
-        sc = world.generate(split, s)
+        sc = labelled.generate(split, s)
         f = features.encode(sc)
         for k, v in f.items():
             tensors[f"scene.{s}.{k}"] = np.asarray(v, dtype="<f4")

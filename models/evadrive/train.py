@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from .expert import constant_velocity
-from . import expert, features, pareto, scorer, world
+from . import expert, features, labelled, pareto, scorer
 from .config import CONFIGS, PRESETS
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -57,7 +57,7 @@ LIST_T = 0.05          # ListNet temperature on wbar . r (rewards in [0, 1])
 
 def _make(args):
     split, i = args
-    sc = world.generate(split, i)
+    sc = labelled.generate(split, i)
     f = features.encode(sc)
     props = expert.proposals(sc)
     sp = scorer.score(sc, props)

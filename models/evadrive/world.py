@@ -1,10 +1,11 @@
 """A seeded synthetic driving world (numpy only): the scenes the demo model trains and is scored on.
 
-Public API (used by train.py and the evaluation script):
-- `generate(split, index) -> Scene`: scene `index` of split `"train"`, `"val"` or `"test"`; the
+Public API (used by labelled.py, which labels each scene with the expert's plan):
+- `build(split, index) -> Scene`: scene `index` of split `"train"`, `"val"` or `"test"`; the
   numpy seed is `SPLITS[split] + index`, so a scene is rebuilt exactly from (split, index).
-  The scene already holds the expert's plan (`scene.expert`, expert.py) and the EP normaliser
-  (`scene.progress_bound`).
+  Its `expert` and `progress_bound` are left unset: `labelled.generate(split, index)` is the
+  scene with them (the expert, expert.py, plans over this module's geometry, so this module
+  does not import it).
 - `Scene`: everything the scorer, the feature encoder and the pictures need, in the ego frame at
   t = 0 (x forward, y left, heading counter-clockwise, metres, radians, as README §1).
 - Geometry helpers shared with scorer/features: `project(polyline, cum, pts)`, `box_corners`,
@@ -172,15 +173,8 @@ def _curvature(g, s):
     return sign * ramp / radius, sign, radius
 
 
-def generate(split: str, index: int) -> Scene:
-    """Scene `index` of `split` (seed SPLITS[split] + index), with its expert plan."""
-    from . import expert
-    scene = _build(split, index)
-    scene.expert, scene.progress_bound = expert.solve(scene)
-    return scene
-
-
-def _build(split: str, index: int) -> Scene:
+def build(split: str, index: int) -> Scene:
+    """Scene `index` of `split` (seed SPLITS[split] + index), without its expert plan."""
     if split not in SPLITS:
         raise ValueError(f"split must be one of {list(SPLITS)}")
     g = np.random.default_rng(SPLITS[split] + int(index))

@@ -7,7 +7,7 @@ import numpy as np
 import torch  # noqa: E402  (a required dependency: missing it must fail, not skip)
 import scipy  # noqa: E402,F401  (required, see models/requirements.txt)
 
-from evadrive import export, features, scenes, scorer, world  # noqa: E402
+from evadrive import export, features, labelled, scenes, scorer  # noqa: E402
 from evadrive.config import DEMO, PRESETS  # noqa: E402
 from evadrive.planner import Request, plan  # noqa: E402
 from evadrive.expert import constant_velocity  # noqa: E402
@@ -20,7 +20,7 @@ def test_scene_file_matches_the_world():
     meta, rows = scenes.read(MODELS / "scenes" / "demo.safetensors")
     assert meta["config"] == "demo" and meta["split"] == "test" and len(rows) == int(meta["n_scenes"])
     for s in (0, 5):
-        sc = world.generate(meta["split"], int(rows[s]["world_index"][0]))
+        sc = labelled.generate(meta["split"], int(rows[s]["world_index"][0]))
         f = features.encode(sc)
         for k in ("ego_status", "history", "image_features"):
             np.testing.assert_array_equal(rows[s][k], f[k])
@@ -36,7 +36,7 @@ def test_demo_loads_and_beats_constant_velocity():
                     2, cfg.default_guidance, i) for i, r in enumerate(rows)]
     torch.set_num_threads(1)
     res = plan(actor, critic, reqs, dtype=torch.float32, trace=False)
-    worlds = [world.generate(meta["split"], int(r["world_index"][0])) for r in rows]
+    worlds = [labelled.generate(meta["split"], int(r["world_index"][0])) for r in rows]
     model = np.mean([scorer.score(w, q.trajectory)["PDMS"] for w, q in zip(worlds, res)])
     cv = np.mean([scorer.score(w, constant_velocity(w))["PDMS"] for w in worlds])
     assert model > cv + 0.08, (model, cv)   # measured: 0.753 vs 0.626 (README §17)

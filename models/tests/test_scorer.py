@@ -4,7 +4,7 @@ import pytest
 
 import scipy  # noqa: E402,F401  (required, see models/requirements.txt)
 
-from evadrive import expert, features, scorer, world  # noqa: E402
+from evadrive import expert, features, labelled, scorer  # noqa: E402
 from evadrive.world import TIME_GRID, Scene  # noqa: E402
 
 T = 0.5 * np.arange(1, 9)
@@ -134,10 +134,10 @@ def test_pdms_formula_and_batch():
 
 
 def test_world_is_seeded_and_splits_differ():
-    a, b = world.generate("test", 3), world.generate("test", 3)
+    a, b = labelled.generate("test", 3), labelled.generate("test", 3)
     np.testing.assert_array_equal(a.agents, b.agents)
     np.testing.assert_array_equal(a.expert, b.expert)
-    c = world.generate("train", 3)
+    c = labelled.generate("train", 3)
     assert not (np.array_equal(a.ref, c.ref) and a.ego_speed == c.ego_speed)
     assert a.history.shape == (4, 3) and np.all(a.history[-1] == 0)
     assert 0 <= a.ego_speed <= 20 and a.command in (0, 1, 2)
@@ -146,7 +146,7 @@ def test_world_is_seeded_and_splits_differ():
 def test_expert_beats_constant_velocity():
     pdms_e, pdms_cv = [], []
     for i in range(12):
-        sc = world.generate("val", i)
+        sc = labelled.generate("val", i)
         pdms_e.append(scorer.score(sc, expert.plan(sc))["PDMS"])
         v = sc.ego_speed
         pdms_cv.append(scorer.score(sc, np.stack([v * T, 0 * T, 0 * T], -1))["PDMS"])
@@ -155,7 +155,7 @@ def test_expert_beats_constant_velocity():
 
 
 def test_features_fixed_projection():
-    sc = world.generate("val", 1)
+    sc = labelled.generate("val", 1)
     f = features.encode(sc)
     assert f["ego_status"].shape == (8,) and f["history"].shape == (4, 3)
     assert f["image_features"].shape == (features.N_TOKENS, features.D_FEATURE) == (32, 32)
