@@ -24,23 +24,24 @@ from pathlib import Path
 
 import numpy as np
 
+from . import eval_serving
 from . import evaluate as ev
 
 ROOT = ev.ROOT
 
 
-class PrecisionServer(ev.Server):
-    """evaluate.Server with `--precision`."""
+class PrecisionServer(eval_serving.Server):
+    """eval_serving.Server with `--precision`."""
 
     def __init__(self, model: Path, log: Path, precision: str):
         binary = ROOT / "target" / "release" / "evadrive-server"
         if not binary.exists():
             raise SystemExit(f"{binary} is missing: run `cargo build --release -p evadrive-server` first")
-        self.addr = f"127.0.0.1:{ev._free_port()}"
+        self.addr = f"127.0.0.1:{eval_serving._free_port()}"
         self.log = open(log, "w")
         self.proc = subprocess.Popen(
             [str(binary), "--model", str(model), "--addr", self.addr, "--precision", precision,
-             "--metrics-addr", f"127.0.0.1:{ev._free_port()}"],
+             "--metrics-addr", f"127.0.0.1:{eval_serving._free_port()}"],
             stdout=self.log, stderr=subprocess.STDOUT)
 
 
