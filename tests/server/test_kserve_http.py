@@ -1,29 +1,19 @@
 """KServe v2 over HTTP/JSON (--http-addr): tritonclient.http unchanged, JSON and binary tensors,
-equal bit for bit to the gRPC KServe answer; the README's curl lines; every bad-input class of
-the gRPC KServe tests with the protocol's HTTP codes; oversized bodies; the token, TLS,
-metrics, recording, overload, deadlines and SIGTERM."""
-import concurrent.futures as cf
-import glob
+equal bit for bit to the gRPC KServe answer; every bad-input class of the gRPC KServe tests with
+the protocol's HTTP codes; framing errors and oversized bodies. The README's lines are
+test_kserve_http_readme.py; the token, TLS, recording, overload, deadlines and SIGTERM
+test_kserve_http_serving.py."""
 import gzip
 import http.client
 import json
-import os
-import re
-import signal
-import ssl
 import subprocess
-import time
 import zlib
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from harness import ROOT, Server
-from scenes import golden, scene_arrays
-
-OUTPUTS = ["trajectory", "final_index", "final_rewards", "candidates", "rewards", "pareto_rank",
-           "crowding_distance"]
+from harness import Server
+from kserve_http_calls import OUTPUTS, batch, call, grpc_answer, http_client, http_inputs, infer_json, post, same
 
 
 @pytest.fixture(scope="module")
@@ -31,49 +21,6 @@ def hserver():
     s = Server(http=True)
     yield s
     assert s.stop() == 0, s.logs()
-
-
-def batch(config="tiny", scenes=(0, 1, 2)):
-    """[(name, array, datatype)] of a batch of golden scenes with every optional input."""
-    g = golden(config)
-    arrays = [scene_arrays(g, s) for s in scenes]
-    ego, hist, img = [np.stack([a[i] for a in arrays]).astype(np.float32) for i in range(3)]
-    n = len(scenes)
-    prefs = np.array([[0.4, 0.2, 0.1, 0.2, 0.1], [0.2] * 5, [0.1, 0.2, 0.4, 0.1, 0.2]] * n, np.float32)[:n]
-    return [("ego_status", ego, "FP32"), ("history", hist, "FP32"), ("image_features", img, "FP32"),
-            ("preference", prefs, "FP32"), ("iterations", np.array([1, 2, 4] * n, np.int32)[:n], "INT32"),
-            ("guidance", np.array([2, 0, 3] * n, np.int32)[:n], "INT32"),
-            ("seed", np.array([5, 6, 2**63 + 7] * n, np.uint64)[:n], "UINT64")]
-
-
-def grpc_answer(s, tensors):
-    import tritonclient.grpc as tg
-    inputs = []
-    for name, arr, dt in tensors:
-        t = tg.InferInput(name, list(arr.shape), dt)
-        t.set_data_from_numpy(arr)
-        inputs.append(t)
-    res = tg.InferenceServerClient(s.addr).infer("evadrive", inputs)
-    return {n: res.as_numpy(n) for n in OUTPUTS}
-
-
-def http_client(s, **kw):
-    import tritonclient.http as th
-    return th.InferenceServerClient(s.http_addr, **kw)
-
-
-def http_inputs(tensors, binary):
-    import tritonclient.http as th
-    out = []
-    for i, (name, arr, dt) in enumerate(tensors):
-        t = th.InferInput(name, list(arr.shape), dt)
-        t.set_data_from_numpy(arr, binary_data=binary if isinstance(binary, bool) else binary(i))
-        out.append(t)
-    return out
-
-
-def same(a, b):
-    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
 
 
 def test_tritonclient_http_json_and_binary_equal_grpc_bit_for_bit(hserver):
@@ -121,104 +68,6 @@ def test_tritonclient_http_json_and_binary_equal_grpc_bit_for_bit(hserver):
     # Metrics: one series per API.
     assert hserver.metric("evadrive_requests_total", api="kserve_http", code="OK") >= 3 * 5
     assert hserver.metric("evadrive_request_duration_seconds_count", api="kserve_http", iterations="4") >= 5
-
-
-def call(addr, method, path, body=b"", headers=None, tls_context=None):
-    """(status, headers with lower-case names, body) of one request on a fresh connection."""
-    host, port = addr.rsplit(":", 1)
-    conn = (http.client.HTTPSConnection(host, int(port), context=tls_context, timeout=30) if tls_context
-            else http.client.HTTPConnection(host, int(port), timeout=30))
-    try:
-        conn.request(method, path, body=body, headers=headers or {})
-        r = conn.getresponse()
-        return r.status, {k.lower(): v for k, v in r.getheaders()}, r.read()
-    finally:
-        conn.close()
-
-
-def infer_json(tensors, **extra):
-    return {"inputs": [{"name": n, "datatype": dt, "shape": list(a.shape), "data": a.ravel().tolist()}
-                       for n, a, dt in tensors], **extra}
-
-
-def post(s, doc, path="/v2/models/evadrive/infer", headers=None, raw=None):
-    body = raw if raw is not None else json.dumps(doc).encode()
-    return call(s.http_addr, "POST", path, body, {"Content-Type": "application/json", **(headers or {})})
-
-
-def readme_section():
-    text = (ROOT / "README.md").read_text()
-    m = re.search(r"^## From any language\n(.*?)(?=^## )", text, re.S | re.M)
-    assert m, "README.md has no '## From any language' section"
-    return m.group(1)
-
-
-def readme_blocks():
-    """The section's indented shell blocks, each a list of lines."""
-    blocks, cur = [], None
-    for line in readme_section().splitlines():
-        if line.startswith("    "):
-            cur = cur if cur is not None else []
-            cur.append(line[4:])
-        elif line.strip() and cur is not None:
-            blocks.append(cur)
-            cur = None
-    return blocks + ([cur] if cur else [])
-
-
-def test_the_readme_curl_lines_work_as_written():
-    """The README's shell lines, run by bash as written, against the embedded demo model (what
-    the README's server serves), with only the address swapped; the answer is the gRPC one."""
-    (block,) = [b for b in readme_blocks() if any(l.startswith("curl ") for l in b)]
-    script = "\n".join(l for l in block if not l.startswith("cargo "))
-    assert "curl" in script and "/infer" in script, script
-    s = Server(model=None, http=True)
-    try:
-        out = subprocess.run(["bash", "-euo", "pipefail", "-c", script.replace("127.0.0.1:8000", s.http_addr)],
-                             capture_output=True, text=True, timeout=60)
-        assert out.returncode == 0, out.stderr
-        docs, text, at = [], out.stdout, 0
-        while text[at:].strip():                         # curl's answers follow one another
-            doc, at = json.JSONDecoder().raw_decode(text, at + len(text[at:]) - len(text[at:].lstrip()))
-            docs.append(doc)
-        meta, answer = docs[0], docs[-1]
-        assert meta["name"] == "evadrive" and meta["inputs"][0]["name"] == "ego_status"
-        # The same request over gRPC.
-        sent = json.loads(re.search(r"<<EOF\n(.*?)\nEOF", script, re.S).group(1)
-                          .replace("$(printf '0,%.0s' {1..1023})0", ",".join(["0"] * 1024)))
-        tensors = [(i["name"], np.array(i["data"], {"FP32": np.float32, "INT32": np.int32}[i["datatype"]])
-                    .reshape(i["shape"]), i["datatype"]) for i in sent["inputs"]]
-        want = grpc_answer(s, tensors)
-        got = {o["name"]: np.array(o["data"], np.float32).reshape(o["shape"]) for o in answer["outputs"]}
-        assert set(got) == {o["name"] for o in sent["outputs"]}
-        for n, a in got.items():
-            assert same(a, want[n]), n
-    finally:
-        assert s.stop() == 0, s.logs()
-
-
-def test_the_readme_python_and_grpcurl_lines_work_as_written():
-    """The section's Python line (the client package, installed editable in .venv; the fresh
-    `pip install` is tested in tests/record/test_python_package.py) and grpcurl line, run as
-    written with only the address swapped, against the embedded demo model."""
-    import sys
-    (block,) = [b for b in readme_blocks() if any(l.startswith("grpcurl ") for l in b)]
-    assert block[0] == "pip install ./client/python"
-    s = Server(model=None)
-    try:
-        venv = Path(sys.executable).parent
-        script = "\n".join(block[1:]).replace("127.0.0.1:50051", s.addr)
-        env = {**os.environ, "PATH": f"{venv}:{os.environ['PATH']}"}
-        out = subprocess.run(["bash", "-euo", "pipefail", "-c", script], capture_output=True, text=True,
-                             timeout=60, env=env)
-        assert out.returncode == 0, out.stderr
-        traj_text, info_text = out.stdout.split("{", 1)
-        traj = np.array([float(x) for x in re.findall(r"-?\d+\.\d*(?:e[-+]?\d+)?", traj_text)])
-        info = json.loads("{" + info_text)
-        assert info["name"] == "demo" and info["modelVersion"].startswith("sha256-")
-        assert traj.size == 3 * info["nPoses"] and np.isfinite(traj).all() and np.abs(traj).max() > 0.1
-    finally:
-        assert s.stop() == 0, s.logs()
 
 
 # Every bad-input class of the gRPC KServe tests (test_clients, test_hostile), and those only
@@ -378,143 +227,3 @@ def test_an_oversized_body_is_413_and_the_server_keeps_serving(hserver, tmp_path
     assert st == 413, answer
     assert hserver.metric("evadrive_requests_total", api="kserve_http", code="OUT_OF_RANGE") >= 5
     assert c.is_server_ready() and c.infer("evadrive", inputs).as_numpy("trajectory").shape[0] == 1
-
-
-def test_bearer_token_guards_everything_but_health():
-    import tritonclient.http as th
-    from tritonclient.utils import InferenceServerException
-
-    s = Server("--auth-token", "s3cret", http=True)
-    try:
-        doc = json.dumps(infer_json(batch(scenes=(0,))[:3])).encode()
-        for path in ["/v2/health/live", "/v2/health/ready"]:
-            assert call(s.http_addr, "GET", path)[0] == 200
-        for auth in [None, "Bearer nope", "Bearer s3cret2", "s3cret", "Basic czNjcmV0"]:
-            hdrs = {"Authorization": auth} if auth else {}
-            for method, path, body in [("GET", "/v2", b""), ("GET", "/v2/models/evadrive", b""),
-                                       ("GET", "/v2/models/evadrive/ready", b""),
-                                       ("POST", "/v2/models/evadrive/infer", doc)]:
-                st, h, answer = call(s.http_addr, method, path, body, hdrs)
-                assert st == 401 and h["www-authenticate"] == "Bearer", (auth, path)
-                assert "bearer token" in json.loads(answer)["error"]
-        ok = {"Authorization": "Bearer s3cret"}
-        assert call(s.http_addr, "GET", "/v2/models/evadrive", b"", ok)[0] == 200
-        st, _, answer = call(s.http_addr, "POST", "/v2/models/evadrive/infer", doc, ok)
-        assert st == 200 and json.loads(answer)["outputs"], answer
-        c = http_client(s)
-        assert c.is_server_ready()
-        with pytest.raises(InferenceServerException) as e:
-            c.infer("evadrive", http_inputs(batch(scenes=(0,))[:3], True))
-        assert e.value.status() == "401"
-        res = c.infer("evadrive", http_inputs(batch(scenes=(0,))[:3], True), headers=ok)
-        assert res.as_numpy("trajectory").shape[0] == 1
-    finally:
-        assert s.stop() == 0, s.logs()
-
-
-def test_tls_with_the_grpc_certificate(tmp_path):
-    key, cert = tmp_path / "key.pem", tmp_path / "cert.pem"
-    subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", str(key),
-                    "-out", str(cert), "-days", "1", "-subj", "/CN=localhost",
-                    "-addext", "subjectAltName=DNS:localhost,IP:127.0.0.1"], check=True, capture_output=True)
-    s = Server("--tls-cert", str(cert), "--tls-key", str(key), wait_ready=False, http=True)
-    try:
-        ctx = ssl.create_default_context(cafile=str(cert))
-        deadline = time.time() + 60
-        while True:
-            try:
-                if call(s.http_addr, "GET", "/v2/health/ready", tls_context=ctx)[0] == 200:
-                    break
-            except OSError:
-                pass
-            assert time.time() < deadline and s.proc.poll() is None, s.logs()
-            time.sleep(0.05)
-        st, _, answer = call(s.http_addr, "POST", "/v2/models/evadrive/infer",
-                             json.dumps(infer_json(batch(scenes=(0,))[:3])).encode(), tls_context=ctx)
-        assert st == 200 and json.loads(answer)["outputs"]
-        with pytest.raises((OSError, http.client.HTTPException)):   # plaintext gets nothing
-            call(s.http_addr, "GET", "/v2/health/ready")
-    finally:
-        assert s.stop() == 0, s.logs()
-
-
-def test_http_requests_are_recorded_like_grpc_ones(tmp_path):
-    from mcap.reader import make_reader
-    from mcap_protobuf.decoder import DecoderFactory
-
-    s = Server("--record", str(tmp_path), http=True)
-    try:
-        tensors = batch(scenes=(1,))
-        res = http_client(s).infer("evadrive", http_inputs(tensors, True), request_id="http-1")
-    finally:
-        assert s.stop() == 0, s.logs()
-    msgs = []
-    for f in sorted(glob.glob(str(tmp_path / "*.mcap"))):
-        with open(f, "rb") as fh:
-            msgs += [(ch.topic, m.sequence, msg) for _, ch, m, msg in
-                     make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages()]
-    (seq, req), = [(q, m) for t, q, m in msgs if t == "/evadrive/request" and m.request_id == "http-1"]
-    assert req.scene.image_features.data == tensors[2][1][0].astype("<f4").tobytes()
-    assert req.iterations == 1 and req.seed == 5
-    resp = next(m for t, q, m in msgs if t == "/evadrive/response" and q == seq)
-    traj = np.array([[p.x, p.y, p.heading] for p in resp.trajectory.poses], np.float32)
-    assert traj.tobytes() == res.as_numpy("trajectory")[0].tobytes()
-    scene = next(m for t, q, m in msgs if t == "/evadrive/scene" and q == seq)
-    meta = {kv.key: kv.value for e in scene.entities for kv in e.metadata}
-    assert meta["api"] == "kserve_http"
-
-
-PAPER = batch("paper", scenes=(0,))[:3]
-
-
-def paper_doc(k=4, seed=0, timeout_us=None):
-    """(body, headers): a paper scene, its image features as binary tensor data."""
-    doc = infer_json(PAPER[:2])
-    img = PAPER[2][1]
-    doc["inputs"] += [{"name": "image_features", "datatype": "FP32", "shape": list(img.shape),
-                       "parameters": {"binary_data_size": img.nbytes}},
-                      {"name": "iterations", "datatype": "INT32", "shape": [1], "data": [k]},
-                      {"name": "seed", "datatype": "UINT64", "shape": [1], "data": [seed]}]
-    doc["outputs"] = [{"name": "trajectory", "parameters": {"binary_data": True}}]
-    if timeout_us:
-        doc["parameters"] = {"timeout": timeout_us}
-    header = json.dumps(doc).encode()
-    return header + img.tobytes(), {"Inference-Header-Content-Length": str(len(header))}
-
-
-def test_overload_deadline_and_sigterm_over_http():
-    """Queue full: 503 (Triton answers UNAVAILABLE for it); a deadline passed in the queue:
-    504; SIGTERM: the port stops accepting, admitted requests are answered, exit 0."""
-    s = Server("--max-queue", "3", "--max-batch", "1", model=Server.paper_model(), http=True)
-    infer = lambda doc: call(s.http_addr, "POST", "/v2/models/evadrive/infer", *doc)
-    stopped = False
-    try:
-        with cf.ThreadPoolExecutor(12) as ex:
-            results = list(ex.map(infer, [paper_doc(seed=i) for i in range(12)]))
-        codes = [r[0] for r in results]
-        assert set(codes) == {200, 503}, codes
-        assert "queue full" in json.loads(next(r[2] for r in results if r[0] == 503))["error"]
-        assert s.metric("evadrive_requests_total", api="kserve_http", code="RESOURCE_EXHAUSTED") == codes.count(503)
-
-        with cf.ThreadPoolExecutor(3) as ex:
-            slow = [ex.submit(infer, paper_doc(seed=i)) for i in range(2)]
-            time.sleep(0.1)
-            st, _, answer = infer(paper_doc(seed=9, timeout_us=1000))
-            assert st == 504 and "deadline" in json.loads(answer)["error"], answer
-            assert all(f.result()[0] == 200 for f in slow)
-
-        with cf.ThreadPoolExecutor(3) as ex:
-            futs = [ex.submit(infer, paper_doc(k=2, seed=i)) for i in range(3)]
-            time.sleep(0.3)
-            s.proc.send_signal(signal.SIGTERM)
-            stopped = True
-            results = [f.result() for f in futs]
-        assert s.proc.wait(timeout=60) == 0, s.logs()
-        codes = [r[0] for r in results]
-        assert 200 in codes and set(codes) <= {200, 503}, codes
-        with pytest.raises(OSError):                                # the port is closed
-            call(s.http_addr, "GET", "/v2/health/live")
-    finally:
-        if not stopped:
-            s.stop()
-        s.channel.close()
