@@ -4,6 +4,7 @@
 //! tools can use the generated clients and the validation rules.
 pub mod config;
 pub mod engine_adapter;
+pub mod engine_runner;
 pub mod errors;
 pub mod health;
 pub mod kserve;
@@ -31,8 +32,9 @@ use tonic::transport::{Identity, Server, ServerTlsConfig};
 use tonic::{Request, Status};
 
 use crate::config::Args;
+use crate::engine_runner::{EngineRunner, ReloadedEngines};
 use crate::metrics::Metrics;
-use crate::model::{EngineRunner, Limits};
+use crate::model::Limits;
 use crate::service::Core;
 
 /// Largest answer message: candidates of every round at the paper size stay far below it.
@@ -91,7 +93,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         ])
         .set(1);
 
-    let pending = model::Pending::default();
+    let pending = ReloadedEngines::default();
     let runner = EngineRunner {
         engine,
         next: pending.clone(),

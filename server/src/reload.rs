@@ -12,7 +12,8 @@ use std::time::{Duration, SystemTime};
 
 use crate::config::BackendChoice;
 use crate::engine_adapter;
-use crate::model::{ModelDims, Pending};
+use crate::engine_runner::ReloadedEngines;
+use crate::model::ModelDims;
 use crate::service::Core;
 
 pub struct Reloader {
@@ -24,7 +25,7 @@ pub struct Reloader {
     pub precision: crate::config::PrecisionChoice,
     pub device_timeout: Option<Duration>,
     /// Shared with the engine runner, which takes the new engine at its switch.
-    pub pending: Pending,
+    pub pending: ReloadedEngines,
     /// One reload at a time.
     pub busy: tokio::sync::Mutex<()>,
 }

@@ -1,5 +1,5 @@
 //! What the engine thread runs, and what a caller gets back: the interface between the queue
-//! and the engine (`model.rs` implements it; the queue's tests use fakes).
+//! and the engine (`engine_runner.rs` implements it; the queue's tests use fakes).
 use std::time::Duration;
 
 use crate::errors::ServeError;
