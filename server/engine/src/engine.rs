@@ -2,8 +2,9 @@
 
 use crate::backend::{cpu::CpuBackend, Backend, BackendKind, Precision};
 use crate::error::{DeviceFault, LoadError, PlanError, RequestError};
+use crate::loop_params::LoopParams;
 use crate::manifest::Manifest;
-use crate::multi_round::{self, LoopParams};
+use crate::multi_round;
 use crate::types::{SceneRequest, SceneResult};
 use crate::weights::Model;
 use std::path::Path;

@@ -8,6 +8,7 @@
 pub mod backend;
 pub mod engine;
 pub mod error;
+pub mod loop_params;
 pub mod manifest;
 pub mod multi_round;
 pub mod pareto;

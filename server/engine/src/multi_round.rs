@@ -5,44 +5,13 @@
 
 use crate::backend::{Backend, EncodedScene, RoundJob, SceneInput};
 use crate::error::DeviceFault;
+use crate::loop_params::LoopParams;
 use crate::manifest::{Loop, O};
 use crate::pareto::{self, Reward};
 use crate::preference;
 use crate::rng;
 use crate::types::{RoundResult, SceneRequest, SceneResult};
-use crate::weights::Model;
 use rayon::prelude::*;
-
-/// The loop's view of the model: sizes, the loop and its constants, and the round-0 anchor
-/// vocabulary.
-#[derive(Debug, Clone)]
-pub struct LoopParams {
-    pub n_candidates: usize,
-    pub n_poses: usize,
-    pub tau: f64,
-    pub loop_kind: Loop,
-    /// `E` (0 in the paper loop).
-    pub n_elite: usize,
-    /// `tau_w`.
-    pub tau_preference: f64,
-    /// `anchors [N, P, 3]`, metric.
-    pub vocabulary: Vec<f32>,
-}
-
-impl LoopParams {
-    pub fn new(model: &Model) -> LoopParams {
-        let m = &model.manifest;
-        LoopParams {
-            n_candidates: m.n_candidates,
-            n_poses: m.n_poses,
-            tau: m.tau,
-            loop_kind: m.loop_kind,
-            n_elite: m.n_elite,
-            tau_preference: m.tau_preference,
-            vocabulary: model.actor("anchors").to_vec(),
-        }
-    }
-}
 
 /// Runs every scene for its own `K` rounds. Requests must already be validated; a device
 /// fault of the backend ends the run.

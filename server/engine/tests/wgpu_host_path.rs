@@ -10,7 +10,7 @@ mod common;
 use evadrive_engine::backend::wgpu::context::{is_software, probe, AdapterPolicy};
 use evadrive_engine::backend::wgpu::pipelines::OpCounts;
 use evadrive_engine::backend::wgpu::{PlanOptions, WgpuBackend};
-use evadrive_engine::multi_round::LoopParams;
+use evadrive_engine::loop_params::LoopParams;
 use evadrive_engine::{BackendKind, Engine, Manifest, Model, SceneRequest};
 
 fn batch(m: &Manifest) -> Vec<SceneRequest> {

@@ -10,7 +10,7 @@ mod common;
 use evadrive_engine::backend::wgpu::context::AdapterPolicy;
 use evadrive_engine::backend::wgpu::ops::force_gemm_tile;
 use evadrive_engine::backend::wgpu::{PlanOptions, WgpuBackend};
-use evadrive_engine::multi_round::LoopParams;
+use evadrive_engine::loop_params::LoopParams;
 use evadrive_engine::{Model, SceneRequest};
 
 #[test]

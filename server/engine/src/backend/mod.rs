@@ -6,8 +6,8 @@ pub mod cpu;
 pub mod wgpu;
 
 use crate::error::DeviceFault;
+use crate::loop_params::LoopParams;
 use crate::manifest::O;
-use crate::multi_round::LoopParams;
 use crate::types::{SceneRequest, SceneResult};
 use std::any::Any;
 use std::time::Duration;

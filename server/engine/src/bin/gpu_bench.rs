@@ -25,7 +25,7 @@ mod request;
 use evadrive_engine::backend::wgpu::{
     context::AdapterPolicy, lab::KernelLab, CallStats, PlanOptions, WgpuBackend,
 };
-use evadrive_engine::multi_round::LoopParams;
+use evadrive_engine::loop_params::LoopParams;
 use evadrive_engine::{Backend, BackendKind, Engine, Model, SceneRequest};
 use request::request;
 use std::fmt::Write;

@@ -13,11 +13,11 @@
 //! end, then each set's reused readback buffer is read in parallel.
 
 use super::pipelines::Recorder;
-use super::pool::{Lease, Pool};
+use super::pool::{self, Lease, Pool};
 use super::{pareto, record_round, scene, CallStats, Net, PlanOptions};
 use crate::error::DeviceFault;
+use crate::loop_params::LoopParams;
 use crate::manifest::O;
-use crate::multi_round::LoopParams;
 use crate::types::{RoundResult, SceneRequest, SceneResult};
 use crate::{preference, rng};
 use rayon::prelude::*;
@@ -151,7 +151,7 @@ fn plan_sorted(
             (&set.hist, d.mh * 3 * s),
             (&set.cpref, d.dc * s),
             (&set.rowmap, s),
-            (&set.info, pareto::INFO * s),
+            (&set.info, pool::INFO * s),
             (&set.hist_anchors, span * s),
             (&set.ctab, rounds * s * d.d),
             (&set.eps, rounds * s * span),
@@ -176,7 +176,7 @@ fn plan_sorted(
                 (0..s).map(|_| Part::take(&mut rest, floats * f)).collect()
             };
             let (image, ego, hist) = (per(d.l * d.df), per(d.e), per(d.mh * 3));
-            let (cpref, rowmap, info, anchors) = (per(d.dc), per(1), per(pareto::INFO), per(span));
+            let (cpref, rowmap, info, anchors) = (per(d.dc), per(1), per(pool::INFO), per(span));
             let mut ctab: Vec<Option<Part>> = (0..rounds * s)
                 .map(|_| Some(Part::take(&mut rest, d.d * f)))
                 .collect();
@@ -240,7 +240,7 @@ fn plan_sorted(
                     info.extend(r.preference.iter().map(|w| w.to_bits()));
                     info.extend(wbar.map(f32::to_bits));
                     info.push(goff[i]);
-                    info.resize(pareto::INFO, 0);
+                    info.resize(pool::INFO, 0);
                     p.info.put(&info);
                     p.anchors.put(&params.vocabulary);
                     let g: Vec<f32> = (0..draws(r))
@@ -328,7 +328,7 @@ fn plan_sorted(
         graph.encode(&net.pipes, &mut encoder, opts.skip_compute);
         let rb = (rounds * s * span * 4) as u64;
         let cb = (rounds * s * n * O * 4) as u64;
-        let ob = (rounds * s * pareto::out_len(n) * 4) as u64;
+        let ob = (rounds * s * pool::out_len(n) * 4) as u64;
         let mut read = 0;
         for (src, bytes) in [
             (&set.hist_anchors, rb),
@@ -437,7 +437,7 @@ fn scene_result(
     (anch, y1, cand, rew, pout): Readback<'_>,
 ) -> SceneResult {
     let (n, span) = (d.n, d.n * d.p * 3);
-    let ol = pareto::out_len(n);
+    let ol = pool::out_len(n);
     let rounds: Vec<RoundResult> = noise
         .into_iter()
         .enumerate()

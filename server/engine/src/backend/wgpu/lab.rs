@@ -258,14 +258,14 @@ impl KernelLab {
             .flat_map(|_| {
                 let mut v = vec![1u32, 1];
                 v.extend(w.iter().map(|x| x.to_bits()));
-                v.resize(super::pareto::INFO, 0);
+                v.resize(super::pool::INFO, 0);
                 v
             })
             .collect();
         let (rb, ib) = (self.buffer(rewards), self.buffer(&info));
         let dummy = self.buffer(&vec![0.0f32; n * n]);
         let anchors = self.buffer(&[0.0f32]);
-        let ol = super::pareto::out_len(n);
+        let ol = super::pool::out_len(n);
         let pout = self.buffer(&vec![0u32; scenes * ol]);
         let params = vec![
             n as u32,

@@ -33,8 +33,8 @@ mod weights;
 
 use crate::backend::{Backend, EncodedScene, RoundJob, SceneInput};
 use crate::error::DeviceFault;
+use crate::loop_params::LoopParams;
 use crate::manifest::{Loop, Manifest, O};
-use crate::multi_round::LoopParams;
 use crate::types::{SceneRequest, SceneResult};
 use crate::weights::Model;
 use context::{AdapterPolicy, Gpu, GpuError};

@@ -6,9 +6,6 @@ use super::pool::Set;
 use super::Net;
 use crate::manifest::O;
 
-/// u32 words per scene in `set.info`: K, M, `w [5]`, `wbar [5]`, padding.
-pub const INFO: usize = 16;
-
 /// Ranks, front, crowding, guidance, elites, next anchors and (last round) the final pick of
 /// round `t` for the first `jobs` scenes; results land in `set.pout` (`stride` scenes per
 /// round), the next anchors in round `t + 1`'s rows of `set.hist_anchors` (where that round's
@@ -75,9 +72,4 @@ pub fn splice(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, stride: usi
         ],
         floats.div_ceil(256),
     );
-}
-
-/// Words per scene and round in `set.pout`: ranks, crowding, guidance, final, E', elites.
-pub fn out_len(n: usize) -> usize {
-    4 * n + 2
 }

@@ -21,6 +21,14 @@ pub type GraphKey = (usize, Vec<usize>, usize);
 /// Built recordings kept per set; past this many the cache starts over.
 const GRAPHS: usize = 16;
 
+/// u32 words per scene in `set.info`: K, M, `w [5]`, `wbar [5]`, padding.
+pub const INFO: usize = 16;
+
+/// Words per scene and round in `set.pout`: ranks, crowding, guidance, final, E', elites.
+pub fn out_len(n: usize) -> usize {
+    4 * n + 2
+}
+
 /// Every buffer one chunk of `cap` scenes needs (sizes in floats unless noted).
 pub struct Set {
     pub cap: usize,
@@ -78,21 +86,15 @@ pub struct Set {
 /// Bytes of a set's upload buffer: every input the device loop sends for `cap` scenes.
 pub fn upload_bytes(d: &Dims, cap: usize) -> u64 {
     let span = d.n * d.p * 3;
-    let per_scene = d.l * d.df
-        + d.e
-        + d.mh * 3
-        + d.dc
-        + 1
-        + super::pareto::INFO
-        + span
-        + d.k_max * (d.d + span + d.n * d.n);
+    let per_scene =
+        d.l * d.df + d.e + d.mh * 3 + d.dc + 1 + INFO + span + d.k_max * (d.d + span + d.n * d.n);
     (cap * per_scene * 4) as u64
 }
 
 /// Bytes of a set's readback buffer: the device loop's history and Pareto outputs.
 pub fn readback_bytes(d: &Dims, cap: usize) -> u64 {
     let span = d.n * d.p * 3;
-    (d.k_max * cap * (3 * span + d.n * crate::manifest::O + super::pareto::out_len(d.n)) * 4) as u64
+    (d.k_max * cap * (3 * span + d.n * crate::manifest::O + out_len(d.n)) * 4) as u64
 }
 
 /// Floats per scene of each buffer, with the name a "does not fit" error reports.
@@ -112,7 +114,7 @@ pub fn per_scene(d: &Dims) -> Vec<(&'static str, usize)> {
         ("FFN hidden", rows * d.f.max(d.d)),
         ("Gumbel noise", d.k_max * d.n * d.n),
         ("round history and noise", d.k_max * rows * 3),
-        ("Pareto outputs", d.k_max * super::pareto::out_len(d.n)),
+        ("Pareto outputs", d.k_max * out_len(d.n)),
     ]
 }
 
@@ -181,8 +183,8 @@ impl Set {
             ch: buf(cap * d.n * d.dc),
             rewards: buf(cap * d.n * 5),
             gumbel: buf(cap * d.k_max * d.n * d.n),
-            info: buf(cap * super::pareto::INFO),
-            pout: buf(cap * d.k_max * super::pareto::out_len(d.n)),
+            info: buf(cap * INFO),
+            pout: buf(cap * d.k_max * out_len(d.n)),
             hist_y1: buf(d.k_max * rows * 3),
             hist_cand: buf(d.k_max * rows * 3),
             hist_anchors: buf(d.k_max * rows * 3),
