@@ -1,0 +1,107 @@
+//! The attention dispatch (`kernels/attention.wgsl`): local and shared keys and values in one
+//! softmax.
+
+use super::super::pipelines::{Kernel, Recorder};
+use super::gemm::Mat;
+use wgpu::Buffer;
+
+/// Keys and values: `buf` with row stride `ld`, keys at `k_off`, values at `v_off`.
+#[derive(Clone, Copy)]
+pub struct Kv<'a> {
+    pub buf: &'a Buffer,
+    pub k_off: usize,
+    pub v_off: usize,
+    pub ld: usize,
+}
+
+/// Shared keys: `len` rows per scene, `scene` floats apart, scene from `rowmap[row / div]`.
+#[derive(Clone, Copy)]
+pub struct SharedKv<'a> {
+    pub kv: Kv<'a>,
+    pub len: usize,
+    pub scene: usize,
+    pub div: usize,
+}
+
+/// Bounds of `kernels/attention.wgsl` (`QR`, `SCORES`, `QS / QR`).
+pub const ATTN_ROWS: usize = 8;
+pub const ATTN_SCORES: usize = 2816;
+pub const ATTN_MAX_DH: usize = 128;
+
+pub struct AttnShape {
+    pub rows: usize,
+    pub poses: usize,
+    pub heads: usize,
+    pub dh: usize,
+}
+
+/// `o = concat_j softmax(Q_j K_j^T / sqrt(d_h)) V_j` with local (own `P` rows, optionally
+/// causal) and shared keys in one softmax; `rows` is a multiple of `poses`.
+#[allow(clippy::too_many_arguments)]
+pub fn attention(
+    rec: &mut Recorder,
+    rowmap: &Buffer,
+    s: &AttnShape,
+    q: Mat<'_>,
+    local: Option<(Kv<'_>, bool)>,
+    shared: Option<SharedKv<'_>>,
+    o: Mat<'_>,
+) {
+    let (l_on, lk, causal) = match local {
+        Some((kv, c)) => (1, kv, c as u32),
+        None => (
+            0,
+            Kv {
+                buf: q.buf,
+                k_off: 0,
+                v_off: 0,
+                ld: 0,
+            },
+            0,
+        ),
+    };
+    let (sk, len, scene, div) = match shared {
+        Some(s) => (s.kv, s.len, s.scene, s.div),
+        None => (lk, 0, 0, 1),
+    };
+    // Query rows per workgroup: their scores must fit the kernel's workgroup memory.
+    let width = l_on as usize * s.poses + len;
+    let qr = s.poses.min(ATTN_ROWS).min(ATTN_SCORES / width.max(1));
+    assert!(
+        qr >= 1 && s.dh <= ATTN_MAX_DH,
+        "attention shape beyond the kernel's bounds"
+    );
+    let params = vec![
+        s.rows as u32,
+        s.poses as u32,
+        s.heads as u32,
+        s.dh as u32,
+        q.off,
+        q.ld,
+        o.off,
+        o.ld,
+        l_on,
+        lk.k_off as u32,
+        lk.v_off as u32,
+        lk.ld as u32,
+        causal,
+        len as u32,
+        sk.k_off as u32,
+        sk.v_off as u32,
+        sk.ld as u32,
+        scene as u32,
+        div as u32,
+        (1.0 / (s.dh as f32).sqrt()).to_bits(),
+        qr as u32,
+        0,
+        0,
+        0,
+    ];
+    let groups = (s.rows / s.poses) * s.poses.div_ceil(qr) * s.heads;
+    rec.dispatch(
+        Kernel::Attention,
+        params,
+        &[q.buf, lk.buf, sk.buf, rowmap, o.buf],
+        groups as u32,
+    );
+}
