@@ -7,6 +7,9 @@
 //! every `--sample-seconds`) RSS, queue depth, batch size, queue wait, engine busy fraction,
 //! CPU, open fds and threads. Then the drift of p50, p99 and RSS (drift.rs), optionally a
 //! saturating open-loop point at the same K for comparison, and soak.json, soak.csv, soak.svg.
+//!
+//! What a soak gathers is in soak_samples.rs, its time series in soak_window.rs, its drift and
+//! `--reanalyze` in soak_analysis.rs, its picture in soak_plot.rs.
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
@@ -17,516 +20,18 @@ use hdrhistogram::Histogram;
 use rand::{Rng, SeedableRng};
 use serde_json::{json, Value};
 
-use crate::drift::Drift;
+use crate::args::{Args, Arrivals, Mode};
+use crate::load::{send, Load};
 use crate::metrics::{self, Scrape};
-use crate::{Args, Arrivals, Load, Point};
+use crate::point::{point, point_json, summary_line, throughput, Point};
+use crate::soak_analysis::{drifts, plot_title};
+use crate::soak_samples::{loadavg, q, Acc, Snap, SrvAcc};
+use crate::soak_window::{mean, num, ratio, window, Window, MIB};
 use evadrive_client::pb;
 
 /// Window histograms are summarised and dropped once every request of theirs has answered or
 /// timed out: this long after the window's end on top of the request deadline.
 const SETTLE_S: f64 = 2.0;
-
-fn lat_hist() -> Histogram<u32> {
-    Histogram::new_with_bounds(1, 120_000_000, 3).unwrap()
-}
-
-#[derive(Default)]
-struct WinAcc {
-    hist: Option<Histogram<u32>>,
-    lag: Option<Histogram<u32>>,
-    sent: u64,
-    ok: u64,
-    errors: BTreeMap<String, u64>,
-}
-
-/// One window's client-side numbers.
-#[derive(Clone, Default)]
-struct LatStats {
-    sent: u64,
-    ok: u64,
-    errors: BTreeMap<String, u64>,
-    p50: f64,
-    p90: f64,
-    p99: f64,
-    p999: f64,
-    max: f64,
-    mean: f64,
-    lag_p99: f64,
-    lag_max: f64,
-}
-
-fn q<T: hdrhistogram::Counter>(h: &Histogram<T>, p: f64) -> f64 {
-    if h.is_empty() {
-        f64::NAN
-    } else {
-        h.value_at_quantile(p) as f64 / 1e3
-    }
-}
-
-impl WinAcc {
-    fn summary(self) -> LatStats {
-        let h = self.hist.unwrap_or_else(lat_hist);
-        let l = self.lag.unwrap_or_else(lat_hist);
-        LatStats {
-            sent: self.sent,
-            ok: self.ok,
-            errors: self.errors,
-            p50: q(&h, 0.5),
-            p90: q(&h, 0.9),
-            p99: q(&h, 0.99),
-            p999: q(&h, 0.999),
-            max: if h.is_empty() {
-                f64::NAN
-            } else {
-                h.max() as f64 / 1e3
-            },
-            mean: if h.is_empty() {
-                f64::NAN
-            } else {
-                h.mean() / 1e3
-            },
-            lag_p99: q(&l, 0.99),
-            lag_max: if l.is_empty() {
-                f64::NAN
-            } else {
-                l.max() as f64 / 1e3
-            },
-        }
-    }
-}
-
-struct Acc {
-    open: BTreeMap<u64, WinAcc>,
-    done: BTreeMap<u64, LatStats>,
-    /// Every answer after the warm-up windows.
-    total: Histogram<u64>,
-    warm_windows: u64,
-    /// Answers whose window was already summarised (should stay 0).
-    late: u64,
-}
-
-impl Acc {
-    fn sent(&mut self, w: u64, lag_us: u64) {
-        let a = self.open.entry(w).or_default();
-        a.sent += 1;
-        a.lag
-            .get_or_insert_with(lat_hist)
-            .saturating_record(lag_us.max(1));
-    }
-
-    fn answered(&mut self, w: u64, us: u64, res: Result<(), tonic::Code>) {
-        let Some(a) = self.open.get_mut(&w) else {
-            self.late += 1;
-            return;
-        };
-        match res {
-            Ok(()) => {
-                a.ok += 1;
-                a.hist.get_or_insert_with(lat_hist).saturating_record(us);
-                if w >= self.warm_windows {
-                    self.total.saturating_record(us);
-                }
-            }
-            Err(code) => *a.errors.entry(format!("{code:?}")).or_insert(0) += 1,
-        }
-    }
-
-    /// Summarises the windows before `upto`.
-    fn finalize(&mut self, upto: u64) -> Vec<(u64, LatStats)> {
-        let keys: Vec<u64> = self.open.range(..upto).map(|(k, _)| *k).collect();
-        let mut out = Vec::new();
-        for k in keys {
-            let s = self.open.remove(&k).unwrap().summary();
-            self.done.insert(k, s.clone());
-            out.push((k, s));
-        }
-        out
-    }
-}
-
-/// The server numbers of one scrape.
-#[derive(Clone, Copy, Debug)]
-struct Snap {
-    t: f64,
-    rss: f64,
-    cpu: f64,
-    depth: f64,
-    fds: f64,
-    threads: f64,
-    batch_sum: f64,
-    batch_count: f64,
-    queue_sum: f64,
-    queue_count: f64,
-    compute_sum: f64,
-    loadavg: f64,
-}
-
-fn loadavg() -> f64 {
-    std::fs::read_to_string("/proc/loadavg")
-        .ok()
-        .and_then(|s| s.split_whitespace().next().and_then(|v| v.parse().ok()))
-        .unwrap_or(f64::NAN)
-}
-
-impl Snap {
-    fn of(s: &Scrape, t: f64) -> Snap {
-        let g = |n: &str| {
-            s.get(n)
-                .map(|m| m.values().sum::<f64>())
-                .unwrap_or(f64::NAN)
-        };
-        Snap {
-            t,
-            rss: g("process_resident_memory_bytes"),
-            cpu: g("process_cpu_seconds_total"),
-            depth: g("evadrive_queue_depth"),
-            fds: g("process_open_fds"),
-            threads: g("process_threads"),
-            batch_sum: g("evadrive_batch_size_sum"),
-            batch_count: g("evadrive_batch_size_count"),
-            queue_sum: g("evadrive_queue_duration_seconds_sum"),
-            queue_count: g("evadrive_queue_duration_seconds_count"),
-            compute_sum: g("evadrive_compute_duration_seconds_sum"),
-            loadavg: loadavg(),
-        }
-    }
-}
-
-/// A window's server-side samples.
-#[derive(Default, Clone)]
-struct SrvAcc {
-    first: Option<Snap>,
-    last: Option<Snap>,
-    n: u64,
-    depth_sum: f64,
-    depth_max: f64,
-    rss_sum: f64,
-    rss_n: u64,
-    rss_max: f64,
-}
-
-impl SrvAcc {
-    fn add(&mut self, s: Snap) {
-        self.first.get_or_insert(s);
-        self.last = Some(s);
-        self.n += 1;
-        if s.depth.is_finite() {
-            self.depth_sum += s.depth;
-            self.depth_max = self.depth_max.max(s.depth);
-        }
-        if s.rss.is_finite() {
-            self.rss_sum += s.rss;
-            self.rss_n += 1;
-            self.rss_max = self.rss_max.max(s.rss);
-        }
-    }
-}
-
-/// One row of the time series.
-pub struct Window {
-    pub index: u64,
-    pub t0: f64,
-    pub t1: f64,
-    pub warmup: bool,
-    lat: LatStats,
-    pub offered_rps: f64,
-    pub achieved_rps: f64,
-    pub rss_mib: f64,
-    pub rss_max_mib: f64,
-    pub depth_mean: f64,
-    pub depth_max: f64,
-    pub batch_mean: f64,
-    pub queue_wait_ms: f64,
-    pub engine_busy: f64,
-    pub cpu_cores: f64,
-    pub fds: f64,
-    pub threads: f64,
-    pub loadavg: f64,
-    pub samples: u64,
-}
-
-impl Window {
-    pub fn mid(&self) -> f64 {
-        (self.t0 + self.t1) / 2.0
-    }
-    pub fn p50(&self) -> f64 {
-        self.lat.p50
-    }
-    pub fn p99(&self) -> f64 {
-        self.lat.p99
-    }
-}
-
-fn ratio(a: f64, b: f64) -> f64 {
-    if b > 0.0 {
-        a / b
-    } else {
-        f64::NAN
-    }
-}
-
-fn num(x: f64) -> Value {
-    if x.is_finite() {
-        json!(x)
-    } else {
-        Value::Null
-    }
-}
-
-const MIB: f64 = 1024.0 * 1024.0;
-
-fn window(index: u64, w_s: f64, warm: u64, lat: LatStats, srv: &SrvAcc, next: &SrvAcc) -> Window {
-    let (t0, t1) = (index as f64 * w_s, (index + 1) as f64 * w_s);
-    // Counters: from this window's first sample to the next window's first (or this one's last).
-    let (a, b) = (srv.first, next.first.or(srv.last));
-    let d = |f: fn(&Snap) -> f64| match (a, b) {
-        (Some(a), Some(b)) => f(&b) - f(&a),
-        _ => f64::NAN,
-    };
-    let dt = d(|s| s.t);
-    Window {
-        index,
-        t0,
-        t1,
-        warmup: index < warm,
-        offered_rps: lat.sent as f64 / w_s,
-        achieved_rps: lat.ok as f64 / w_s,
-        lat,
-        rss_mib: ratio(srv.rss_sum, srv.rss_n as f64) / MIB,
-        rss_max_mib: if srv.rss_n > 0 {
-            srv.rss_max / MIB
-        } else {
-            f64::NAN
-        },
-        depth_mean: ratio(srv.depth_sum, srv.n as f64),
-        depth_max: if srv.n > 0 { srv.depth_max } else { f64::NAN },
-        batch_mean: ratio(d(|s| s.batch_sum), d(|s| s.batch_count)),
-        queue_wait_ms: 1e3 * ratio(d(|s| s.queue_sum), d(|s| s.queue_count)),
-        engine_busy: ratio(d(|s| s.compute_sum), dt),
-        cpu_cores: ratio(d(|s| s.cpu), dt),
-        fds: srv.last.map(|s| s.fds).unwrap_or(f64::NAN),
-        threads: srv.last.map(|s| s.threads).unwrap_or(f64::NAN),
-        loadavg: srv.first.map(|s| s.loadavg).unwrap_or(f64::NAN),
-        samples: srv.n,
-    }
-}
-
-impl Window {
-    fn json(&self) -> Value {
-        let l = &self.lat;
-        json!({
-            "window": self.index, "t_start_s": self.t0, "t_end_s": self.t1, "warmup": self.warmup,
-            "sent": l.sent, "ok": l.ok, "errors": l.errors,
-            "offered_rps": self.offered_rps, "achieved_rps": self.achieved_rps,
-            "latency_ms": {"p50": num(l.p50), "p90": num(l.p90), "p99": num(l.p99),
-                           "p99.9": num(l.p999), "max": num(l.max), "mean": num(l.mean)},
-            "send_lag_ms": {"p99": num(l.lag_p99), "max": num(l.lag_max)},
-            "server": {
-                "rss_mib": num(self.rss_mib), "rss_max_mib": num(self.rss_max_mib),
-                "queue_depth_mean": num(self.depth_mean), "queue_depth_max": num(self.depth_max),
-                "batch_size_mean": num(self.batch_mean), "queue_wait_mean_ms": num(self.queue_wait_ms),
-                "engine_busy_fraction": num(self.engine_busy), "cpu_cores": num(self.cpu_cores),
-                "open_fds": num(self.fds), "threads": num(self.threads), "samples": self.samples,
-            },
-            "host_loadavg_1m": num(self.loadavg),
-        })
-    }
-
-    const CSV_HEADER: &'static str = "window,t_start_s,t_end_s,warmup,sent,ok,errors,offered_rps,achieved_rps,p50_ms,p90_ms,p99_ms,p99_9_ms,max_ms,mean_ms,send_lag_p99_ms,send_lag_max_ms,rss_mib,rss_max_mib,queue_depth_mean,queue_depth_max,batch_mean,queue_wait_mean_ms,engine_busy,cpu_cores,open_fds,threads,host_loadavg_1m\n";
-
-    fn csv(&self) -> String {
-        let l = &self.lat;
-        let errs: Vec<String> = l.errors.iter().map(|(c, n)| format!("{c}={n}")).collect();
-        format!(
-            "{},{},{},{},{},{},{},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.3},{},{},{:.2}\n",
-            self.index,
-            self.t0,
-            self.t1,
-            self.warmup,
-            l.sent,
-            l.ok,
-            errs.join(";"),
-            self.offered_rps,
-            self.achieved_rps,
-            l.p50,
-            l.p90,
-            l.p99,
-            l.p999,
-            l.max,
-            l.mean,
-            l.lag_p99,
-            l.lag_max,
-            self.rss_mib,
-            self.rss_max_mib,
-            self.depth_mean,
-            self.depth_max,
-            self.batch_mean,
-            self.queue_wait_ms,
-            self.engine_busy,
-            self.cpu_cores,
-            self.fds,
-            self.threads,
-            self.loadavg
-        )
-    }
-
-    fn line(&self) -> String {
-        let l = &self.lat;
-        format!(
-            "window {} [{:.0}-{:.0} s]{}: {}/{} ok{}, p50 {:.2} p99 {:.2} max {:.2} ms, rss {:.1} MiB, depth mean {:.2} max {}, busy {:.0} %, load {:.1}",
-            self.index,
-            self.t0,
-            self.t1,
-            if self.warmup { " (warm-up)" } else { "" },
-            l.ok,
-            l.sent,
-            if l.errors.is_empty() {
-                String::new()
-            } else {
-                format!(" {:?}", l.errors)
-            },
-            l.p50,
-            l.p99,
-            l.max,
-            self.rss_mib,
-            self.depth_mean,
-            self.depth_max,
-            100.0 * self.engine_busy,
-            self.loadavg
-        )
-    }
-}
-
-/// The mean of the finite values.
-fn mean(v: &[f64]) -> f64 {
-    let f: Vec<f64> = v.iter().cloned().filter(|x| x.is_finite()).collect();
-    ratio(f.iter().sum(), f.len() as f64)
-}
-
-/// The drift of p50, p99 and RSS over the windows after the warm-up.
-fn drifts(windows: &[Window], latency_pct: f64, rss_mib: f64, seed: u64) -> Vec<Drift> {
-    let fit: Vec<&Window> = windows.iter().filter(|w| !w.warmup).collect();
-    let t: Vec<f64> = fit.iter().map(|w| w.mid()).collect();
-    let mut drifts = Vec::new();
-    for (name, f) in [
-        ("p50_ms", Window::p50 as fn(&Window) -> f64),
-        ("p99_ms", Window::p99),
-    ] {
-        let y: Vec<f64> = fit.iter().map(|w| f(w)).collect();
-        let thr = latency_pct / 100.0 * mean(&y);
-        drifts.push(Drift::fit(
-            name,
-            "ms",
-            &t,
-            &y,
-            thr,
-            format!("{latency_pct} %/h of the mean"),
-            seed,
-        ));
-    }
-    let rss: Vec<f64> = fit.iter().map(|w| w.rss_mib).collect();
-    drifts.push(Drift::fit(
-        "rss_mib",
-        "MiB",
-        &t,
-        &rss,
-        rss_mib,
-        format!("{rss_mib} MiB/h"),
-        seed,
-    ));
-    drifts.into_iter().flatten().collect()
-}
-
-fn plot_title(doc: &Value) -> String {
-    let g = |k: &str| {
-        doc[k]
-            .as_f64()
-            .map(|x| x.to_string())
-            .unwrap_or_else(|| "?".into())
-    };
-    format!(
-        "evadrive-loadtest soak: model {}, K={}, {} vehicles x {} Hz = {} req/s, {} s in {} s windows",
-        doc["model"].as_str().unwrap_or("?"),
-        g("k"),
-        g("vehicles"),
-        g("hz"),
-        g("target_rps"),
-        g("soak_s"),
-        g("window_s")
-    )
-}
-
-/// `--reanalyze DIR`: recomputes the drift of DIR/soak.json's windows with this build (and
-/// --drift-* thresholds) and rewrites its "drift" and soak.svg; the windows stay as measured.
-pub fn reanalyze(dir: &std::path::Path, a: &Args) -> Result<()> {
-    let path = dir.join("soak.json");
-    let mut doc: Value = serde_json::from_str(
-        &std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?,
-    )?;
-    let f = |v: &Value| v.as_f64().unwrap_or(f64::NAN);
-    let windows: Vec<Window> = doc["windows"]
-        .as_array()
-        .context("soak.json has no windows")?
-        .iter()
-        .map(|w| {
-            let (l, s) = (&w["latency_ms"], &w["server"]);
-            Window {
-                index: w["window"].as_u64().unwrap_or(0),
-                t0: f(&w["t_start_s"]),
-                t1: f(&w["t_end_s"]),
-                warmup: w["warmup"].as_bool().unwrap_or(false),
-                lat: LatStats {
-                    sent: w["sent"].as_u64().unwrap_or(0),
-                    ok: w["ok"].as_u64().unwrap_or(0),
-                    errors: serde_json::from_value(w["errors"].clone()).unwrap_or_default(),
-                    p50: f(&l["p50"]),
-                    p90: f(&l["p90"]),
-                    p99: f(&l["p99"]),
-                    p999: f(&l["p99.9"]),
-                    max: f(&l["max"]),
-                    mean: f(&l["mean"]),
-                    lag_p99: f(&w["send_lag_ms"]["p99"]),
-                    lag_max: f(&w["send_lag_ms"]["max"]),
-                },
-                offered_rps: f(&w["offered_rps"]),
-                achieved_rps: f(&w["achieved_rps"]),
-                rss_mib: f(&s["rss_mib"]),
-                rss_max_mib: f(&s["rss_max_mib"]),
-                depth_mean: f(&s["queue_depth_mean"]),
-                depth_max: f(&s["queue_depth_max"]),
-                batch_mean: f(&s["batch_size_mean"]),
-                queue_wait_ms: f(&s["queue_wait_mean_ms"]),
-                engine_busy: f(&s["engine_busy_fraction"]),
-                cpu_cores: f(&s["cpu_cores"]),
-                fds: f(&s["open_fds"]),
-                threads: f(&s["threads"]),
-                loadavg: f(&w["host_loadavg_1m"]),
-                samples: s["samples"].as_u64().unwrap_or(0),
-            }
-        })
-        .collect();
-    let seed = doc["seed"].as_u64().unwrap_or(a.seed);
-    let drifts = drifts(
-        &windows,
-        a.drift_latency_pct_per_h,
-        a.drift_rss_mib_per_h,
-        seed,
-    );
-    for d in &drifts {
-        eprintln!("{}", d.line());
-    }
-    doc["drift"] = Value::Object(drifts.iter().map(|d| (d.name.clone(), d.json())).collect());
-    doc["reanalyzed_by"] = json!(std::env::args().collect::<Vec<_>>().join(" "));
-    std::fs::write(&path, serde_json::to_string_pretty(&doc)?)?;
-    let warm_s = f(&doc["drift_warmup_s"]);
-    let target = f(&doc["target_rps"]);
-    std::fs::write(
-        dir.join("soak.svg"),
-        crate::soak_plot::svg(&plot_title(&doc), &windows, &drifts, warm_s, target),
-    )?;
-    eprintln!("rewrote {} (drift) and soak.svg", path.display());
-    Ok(())
-}
 
 pub async fn run(
     load: &Load,
@@ -602,10 +107,10 @@ pub async fn run(
             Some(m) => rss(&metrics::scrape(m).await?),
             None => f64::NAN,
         };
-        let p = crate::point(
+        let p = point(
             load,
             a,
-            crate::Mode::Open,
+            Mode::Open,
             Arrivals::Constant,
             k,
             a.saturate_rate,
@@ -621,7 +126,7 @@ pub async fn run(
         };
         eprintln!(
             "primed: {}; RSS {before:.1} -> {after:.1} MiB",
-            crate::summary_line(&p, crate::Mode::Open)
+            summary_line(&p, Mode::Open)
         );
         json!({
             "rate_rps": a.saturate_rate, "seconds": a.prime_seconds, "arrivals": "constant",
@@ -666,7 +171,7 @@ pub async fn run(
                 let mut c = c.clone();
                 let acc = acc.clone();
                 inflight.spawn(async move {
-                    let r = crate::send(&mut c, req, deadline).await;
+                    let r = send(&mut c, req, deadline).await;
                     let us = Instant::now()
                         .saturating_duration_since(intended)
                         .as_micros()
@@ -806,10 +311,10 @@ pub async fn run(
 
     // The saturating point at the same K.
     let saturating: Option<Point> = if a.saturate_rate > 0.0 {
-        let p = crate::point(
+        let p = point(
             load,
             a,
-            crate::Mode::Open,
+            Mode::Open,
             Arrivals::Constant,
             k,
             a.saturate_rate,
@@ -818,13 +323,13 @@ pub async fn run(
             metrics_addr,
         )
         .await?;
-        eprintln!("saturating: {}", crate::summary_line(&p, crate::Mode::Open));
+        eprintln!("saturating: {}", summary_line(&p, Mode::Open));
         Some(p)
     } else {
         None
     };
     let comparison = saturating.as_ref().map(|p| {
-        let tp = crate::throughput(p);
+        let tp = throughput(p);
         let sat_busy = ratio(
             p.server.compute_mean_ms * p.server.batches / 1e3,
             p.elapsed,
@@ -837,7 +342,7 @@ pub async fn run(
             },
             "saturating": {
                 "arrivals": "constant", "offered_rps": a.saturate_rate, "answers_per_s": tp,
-                "latency_ms": crate::point_json(p)["latency_ms"].clone(),
+                "latency_ms": point_json(p)["latency_ms"].clone(),
                 "errors": p.errors, "shed_fraction": ratio(sat_errors as f64, p.sent as f64),
                 "server": {
                     "batch_size_mean": p.server.batch_mean, "queue_wait_mean_ms": p.server.queue_mean_ms,
@@ -882,7 +387,7 @@ pub async fn run(
         },
         "drift": drifts.iter().map(|d| (d.name.clone(), d.json())).collect::<serde_json::Map<_, _>>(),
         "windows": windows.iter().map(Window::json).collect::<Vec<_>>(),
-        "saturating": saturating.as_ref().map(crate::point_json),
+        "saturating": saturating.as_ref().map(point_json),
         "comparison": comparison,
     });
     std::fs::write(a.out.join("soak.json"), serde_json::to_string_pretty(&doc)?)?;

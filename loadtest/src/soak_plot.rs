@@ -4,8 +4,8 @@
 use std::fmt::Write;
 
 use crate::drift::Drift;
-use crate::paced::Window;
 use crate::plot::{esc, fmt_num, nice_max};
+use crate::soak_window::Window;
 
 const W: f64 = 960.0;
 const H: f64 = 170.0;
