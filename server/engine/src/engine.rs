@@ -1,10 +1,10 @@
 //! The public entry point: load a model folder onto a backend, plan batches of scenes.
 
-use crate::backend::{cpu::CpuBackend, Backend, BackendKind, Precision};
+use crate::backend::{cpu::CpuBackend, BackendKind, Precision};
+use crate::engine_backend::EngineBackend;
 use crate::error::{DeviceFault, LoadError, PlanError, RequestError};
 use crate::loop_params::LoopParams;
 use crate::manifest::Manifest;
-use crate::multi_round;
 use crate::types::{SceneRequest, SceneResult};
 use crate::weights::Model;
 use std::path::Path;
@@ -13,7 +13,7 @@ use std::time::Duration;
 pub struct Engine {
     manifest: Manifest,
     params: LoopParams,
-    backend: Box<dyn Backend>,
+    backend: EngineBackend,
 }
 
 impl Engine {
@@ -36,7 +36,7 @@ impl Engine {
         kind: BackendKind,
         precision: Precision,
     ) -> Result<Engine, LoadError> {
-        let cpu = || Box::new(CpuBackend::with_precision(model, precision)) as Box<dyn Backend>;
+        let cpu = || EngineBackend::Cpu(CpuBackend::with_precision(model, precision));
         if precision != Precision::F32
             && matches!(kind, BackendKind::Wgpu | BackendKind::WgpuSoftware)
         {
@@ -45,7 +45,7 @@ impl Engine {
                 precision.label()
             )));
         }
-        let backend: Box<dyn Backend> = match kind {
+        let backend: EngineBackend = match kind {
             BackendKind::Cpu => cpu(),
             #[cfg(feature = "wgpu")]
             BackendKind::Wgpu | BackendKind::WgpuSoftware | BackendKind::Auto => {
@@ -59,7 +59,7 @@ impl Engine {
                     _ => context::AdapterPolicy::Hardware,
                 };
                 match WgpuBackend::new(model, policy) {
-                    Ok(b) => Box::new(b),
+                    Ok(b) => EngineBackend::Wgpu(b),
                     // Auto: no hardware adapter, or one the model does not fit: the CPU.
                     Err(_) if kind == BackendKind::Auto => cpu(),
                     Err(e) => return Err(LoadError::Backend(e.to_string())),
@@ -77,13 +77,14 @@ impl Engine {
         Ok(Engine::with_backend(model, backend))
     }
 
-    /// An engine over a backend built elsewhere (from the same model).
-    pub fn with_backend(model: &Model, backend: Box<dyn Backend>) -> Engine {
+    /// An engine over a backend built elsewhere (from the same model): a `CpuBackend` or a
+    /// `WgpuBackend`.
+    pub fn with_backend(model: &Model, backend: impl Into<EngineBackend>) -> Engine {
         let m = &model.manifest;
         Engine {
             params: LoopParams::new(model),
             manifest: m.clone(),
-            backend,
+            backend: backend.into(),
         }
     }
 
@@ -160,14 +161,7 @@ impl Engine {
     pub fn plan(&self, requests: &[SceneRequest]) -> Result<Vec<SceneResult>, PlanError> {
         self.validate(requests)?;
         self.check()?;
-        if let Some(results) = self.backend.plan_batch(&self.params, requests) {
-            return Ok(results?);
-        }
-        Ok(multi_round::run(
-            self.backend.as_ref(),
-            &self.params,
-            requests,
-        )?)
+        Ok(self.backend.plan(&self.params, requests)?)
     }
 
     /// Plans with the host-side loop of [`multi_round`] even where the backend runs the whole
@@ -175,11 +169,7 @@ impl Engine {
     pub fn plan_stepwise(&self, requests: &[SceneRequest]) -> Result<Vec<SceneResult>, PlanError> {
         self.validate(requests)?;
         self.check()?;
-        Ok(multi_round::run(
-            self.backend.as_ref(),
-            &self.params,
-            requests,
-        )?)
+        Ok(self.backend.plan_stepwise(&self.params, requests)?)
     }
 
     /// The device fault the backend has met, if any; once set it stays, and every plan

@@ -7,6 +7,7 @@
 
 pub mod backend;
 pub mod engine;
+pub mod engine_backend;
 pub mod error;
 pub mod loop_params;
 pub mod manifest;
@@ -19,6 +20,7 @@ pub mod weights;
 
 pub use backend::{Backend, BackendKind, Precision};
 pub use engine::Engine;
+pub use engine_backend::EngineBackend;
 pub use error::{DeviceFault, LoadError, PlanError, RequestError};
 pub use manifest::{Loop, Manifest};
 pub use types::{RoundResult, SceneRequest, SceneResult};

@@ -3,7 +3,7 @@
 //! and scores candidates; the loop splices in the last round's elites, sorts, crowds, samples
 //! guidance, keeps the elites and builds the next round's anchors.
 
-use crate::backend::{Backend, EncodedScene, RoundJob, SceneInput};
+use crate::backend::{Backend, RoundJob, SceneInput};
 use crate::error::DeviceFault;
 use crate::loop_params::LoopParams;
 use crate::manifest::{Loop, O};
@@ -15,8 +15,8 @@ use rayon::prelude::*;
 
 /// Runs every scene for its own `K` rounds. Requests must already be validated; a device
 /// fault of the backend ends the run.
-pub fn run(
-    backend: &dyn Backend,
+pub fn run<B: Backend>(
+    backend: &B,
     params: &LoopParams,
     requests: &[SceneRequest],
 ) -> Result<Vec<SceneResult>, DeviceFault> {
@@ -29,7 +29,7 @@ pub fn run(
             wbar: preference::normalise(&r.preference),
         })
         .collect();
-    let encoded: Vec<EncodedScene> = backend.encode_scenes(&inputs)?;
+    let encoded: Vec<B::Scene> = backend.encode_scenes(&inputs)?;
     let mut anchors: Vec<Vec<f32>> = vec![params.vocabulary.clone(); requests.len()];
     let mut rounds: Vec<Vec<RoundResult>> = vec![Vec::new(); requests.len()];
     let k_max = requests.iter().map(|r| r.iterations).max().unwrap_or(0);
@@ -49,7 +49,7 @@ pub fn run(
                 )
             })
             .collect();
-        let mut jobs: Vec<RoundJob<'_>> = active
+        let mut jobs: Vec<RoundJob<'_, B::Scene>> = active
             .iter()
             .zip(&noise)
             .map(|(&s, eps)| RoundJob {
@@ -103,11 +103,11 @@ fn as_rewards(flat: &[f32]) -> Vec<Reward> {
 }
 
 /// Steps 2-5 of round `t` for one scene; `previous` is its round `t-1`.
-fn select(
+fn select<S>(
     params: &LoopParams,
     req: &SceneRequest,
     t: usize,
-    mut job: RoundJob<'_>,
+    mut job: RoundJob<'_, S>,
     previous: Option<&RoundResult>,
 ) -> RoundResult {
     let elitist = params.loop_kind == Loop::Elitist;
@@ -151,7 +151,7 @@ fn select(
 
 /// Step 2 (elitist, `t >= 1`): slot `n` takes row `e_n` of the previous round's stage-I poses,
 /// candidates and rewards, copied, so an elite keeps the scores it was chosen for.
-fn splice(params: &LoopParams, prev: &RoundResult, job: &mut RoundJob<'_>) {
+fn splice<S>(params: &LoopParams, prev: &RoundResult, job: &mut RoundJob<'_, S>) {
     let len = params.n_poses * 3;
     for (n, &e) in prev.elites.iter().enumerate() {
         let (dst, src) = (n * len..(n + 1) * len, e * len..(e + 1) * len);

@@ -40,7 +40,7 @@ fn engine(config: &str, isa: Isa) -> Engine {
     let model = Model::load(common::model_dir(config)).expect("model");
     let backend = CpuBackend::with_isa(&model, isa);
     assert_eq!(backend.isa(), Some(isa));
-    Engine::with_backend(&model, Box::new(backend))
+    Engine::with_backend(&model, backend)
 }
 
 /// Round 0 is always compared; a later round only while every earlier round chose the golden's

@@ -77,7 +77,7 @@ fn batch_invariance_and_mixed_k_m_tiny() {
     // Five scenes per buffer set: four sets in one submission.
     let model = Model::load(common::model_dir("tiny")).unwrap();
     let small = WgpuBackend::with_chunk(&model, AdapterPolicy::Any, Some(5)).unwrap();
-    let split = Engine::with_backend(&model, Box::new(small));
+    let split = Engine::with_backend(&model, small);
     assert_eq!(split.plan(&batch).unwrap(), mixed, "one set vs. four sets");
 
     let stepwise = engine.plan_stepwise(&batch).unwrap();

@@ -83,7 +83,7 @@ fn a_device_destroyed_under_a_batch_fails_that_batch() {
     let model = Model::load(common::model_dir("tiny")).unwrap();
     let backend = WgpuBackend::new(&model, AdapterPolicy::Any).expect("wgpu backend");
     let device = backend.net().gpu.device.clone();
-    let engine = Arc::new(Engine::with_backend(&model, Box::new(backend)));
+    let engine = Arc::new(Engine::with_backend(&model, backend));
     let reqs = requests(engine.manifest(), 3);
     let limit = Duration::from_secs(120);
     plan_within(&engine, &reqs, limit).expect("a healthy device plans");
@@ -107,7 +107,7 @@ fn a_fault_the_device_reported_is_returned_before_any_work() {
     let backend = WgpuBackend::new(&model, AdapterPolicy::Any).expect("wgpu backend");
     // What the uncaptured-error and device-lost handlers do with a fault.
     backend.net().gpu.inject_fault("injected: device lost");
-    let engine = Arc::new(Engine::with_backend(&model, Box::new(backend)));
+    let engine = Arc::new(Engine::with_backend(&model, backend));
     assert!(engine.is_faulted());
     let reqs = requests(engine.manifest(), 2);
     let msg = fatal(plan_within(&engine, &reqs, Duration::from_secs(5)));

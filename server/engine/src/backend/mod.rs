@@ -1,15 +1,13 @@
 //! The network behind the multi-round loop. A backend holds only the actor and critic
 //! kernels; the loop (`multi_round`) owns the RNG, the Pareto machinery and the anchors.
+//! Which backend an engine runs on is `engine_backend` (one enum, static dispatch).
 
 pub mod cpu;
 #[cfg(feature = "wgpu")]
 pub mod wgpu;
 
 use crate::error::DeviceFault;
-use crate::loop_params::LoopParams;
 use crate::manifest::O;
-use crate::types::{SceneRequest, SceneResult};
-use std::any::Any;
 use std::time::Duration;
 
 /// One scene's inputs, already validated against the manifest.
@@ -26,13 +24,9 @@ pub struct SceneInput<'a> {
     pub wbar: [f32; O],
 }
 
-/// A scene's per-request state (scene tokens, per-layer image/history keys and values),
-/// opaque to the loop; each backend downcasts its own type.
-pub type EncodedScene = Box<dyn Any + Send + Sync>;
-
-/// One scene's work in one round.
-pub struct RoundJob<'a> {
-    pub scene: &'a EncodedScene,
+/// One scene's work in one round; `S` is the backend's encoded scene ([`Backend::Scene`]).
+pub struct RoundJob<'a, S> {
+    pub scene: &'a S,
     /// The round `t` (selects `anchor_init.round_embed[t]`).
     pub round: usize,
     /// Anchor poses `a [N, P, 3]`, metric.
@@ -54,23 +48,17 @@ pub struct RoundJob<'a> {
 /// and from every later call, and its caller must stop using it (a backend on the host never
 /// returns one; its bugs panic).
 pub trait Backend: Send + Sync {
+    /// A scene's per-request state (scene tokens, per-layer image/history keys and values), as
+    /// this backend encodes it; the loop only hands it back to [`Backend::round`].
+    type Scene: Send + Sync;
     fn name(&self) -> &'static str;
     /// Once per request batch: everything a scene reuses in every round.
-    fn encode_scenes(&self, scenes: &[SceneInput<'_>]) -> Result<Vec<EncodedScene>, DeviceFault>;
+    fn encode_scenes(&self, scenes: &[SceneInput<'_>]) -> Result<Vec<Self::Scene>, DeviceFault>;
     /// One round for the scenes still active: fills each job's outputs.
-    fn round(&self, jobs: &mut [RoundJob<'_>]) -> Result<(), DeviceFault>;
+    fn round(&self, jobs: &mut [RoundJob<'_, Self::Scene>]) -> Result<(), DeviceFault>;
     /// The device the backend runs on, for logs and metric labels.
     fn adapter(&self) -> String {
         "cpu".into()
-    }
-    /// The whole multi-round loop of validated requests, where the backend runs it itself
-    /// (the GPU: K rounds in one submission); `None` leaves it to `multi_round`.
-    fn plan_batch(
-        &self,
-        _params: &LoopParams,
-        _requests: &[SceneRequest],
-    ) -> Option<Result<Vec<SceneResult>, DeviceFault>> {
-        None
     }
     /// The device fault this backend has met, if any (it stays).
     fn fault(&self) -> Option<DeviceFault> {

@@ -26,7 +26,7 @@ use evadrive_engine::backend::wgpu::{
     context::AdapterPolicy, lab::KernelLab, CallStats, PlanOptions, WgpuBackend,
 };
 use evadrive_engine::loop_params::LoopParams;
-use evadrive_engine::{Backend, BackendKind, Engine, Model, SceneRequest};
+use evadrive_engine::{BackendKind, Engine, Model, SceneRequest};
 use request::request;
 use std::fmt::Write;
 use std::time::Instant;
@@ -151,9 +151,7 @@ fn main() {
         for &b in &batches {
             let reqs: Vec<SceneRequest> = (0..b).map(|s| request(&m, s, k)).collect();
             let t0 = time_it(min_time, || {
-                gpu.plan_batch(&params, &reqs)
-                    .expect("device loop")
-                    .expect("no device fault");
+                gpu.plan(&params, &reqs).expect("no device fault");
             });
             let extra = 8;
             let t1 = time_it(min_time / 2.0, || {

@@ -17,7 +17,7 @@ pub mod simd;
 mod stage1;
 mod stage2;
 
-use crate::backend::{Backend, EncodedScene, Precision, RoundJob, SceneInput};
+use crate::backend::{Backend, Precision, RoundJob, SceneInput};
 use crate::error::DeviceFault;
 use crate::manifest::O;
 use crate::weights::Model;
@@ -27,7 +27,8 @@ use config::Config;
 use critic::Critic;
 use kernels::{actor_getter, critic_getter, PackScope};
 use rayon::prelude::*;
-use scene::{CpuScene, SceneTokens};
+pub use scene::CpuScene;
+use scene::SceneTokens;
 use stage1::Stage1;
 use stage2::Stage2;
 
@@ -103,8 +104,8 @@ impl CpuBackend {
     }
 
     /// Actor and critic for candidates `[n0, n1)` of one scene's job.
-    fn block(&self, job: &RoundJob<'_>, (n0, n1): (usize, usize)) -> BlockOut {
-        let (c, scene) = (&self.c, cpu_scene(job.scene));
+    fn block(&self, job: &RoundJob<'_, CpuScene>, (n0, n1): (usize, usize)) -> BlockOut {
+        let (c, scene) = (&self.c, job.scene);
         let (anchors, noise) = (job.anchors, job.noise);
         let span = n0 * c.p * 3..n1 * c.p * 3;
         let c_t = self.anchor_init.round_term(&scene.anchor_pref, job.round);
@@ -128,12 +129,9 @@ impl CpuBackend {
     }
 }
 
-fn cpu_scene(s: &EncodedScene) -> &CpuScene {
-    s.downcast_ref::<CpuScene>()
-        .expect("a scene encoded by another backend")
-}
-
 impl Backend for CpuBackend {
+    type Scene = CpuScene;
+
     /// `cpu-faer` in the float32 mode; in the bf16 mode `cpu-bf16-<kernel>` (ModelInfo's
     /// `backend`, the log and the `evadrive_model_info` metric show it).
     fn name(&self) -> &'static str {
@@ -152,11 +150,11 @@ impl Backend for CpuBackend {
         self.adapter.clone()
     }
 
-    fn encode_scenes(&self, scenes: &[SceneInput<'_>]) -> Result<Vec<EncodedScene>, DeviceFault> {
+    fn encode_scenes(&self, scenes: &[SceneInput<'_>]) -> Result<Vec<CpuScene>, DeviceFault> {
         Ok(scenes
             .par_iter()
             .map(|s| {
-                let e = scene::encode(
+                scene::encode(
                     &self.c,
                     &self.tokens,
                     &self.anchor_init,
@@ -164,19 +162,18 @@ impl Backend for CpuBackend {
                     &self.stage2,
                     &self.critic,
                     s,
-                );
-                Box::new(e) as EncodedScene
+                )
             })
             .collect())
     }
 
-    fn round(&self, jobs: &mut [RoundJob<'_>]) -> Result<(), DeviceFault> {
+    fn round(&self, jobs: &mut [RoundJob<'_, CpuScene>]) -> Result<(), DeviceFault> {
         let blocks = self.c.blocks();
         let work: Vec<(usize, (usize, usize))> = (0..jobs.len())
             .flat_map(|j| blocks.iter().map(move |&b| (j, b)))
             .collect();
         let outs: Vec<BlockOut> = {
-            let jobs: &[RoundJob<'_>] = jobs;
+            let jobs: &[RoundJob<'_, CpuScene>] = jobs;
             work.par_iter()
                 .map(|&(j, b)| self.block(&jobs[j], b))
                 .collect()

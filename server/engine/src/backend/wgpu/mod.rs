@@ -1,7 +1,7 @@
 //! The wgpu backend: every network operation of the head as WGSL compute kernels (see
 //! `kernels/`), weights uploaded once, pipelines built once, buffers pooled per batch size.
 //!
-//! Two ways in: `Backend::plan_batch` (what `Engine::plan` uses) runs the whole K-round loop,
+//! Two ways in: `WgpuBackend::plan` (what `Engine::plan` uses) runs the whole K-round loop,
 //! Pareto step and elitist splice included, in one submission with one readback
 //! (`device_loop`); the trait's `encode_scenes` + `round` let the host loop (`multi_round`,
 //! `Engine::plan_stepwise`) drive the same kernels round by round (the reference the tests
@@ -31,7 +31,7 @@ mod stage1;
 mod stage2;
 mod weights;
 
-use crate::backend::{Backend, EncodedScene, RoundJob, SceneInput};
+use crate::backend::{Backend, RoundJob, SceneInput};
 use crate::error::DeviceFault;
 use crate::loop_params::LoopParams;
 use crate::manifest::{Loop, Manifest, O};
@@ -122,7 +122,7 @@ pub struct WgpuBackend {
 
 /// A scene encoded on the device: its index in a pooled set that holds its tokens, and its
 /// conditioning vectors (`c_t` is uploaded per round).
-struct WgpuScene {
+pub struct WgpuScene {
     set: Arc<Lease>,
     index: usize,
     pref: cond::ScenePref,
@@ -256,7 +256,25 @@ impl WgpuBackend {
         device_loop::plan(&self.net, params, requests, opts, &mut CallStats::default())
     }
 
-    /// The device loop (as `plan_batch`) under `opts`, with what the call spent and sent.
+    /// The whole multi-round loop of validated requests on the device: K rounds, the Pareto
+    /// step and the elitist splice in one submission with one readback (`device_loop`); what
+    /// `Engine::plan` runs on this backend.
+    pub fn plan(
+        &self,
+        params: &LoopParams,
+        requests: &[SceneRequest],
+    ) -> Result<Vec<SceneResult>, DeviceFault> {
+        let mut stats = CallStats::default();
+        device_loop::plan(
+            &self.net,
+            params,
+            requests,
+            PlanOptions::default(),
+            &mut stats,
+        )
+    }
+
+    /// The device loop (as `plan`) under `opts`, with what the call spent and sent.
     pub fn plan_with_stats(
         &self,
         params: &LoopParams,
@@ -277,33 +295,15 @@ fn write<T: bytemuck::Pod>(gpu: &Gpu, buf: &wgpu::Buffer, data: &[T]) -> u64 {
     std::mem::size_of_val(data) as u64
 }
 
-fn wgpu_scene(s: &EncodedScene) -> &WgpuScene {
-    s.downcast_ref::<WgpuScene>()
-        .expect("a scene encoded by another backend")
-}
-
 impl Backend for WgpuBackend {
+    type Scene = WgpuScene;
+
     fn name(&self) -> &'static str {
         "wgpu"
     }
 
     fn adapter(&self) -> String {
         self.adapter.clone()
-    }
-
-    fn plan_batch(
-        &self,
-        params: &LoopParams,
-        requests: &[SceneRequest],
-    ) -> Option<Result<Vec<SceneResult>, DeviceFault>> {
-        let mut stats = CallStats::default();
-        Some(device_loop::plan(
-            &self.net,
-            params,
-            requests,
-            PlanOptions::default(),
-            &mut stats,
-        ))
     }
 
     fn fault(&self) -> Option<DeviceFault> {
@@ -323,10 +323,10 @@ impl Backend for WgpuBackend {
         true
     }
 
-    fn encode_scenes(&self, scenes: &[SceneInput<'_>]) -> Result<Vec<EncodedScene>, DeviceFault> {
+    fn encode_scenes(&self, scenes: &[SceneInput<'_>]) -> Result<Vec<WgpuScene>, DeviceFault> {
         let net = &self.net;
         net.gpu.check()?;
-        let mut out: Vec<EncodedScene> = Vec::with_capacity(scenes.len());
+        let mut out: Vec<WgpuScene> = Vec::with_capacity(scenes.len());
         for chunk in scenes.chunks(net.chunk) {
             let set = Arc::new(Pool::take(
                 &net.pool,
@@ -366,11 +366,11 @@ impl Backend for WgpuBackend {
             rec.encode(&net.gpu, &net.pipes, &mut encoder);
             net.gpu.queue.submit([encoder.finish()]);
             for (index, pref) in prefs.into_iter().enumerate() {
-                out.push(Box::new(WgpuScene {
+                out.push(WgpuScene {
                     set: set.clone(),
                     index,
                     pref,
-                }));
+                });
             }
         }
         // The encodings are waited for by the first round's readback.
@@ -378,23 +378,20 @@ impl Backend for WgpuBackend {
         Ok(out)
     }
 
-    fn round(&self, jobs: &mut [RoundJob<'_>]) -> Result<(), DeviceFault> {
+    fn round(&self, jobs: &mut [RoundJob<'_, WgpuScene>]) -> Result<(), DeviceFault> {
         let net = &self.net;
         let d = &net.dims;
         // Jobs of one set run together; a set holds at most `chunk` scenes, so they fit.
         let mut start = 0;
         while start < jobs.len() {
-            let set = wgpu_scene(jobs[start].scene).set.clone();
+            let set = jobs[start].scene.set.clone();
             let mut end = start + 1;
-            while end < jobs.len() && Arc::ptr_eq(&wgpu_scene(jobs[end].scene).set, &set) {
+            while end < jobs.len() && Arc::ptr_eq(&jobs[end].scene.set, &set) {
                 end += 1;
             }
             let group = &mut jobs[start..end];
             let n = group.len();
-            let map: Vec<u32> = group
-                .iter()
-                .map(|j| wgpu_scene(j.scene).index as u32)
-                .collect();
+            let map: Vec<u32> = group.iter().map(|j| j.scene.index as u32).collect();
             let anchors: Vec<f32> = group
                 .iter()
                 .flat_map(|j| j.anchors.iter().copied())
@@ -403,7 +400,7 @@ impl Backend for WgpuBackend {
             // c_t of each job at its scene's row (the first `cap` rows of `ctab`).
             let mut ctab = vec![0.0f32; set.cap * d.d];
             for j in group.iter() {
-                let s = wgpu_scene(j.scene);
+                let s = j.scene;
                 let c_t = net.cond.round_term(&s.pref, j.round);
                 ctab[s.index * d.d..(s.index + 1) * d.d].copy_from_slice(&c_t);
             }
