@@ -2,6 +2,7 @@
 //! benchmark's FP32 GEMM rate: each call uploads, runs one dispatch and reads the result.
 
 use super::context::{AdapterPolicy, Gpu, GpuError};
+use super::kernel_params::{KernelParams, ParetoParams};
 use super::ops::{self, AttnShape, Extra, Kv, Mat, SharedKv};
 use super::pipelines::{f32s, submit_and_read, u32s, Kernel, Pipelines, Recorder};
 use super::weights::{Lin, Ln};
@@ -267,24 +268,24 @@ impl KernelLab {
         let anchors = self.buffer(&[0.0f32]);
         let ol = super::pool::out_len(n);
         let pout = self.buffer(&vec![0u32; scenes * ol]);
-        let params = vec![
-            n as u32,
-            1,
-            0,
-            1,
-            scenes as u32,
-            1.0f32.to_bits(),
-            f32::INFINITY.to_bits(),
-            scenes as u32,
-            0,
-            0,
-            1.0f32.to_bits(),
-            0,
-        ];
+        let params = ParetoParams {
+            n: n as u32,
+            poses: 1,
+            round: 0,
+            k_max: 1,
+            jobs: scenes as u32,
+            tau: 1.0,
+            inf_bits: f32::INFINITY.to_bits(),
+            stride: scenes as u32,
+            n_elite: 0,
+            elitist: 0,
+            tau_w: 1.0,
+            anchors_off: 0,
+        };
         let mut rec = Recorder::default();
         rec.dispatch(
             Kernel::Pareto,
-            params,
+            params.words(),
             &[&rb, &dummy, &dummy, &ib, &anchors, &pout],
             scenes as u32,
         );

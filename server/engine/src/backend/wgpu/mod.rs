@@ -21,6 +21,7 @@ mod cond;
 pub mod context;
 mod critic;
 mod device_loop;
+pub mod kernel_params;
 pub mod lab;
 pub mod ops;
 mod pareto;

@@ -1,6 +1,7 @@
 //! The Pareto step on the device (`kernels/pareto.wgsl`, one workgroup per scene) and the
 //! elitist splice (`kernels/splice.wgsl`).
 
+use super::kernel_params::{KernelParams, ParetoParams, SpliceParams};
 use super::pipelines::{Kernel, Recorder};
 use super::pool::Set;
 use super::Net;
@@ -12,23 +13,23 @@ use crate::manifest::O;
 /// anchor init reads them).
 pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, stride: usize, t: usize) {
     let d = &net.dims;
-    let params = vec![
-        d.n as u32,
-        d.p as u32,
-        t as u32,
-        d.k_max as u32,
-        jobs as u32,
-        d.tau.to_bits(),
-        f32::INFINITY.to_bits(),
-        stride as u32,
-        d.n_elite as u32,
-        d.elitist as u32,
-        d.tau_w.to_bits(),
-        ((t + 1) * stride * d.n * d.p * 3) as u32,
-    ];
+    let params = ParetoParams {
+        n: d.n as u32,
+        poses: d.p as u32,
+        round: t as u32,
+        k_max: d.k_max as u32,
+        jobs: jobs as u32,
+        tau: d.tau,
+        inf_bits: f32::INFINITY.to_bits(),
+        stride: stride as u32,
+        n_elite: d.n_elite as u32,
+        elitist: d.elitist as u32,
+        tau_w: d.tau_w,
+        anchors_off: ((t + 1) * stride * d.n * d.p * 3) as u32,
+    };
     rec.dispatch(
         Kernel::Pareto,
-        params,
+        params.words(),
         &[
             &set.rewards,
             &set.cand,
@@ -47,20 +48,20 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, stride: usi
 pub fn splice(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, stride: usize, t: usize) {
     let d = &net.dims;
     let span = d.p * 3;
-    let params = vec![
-        d.n as u32,
-        span as u32,
-        O as u32,
-        jobs as u32,
-        ((t - 1) * stride * d.n * span) as u32,
-        ((t - 1) * stride * d.n * O) as u32,
-        ((t - 1) * stride) as u32,
-        0,
-    ];
+    let params = SpliceParams {
+        n: d.n as u32,
+        span: span as u32,
+        width_r: O as u32,
+        jobs: jobs as u32,
+        src_off: ((t - 1) * stride * d.n * span) as u32,
+        src_off_r: ((t - 1) * stride * d.n * O) as u32,
+        pout_row: ((t - 1) * stride) as u32,
+        _p0: 0,
+    };
     let floats = (jobs * d.n * (2 * span + O)) as u32;
     rec.dispatch(
         Kernel::Splice,
-        params,
+        params.words(),
         &[
             &set.hist_y1,
             &set.hist_cand,

@@ -1,6 +1,7 @@
 //! The attention dispatch (`kernels/attention.wgsl`): local and shared keys and values in one
 //! softmax.
 
+use super::super::kernel_params::{AttentionParams, KernelParams};
 use super::super::pipelines::{Kernel, Recorder};
 use super::gemm::Mat;
 use wgpu::Buffer;
@@ -71,36 +72,36 @@ pub fn attention(
         qr >= 1 && s.dh <= ATTN_MAX_DH,
         "attention shape beyond the kernel's bounds"
     );
-    let params = vec![
-        s.rows as u32,
-        s.poses as u32,
-        s.heads as u32,
-        s.dh as u32,
-        q.off,
-        q.ld,
-        o.off,
-        o.ld,
+    let params = AttentionParams {
+        rows: s.rows as u32,
+        poses: s.poses as u32,
+        heads: s.heads as u32,
+        dh: s.dh as u32,
+        q_off: q.off,
+        q_ld: q.ld,
+        o_off: o.off,
+        o_ld: o.ld,
         l_on,
-        lk.k_off as u32,
-        lk.v_off as u32,
-        lk.ld as u32,
+        l_k_off: lk.k_off as u32,
+        l_v_off: lk.v_off as u32,
+        l_ld: lk.ld as u32,
         causal,
-        len as u32,
-        sk.k_off as u32,
-        sk.v_off as u32,
-        sk.ld as u32,
-        scene as u32,
-        div as u32,
-        (1.0 / (s.dh as f32).sqrt()).to_bits(),
-        qr as u32,
-        0,
-        0,
-        0,
-    ];
+        s_len: len as u32,
+        s_k_off: sk.k_off as u32,
+        s_v_off: sk.v_off as u32,
+        s_ld: sk.ld as u32,
+        s_scene: scene as u32,
+        map_div: div as u32,
+        scale: 1.0 / (s.dh as f32).sqrt(),
+        qr: qr as u32,
+        _p0: 0,
+        _p1: 0,
+        _p2: 0,
+    };
     let groups = (s.rows / s.poses) * s.poses.div_ceil(qr) * s.heads;
     rec.dispatch(
         Kernel::Attention,
-        params,
+        params.words(),
         &[q.buf, lk.buf, sk.buf, rowmap, o.buf],
         groups as u32,
     );

@@ -1,6 +1,7 @@
 //! Row and element-wise dispatches: layer norm (`kernels/layernorm.wgsl`) and the point-wise
 //! kernels (`kernels/pointwise.wgsl`).
 
+use super::super::kernel_params::{KernelParams, LayerNormParams, PointwiseParams};
 use super::super::pipelines::{Kernel, Recorder};
 use super::super::weights::Ln;
 use wgpu::Buffer;
@@ -17,17 +18,22 @@ pub fn layer_norm(
     (x, x_off): (&Buffer, usize),
     (y, y_off): (&Buffer, usize),
 ) {
-    let params = vec![
+    let params = LayerNormParams {
+        rows: rows as u32,
+        d: d as u32,
+        x_off: x_off as u32,
+        y_off: y_off as u32,
+        g_off: ln.g,
+        b_off: ln.b,
+        eps,
+        _p0: 0,
+    };
+    rec.dispatch(
+        Kernel::LayerNorm,
+        params.words(),
+        &[x, weights, y],
         rows as u32,
-        d as u32,
-        x_off as u32,
-        y_off as u32,
-        ln.g,
-        ln.b,
-        eps.to_bits(),
-        0,
-    ];
-    rec.dispatch(Kernel::LayerNorm, params, &[x, weights, y], rows as u32);
+    );
 }
 
 /// An element-wise kernel over `n` outputs: `y[y_off + i] = f(a[a_off + ..], b[b_off + ..])`.
@@ -43,16 +49,17 @@ pub fn pointwise(
     f0: [f32; 4],
     f1: [f32; 4],
 ) {
-    let mut params = vec![
-        n as u32,
-        a_off as u32,
-        b_off as u32,
-        y_off as u32,
-        ints[0],
-        ints[1],
-        0,
-        0,
-    ];
-    params.extend(f0.iter().chain(&f1).map(|v| v.to_bits()));
-    rec.dispatch(kernel, params, &[a, b, y], (n as u32).div_ceil(256));
+    let params = PointwiseParams {
+        n: n as u32,
+        a_off: a_off as u32,
+        b_off: b_off as u32,
+        y_off: y_off as u32,
+        i0: ints[0],
+        i1: ints[1],
+        _p0: 0,
+        _p1: 0,
+        f0,
+        f1,
+    };
+    rec.dispatch(kernel, params.words(), &[a, b, y], (n as u32).div_ceil(256));
 }

@@ -1,6 +1,7 @@
 //! The GEMM dispatch (`kernels/gemm_common.wgsl`, tiles in `gemm.wgsl` and `gemm128.wgsl`):
 //! its operands, the epilogue flags, what the prologue does to A, and the tile choice.
 
+use super::super::kernel_params::{GemmParams, KernelParams};
 use super::super::pipelines::{Kernel, Recorder};
 use super::super::weights::{Lin, Ln};
 use wgpu::Buffer;
@@ -342,21 +343,21 @@ pub fn gemm_full(
         (wt_buf, wt_off, wt_ld) = (zo.z.buf, zo.z.off, zo.z.ld);
     }
     let xb = xb.unwrap_or(weights);
-    let mut params = vec![
-        rows as u32,
-        lin.n_in,
-        lin.n_out,
+    let params = GemmParams {
+        rows: rows as u32,
+        k: lin.n_in,
+        n: lin.n_out,
         flags,
-        a.off,
-        a.ld,
-        a.grp,
-        a.gs,
-        c.off,
-        c.ld,
-        c.grp,
-        c.gs,
-        lin.w,
-        lin.b,
+        a_off: a.off,
+        a_ld: a.ld,
+        a_grp: a.grp,
+        a_gs: a.gs,
+        c_off: c.off,
+        c_ld: c.ld,
+        c_grp: c.grp,
+        c_gs: c.gs,
+        w_off: lin.w,
+        b_off: lin.b,
         x_off,
         x_div,
         x_mod,
@@ -365,7 +366,7 @@ pub fn gemm_full(
         pos_mod,
         ln_g,
         ln_b,
-        eps.to_bits(),
+        eps,
         pool,
         wt_off,
         wt_ld,
@@ -373,13 +374,14 @@ pub fn gemm_full(
         e3_w,
         e3_b,
         e3_x,
-        pro.ln_cols,
-        0,
-    ];
-    params.extend(f0.iter().chain(&f1).map(|v| v.to_bits()));
+        ln_cols: pro.ln_cols,
+        _p1: 0,
+        f0,
+        f1,
+    };
     rec.dispatch(
         kernel,
-        params,
+        params.words(),
         &[a.buf, weights, xb, rowmap, c.buf, wt_buf],
         tiles_m * tiles_n,
     );
