@@ -1,12 +1,13 @@
 //! The one place the server touches the engine crate: loading, sizes, and batch planning.
 use std::path::Path;
 
-use evadrive_engine::{BackendKind, DeviceFault, Engine, Model, PlanError, Precision};
+use evadrive_engine::{
+    BackendKind, DeviceFault, Engine, Model, Precision, SceneRequest, ValidScene,
+};
 
 use crate::config::{BackendChoice, PrecisionChoice};
 use crate::errors::ServeError;
 use crate::model::{Answer, Limits, ModelDims};
-use crate::validate::Scene;
 
 /// Loads `folder`, or the embedded default model when there is none; returns the engine, the
 /// backend's name and the adapter it runs on. `--backend wgpu` takes a software adapter only
@@ -57,42 +58,20 @@ pub fn dims(engine: &Engine, limits: Limits) -> ModelDims {
     }
 }
 
-/// Plans a batch. Scenes are validated one by one first, so one bad scene only fails itself.
+/// Plans a batch of scenes validated at admission (`validate.rs`, `kserve/decode.rs`): the
+/// engine checks nothing again.
 ///
 /// A device fault is `Err`: fatal for the engine (every later batch would fail the same way),
-/// so the runner fails the replica (see `queue`). Any other engine error answers this
-/// batch's scenes INTERNAL and nothing more.
+/// so the runner fails the replica (see `queue`).
 pub fn plan(
     engine: &Engine,
-    scenes: Vec<Scene>,
+    scenes: Vec<ValidScene>,
 ) -> Result<Vec<Result<Answer, ServeError>>, DeviceFault> {
-    let mut out: Vec<Option<Result<Answer, ServeError>>> = Vec::with_capacity(scenes.len());
-    let mut valid = Vec::with_capacity(scenes.len());
-    for s in scenes {
-        match engine.validate(std::slice::from_ref(&s)) {
-            Ok(()) => {
-                out.push(None);
-                valid.push(s);
-            }
-            Err(e) => out.push(Some(Err(ServeError::invalid(e.field, e.reason)))),
-        }
-    }
-    let mut answers = match engine.plan(&valid) {
-        Ok(a) => a.into_iter().map(Ok).collect::<Vec<_>>(),
-        Err(PlanError::Device(f)) => return Err(f),
-        Err(e @ PlanError::Request(_)) => (0..valid.len())
-            .map(|_| Err(ServeError::Engine(e.to_string())))
-            .collect(),
-    }
-    .into_iter();
-    Ok(out
-        .into_iter()
-        .map(|slot| slot.unwrap_or_else(|| answers.next().expect("one answer per valid scene")))
-        .collect())
+    Ok(engine.plan(&scenes)?.into_iter().map(Ok).collect())
 }
 
 /// A realistic scene for the warm-up batch: moving forward at 8 m/s, non-negative features.
-pub fn warmup_scene(d: &ModelDims, seed: u64) -> Scene {
+pub fn warmup_scene(d: &ModelDims, seed: u64) -> ValidScene {
     let mut ego = vec![0.0; d.d_ego];
     ego[1] = 1.0;
     ego[4] = 8.0;
@@ -102,7 +81,7 @@ pub fn warmup_scene(d: &ModelDims, seed: u64) -> Scene {
     let image_features = (0..d.n_image_tokens * d.d_image)
         .map(|i| ((i * 7919) % 13) as f32 / 13.0)
         .collect();
-    Scene {
+    let scene = SceneRequest {
         ego_status: ego,
         history,
         image_features,
@@ -110,5 +89,6 @@ pub fn warmup_scene(d: &ModelDims, seed: u64) -> Scene {
         iterations: d.max_iterations,
         guidance: d.default_guidance,
         seed,
-    }
+    };
+    crate::validate::checked(d, scene).expect("the warm-up scene fits the model")
 }

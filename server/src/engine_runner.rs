@@ -3,7 +3,7 @@
 use crate::errors::ServeError;
 use crate::model::Answer;
 use crate::queue::{BatchRunner, Fatal};
-use crate::validate::Scene;
+use evadrive_engine::ValidScene;
 
 /// The engine behind the queue. A device fault (`engine_adapter::plan`'s `Err`) is returned
 /// as [`Fatal`]: the queue answers the batch INTERNAL and fails the replica, as for a panic.
@@ -27,7 +27,7 @@ pub type ReloadedEngines =
     std::sync::Arc<std::sync::Mutex<std::collections::BTreeMap<u64, evadrive_engine::Engine>>>;
 
 impl BatchRunner for EngineRunner {
-    type Scene = Scene;
+    type Scene = ValidScene;
     type Answer = Answer;
 
     fn switch(&mut self, generation: u64) {
@@ -41,7 +41,7 @@ impl BatchRunner for EngineRunner {
         }
     }
 
-    fn run(&mut self, scenes: Vec<Scene>) -> Result<Vec<Result<Answer, ServeError>>, Fatal> {
+    fn run(&mut self, scenes: Vec<ValidScene>) -> Result<Vec<Result<Answer, ServeError>>, Fatal> {
         let started = std::time::Instant::now();
         self.batches += 1;
         if self.panic_at_batch == Some(self.batches) {

@@ -54,10 +54,28 @@ fn candidate(
     }
 }
 
+/// What a request resolved to (the model's defaults filled in), echoed in its response.
+#[derive(Clone, Copy, Debug)]
+pub struct Resolved {
+    pub preference: [f32; 5],
+    pub iterations: usize,
+    pub guidance: usize,
+}
+
+impl From<&evadrive_engine::SceneRequest> for Resolved {
+    fn from(s: &evadrive_engine::SceneRequest) -> Self {
+        Resolved {
+            preference: s.preference,
+            iterations: s.iterations,
+            guidance: s.guidance,
+        }
+    }
+}
+
 pub fn response(
     dims: &ModelDims,
     id: String,
-    s: &validate::Scene,
+    s: Resolved,
     d: Delivered<Answer>,
     all: bool,
 ) -> Result<pb::PlanResponse, ServeError> {
@@ -166,7 +184,7 @@ impl PlannerService {
             s.begin_encode();
         }
         let d = served.answers.pop().expect("one scene, one answer");
-        response(&served.dims, id, &scene, d, all)
+        response(&served.dims, id, Resolved::from(scene.request()), d, all)
     }
 }
 

@@ -9,9 +9,9 @@ use crate::metrics::Metrics;
 use crate::model::{Answer, ModelDims};
 use crate::queue::{Delivered, Queue};
 use crate::record::{Origin, Pending};
-use crate::validate::Scene;
+use evadrive_engine::ValidScene;
 
-pub type PlanQueue = Queue<Scene, Answer>;
+pub type PlanQueue = Queue<ValidScene, Answer>;
 
 /// The server gives up on a scene this long before the caller's deadline, so the caller gets
 /// DEADLINE_EXCEEDED from us (tonic's own deadline enforcement answers CANCELLED).
@@ -95,7 +95,7 @@ impl Core {
         &self,
         api: &'static str,
         dims: &Arc<ModelDims>,
-        scenes: Vec<Scene>,
+        scenes: Vec<ValidScene>,
         timeout: Option<Duration>,
     ) -> Result<Served, ServeError> {
         self.plan_traced(api, dims, scenes, timeout, Origin::Other, None)
@@ -115,7 +115,7 @@ impl Core {
         &self,
         api: &'static str,
         dims: &Arc<ModelDims>,
-        scenes: Vec<Scene>,
+        scenes: Vec<ValidScene>,
         timeout: Option<Duration>,
         origin: Origin,
         trace: Option<&crate::telemetry::RequestSpan>,

@@ -1,12 +1,10 @@
 //! Turns wire requests into engine scenes, checking every field; errors name the field.
+use evadrive_engine::{SceneRequest, ValidScene};
 use evadrive_proto::planner as pb;
 use evadrive_proto::wire;
 
 use crate::errors::ServeError;
 use crate::model::ModelDims;
-
-/// One scene, validated, as the engine takes it.
-pub type Scene = evadrive_engine::SceneRequest;
 
 pub fn finite(field: &str, v: &[f32]) -> Result<(), ServeError> {
     match v.iter().position(|x| !x.is_finite()) {
@@ -105,7 +103,7 @@ pub fn decode_floats(
 }
 
 /// The native API's request.
-pub fn plan_request(dims: &ModelDims, r: &pb::PlanRequest) -> Result<Scene, ServeError> {
+pub fn plan_request(dims: &ModelDims, r: &pb::PlanRequest) -> Result<ValidScene, ServeError> {
     let scene = r
         .scene
         .as_ref()
@@ -174,13 +172,25 @@ pub fn plan_request(dims: &ModelDims, r: &pb::PlanRequest) -> Result<Scene, Serv
             preference("preference.weights", [w.nc, w.dac, w.ep, w.ttc, w.c])?
         }
     };
-    Ok(Scene {
-        ego_status: scene.ego_status.clone(),
-        history: scene.history.clone(),
-        image_features,
-        preference,
-        iterations: iterations(dims, "iterations", r.iterations)?,
-        guidance: guidance(dims, "guidance", r.guidance)?,
-        seed: r.seed,
-    })
+    checked(
+        dims,
+        SceneRequest {
+            ego_status: scene.ego_status.clone(),
+            history: scene.history.clone(),
+            image_features,
+            preference,
+            iterations: iterations(dims, "iterations", r.iterations)?,
+            guidance: guidance(dims, "guidance", r.guidance)?,
+            seed: r.seed,
+        },
+    )
+}
+
+/// The engine's check of a decoded scene against the model ([`evadrive_engine::validation`]):
+/// the one place a [`ValidScene`] is made on the request path. The wire checks above come
+/// first and name the wire's fields, so this refuses nothing they let through; its error
+/// names the engine's field.
+pub fn checked(dims: &ModelDims, scene: SceneRequest) -> Result<ValidScene, ServeError> {
+    evadrive_engine::validation::validate(&dims.manifest, 0, scene)
+        .map_err(|e| ServeError::invalid(e.field, e.reason))
 }

@@ -150,7 +150,12 @@ async fn server_answers_equal_the_engine_alone_and_concurrently() {
     let scenes: Vec<SceneRequest> = (0..12).map(|i| scene(&engine, i)).collect();
     let want: Vec<_> = scenes
         .iter()
-        .map(|s| engine.plan(std::slice::from_ref(s)).unwrap().remove(0))
+        .map(|s| {
+            engine
+                .plan_requests(std::slice::from_ref(s))
+                .unwrap()
+                .remove(0)
+        })
         .collect();
     let server = start().await;
     let mut client = PlannerClient::connect(server.1.clone()).await.unwrap();

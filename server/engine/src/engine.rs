@@ -6,6 +6,7 @@ use crate::error::{DeviceFault, LoadError, PlanError, RequestError};
 use crate::loop_params::LoopParams;
 use crate::manifest::Manifest;
 use crate::types::{SceneRequest, SceneResult};
+use crate::validation::{self, ValidScene};
 use crate::weights::Model;
 use std::path::Path;
 use std::time::Duration;
@@ -101,75 +102,44 @@ impl Engine {
         self.backend.adapter()
     }
 
-    /// Checks every scene's shapes and ranges; the first problem is returned.
-    pub fn validate(&self, requests: &[SceneRequest]) -> Result<(), RequestError> {
-        let m = &self.manifest;
-        for (scene, r) in requests.iter().enumerate() {
-            let err = |field: &'static str, reason: String| RequestError {
-                scene,
-                field,
-                reason,
-            };
-            let tensors: [(&'static str, &[f32], usize); 3] = [
-                ("ego_status", &r.ego_status, m.d_ego),
-                ("history", &r.history, m.n_history * 3),
-                (
-                    "image_features",
-                    &r.image_features,
-                    m.n_image_tokens * m.d_image,
-                ),
-            ];
-            for (field, data, len) in tensors {
-                if data.len() != len {
-                    return Err(err(
-                        field,
-                        format!("has {} values, expected {len}", data.len()),
-                    ));
-                }
-                if let Some(i) = data.iter().position(|v| !v.is_finite()) {
-                    return Err(err(field, format!("value {i} is not finite")));
-                }
-            }
-            let w = &r.preference;
-            if w.iter().any(|v| !v.is_finite() || *v < 0.0) {
-                return Err(err("preference", "weights must be finite and >= 0".into()));
-            }
-            if w.iter().all(|v| *v == 0.0) {
-                return Err(err("preference", "weights are all 0".into()));
-            }
-            if r.iterations == 0 || r.iterations > m.max_iterations {
-                return Err(err(
-                    "iterations",
-                    format!("{} is outside 1..={}", r.iterations, m.max_iterations),
-                ));
-            }
-            if r.guidance == 0 || r.guidance > m.n_candidates {
-                return Err(err(
-                    "guidance",
-                    format!("{} is outside 1..={}", r.guidance, m.n_candidates),
-                ));
-            }
-        }
-        Ok(())
+    /// Checks one scene against the model ([`validation::validate`]); the error names scene 0.
+    pub fn validate(&self, request: SceneRequest) -> Result<ValidScene, RequestError> {
+        validation::validate(&self.manifest, 0, request)
     }
 
-    /// Plans every scene; a scene's answer never depends on the rest of the batch.
+    /// Checks a batch ([`validation::validate_all`]); the first invalid scene's error.
+    pub fn validate_all(
+        &self,
+        requests: Vec<SceneRequest>,
+    ) -> Result<Vec<ValidScene>, RequestError> {
+        validation::validate_all(&self.manifest, requests)
+    }
+
+    /// Plans every scene; a scene's answer never depends on the rest of the batch. The scenes
+    /// were validated against this engine's model (a [`ValidScene`] is checked once, where it
+    /// is made).
     ///
-    /// An invalid request is [`PlanError::Request`]; a device fault is [`PlanError::Device`]
-    /// ([`PlanError::is_fatal`]): the engine is unusable from then on, every later call
-    /// returns the same fault at once, and the caller must stop serving from it.
-    pub fn plan(&self, requests: &[SceneRequest]) -> Result<Vec<SceneResult>, PlanError> {
-        self.validate(requests)?;
+    /// The only error is a device fault: the engine is unusable from then on, every later
+    /// call returns the same fault at once, and the caller must stop serving from it.
+    pub fn plan(&self, scenes: &[ValidScene]) -> Result<Vec<SceneResult>, DeviceFault> {
         self.check()?;
-        Ok(self.backend.plan(&self.params, requests)?)
+        self.backend.plan(&self.params, scenes)
+    }
+
+    /// [`Engine::validate_all`] then [`Engine::plan`], for callers holding plain requests
+    /// (tests, benchmarks); an invalid request is [`PlanError::Request`].
+    pub fn plan_requests(&self, requests: &[SceneRequest]) -> Result<Vec<SceneResult>, PlanError> {
+        Ok(self.plan(&self.validate_all(requests.to_vec())?)?)
     }
 
     /// Plans with the host-side loop of [`multi_round`] even where the backend runs the whole
-    /// loop itself (tests compare the two). Errors as [`Engine::plan`].
+    /// loop itself (tests compare the two). Errors as [`Engine::plan_requests`].
+    ///
+    /// [`multi_round`]: crate::multi_round
     pub fn plan_stepwise(&self, requests: &[SceneRequest]) -> Result<Vec<SceneResult>, PlanError> {
-        self.validate(requests)?;
+        let scenes = self.validate_all(requests.to_vec())?;
         self.check()?;
-        Ok(self.backend.plan_stepwise(&self.params, requests)?)
+        Ok(self.backend.plan_stepwise(&self.params, &scenes)?)
     }
 
     /// The device fault the backend has met, if any; once set it stays, and every plan

@@ -10,7 +10,8 @@ use crate::backend::Backend;
 use crate::error::DeviceFault;
 use crate::loop_params::LoopParams;
 use crate::multi_round;
-use crate::types::{SceneRequest, SceneResult};
+use crate::types::SceneResult;
+use crate::validation::ValidScene;
 use std::time::Duration;
 
 // One per engine, built once at load and never moved in a request path: its size does not matter.
@@ -60,7 +61,7 @@ impl EngineBackend {
     pub fn plan(
         &self,
         params: &LoopParams,
-        requests: &[SceneRequest],
+        requests: &[ValidScene],
     ) -> Result<Vec<SceneResult>, DeviceFault> {
         match self {
             EngineBackend::Cpu(b) => multi_round::run(b, params, requests),
@@ -73,7 +74,7 @@ impl EngineBackend {
     pub fn plan_stepwise(
         &self,
         params: &LoopParams,
-        requests: &[SceneRequest],
+        requests: &[ValidScene],
     ) -> Result<Vec<SceneResult>, DeviceFault> {
         each!(self, b => multi_round::run(b, params, requests))
     }

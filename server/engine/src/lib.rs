@@ -2,7 +2,7 @@
 //!
 //! [`Engine::load`] reads a model folder onto a [`Backend`] (faer on the CPU, or wgpu compute
 //! with the feature `wgpu`, on by default); [`Engine::plan`] runs the multi-round Pareto loop
-//! for a batch of [`SceneRequest`]s: [`multi_round`] on the host for the CPU, the whole loop in
+//! for a batch of [`ValidScene`]s (requests checked once, by [`validation`]): [`multi_round`] on the host for the CPU, the whole loop in
 //! one device submission for wgpu.
 
 pub mod backend;
@@ -16,6 +16,7 @@ pub mod pareto;
 pub mod preference;
 pub mod rng;
 pub mod types;
+pub mod validation;
 pub mod weights;
 
 pub use backend::{Backend, BackendKind, Precision};
@@ -24,4 +25,5 @@ pub use engine_backend::EngineBackend;
 pub use error::{DeviceFault, LoadError, PlanError, RequestError};
 pub use manifest::{Loop, Manifest};
 pub use types::{RoundResult, SceneRequest, SceneResult};
+pub use validation::ValidScene;
 pub use weights::Model;

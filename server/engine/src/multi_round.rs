@@ -11,6 +11,7 @@ use crate::pareto::{self, Reward};
 use crate::preference;
 use crate::rng;
 use crate::types::{RoundResult, SceneRequest, SceneResult};
+use crate::validation::ValidScene;
 use rayon::prelude::*;
 
 /// Runs every scene for its own `K` rounds. Requests must already be validated; a device
@@ -18,7 +19,7 @@ use rayon::prelude::*;
 pub fn run<B: Backend>(
     backend: &B,
     params: &LoopParams,
-    requests: &[SceneRequest],
+    requests: &[ValidScene],
 ) -> Result<Vec<SceneResult>, DeviceFault> {
     let inputs: Vec<SceneInput<'_>> = requests
         .iter()

@@ -22,14 +22,14 @@ fn check(config: &str) {
     twin.seed ^= 1;
     batch[11] = twin;
 
-    let alone = engine.plan(std::slice::from_ref(&target)).unwrap();
-    let mixed = engine.plan(&batch).unwrap();
+    let alone = engine.plan_requests(std::slice::from_ref(&target)).unwrap();
+    let mixed = engine.plan_requests(&batch).unwrap();
     assert_eq!(alone[0], mixed[6], "{config}: alone vs. in a batch of 17");
     let one_thread = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
         .unwrap()
-        .install(|| engine.plan(&batch).unwrap());
+        .install(|| engine.plan_requests(&batch).unwrap());
     assert_eq!(one_thread, mixed, "{config}: 1 thread vs. the global pool");
     assert_eq!(alone[0].rounds.len(), 3);
 }

@@ -51,7 +51,7 @@ fn golden(config: &str, isa: Isa) {
     let g = Golden::open(config);
     let n = g.meta_usize("n_cases");
     let reqs: Vec<_> = (0..n).map(|c| g.request(c)).collect();
-    let res = e.plan(&reqs).expect("valid");
+    let res = e.plan_requests(&reqs).expect("valid");
     let (mut worst, mut rounds, mut compared, mut finals) = ([0.0f64; 3], 0, 0, 0);
     for (c, r) in res.iter().enumerate() {
         let mut same_inputs = true;
@@ -152,9 +152,9 @@ fn held_out(m: &evadrive_engine::Manifest) -> Vec<SceneRequest> {
 fn held_out_agreement_with_f32() {
     let f32_engine = Engine::load(common::model_dir("demo"), BackendKind::Cpu).unwrap();
     let reqs = held_out(f32_engine.manifest());
-    let want = f32_engine.plan(&reqs).unwrap();
+    let want = f32_engine.plan_requests(&reqs).unwrap();
     for isa in kernels() {
-        let got = engine("demo", isa).plan(&reqs).unwrap();
+        let got = engine("demo", isa).plan_requests(&reqs).unwrap();
         let finals = got
             .iter()
             .zip(&want)
@@ -198,21 +198,21 @@ fn invariance(config: &str, isa: Isa) {
         })
         .collect();
     batch[4] = target.clone();
-    let alone = e.plan(std::slice::from_ref(&target)).unwrap();
-    let mixed = e.plan(&batch).unwrap();
+    let alone = e.plan_requests(std::slice::from_ref(&target)).unwrap();
+    let mixed = e.plan_requests(&batch).unwrap();
     assert_eq!(
         alone[0],
         mixed[4],
         "{config} {}: alone vs. in a batch",
         isa.label()
     );
-    let again = e.plan(&batch).unwrap();
+    let again = e.plan_requests(&batch).unwrap();
     assert_eq!(again, mixed, "{config} {}: not deterministic", isa.label());
     let one_thread = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
         .unwrap()
-        .install(|| e.plan(&batch).unwrap());
+        .install(|| e.plan_requests(&batch).unwrap());
     assert_eq!(
         one_thread,
         mixed,
@@ -235,7 +235,7 @@ fn plan_all(e: &Engine, config: &str) -> Vec<SceneResult> {
         .map(|s| common::synthetic_request(&m, 300 + s, 2, m.default_guidance))
         .collect();
     let _ = config;
-    e.plan(&reqs).unwrap()
+    e.plan_requests(&reqs).unwrap()
 }
 
 /// Forcing the fallback: the bf16 mode without a bf16 kernel is the float32 mode, bit for bit,

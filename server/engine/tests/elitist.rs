@@ -34,7 +34,11 @@ fn elitist_invariants_tiny() {
             common::synthetic_request(&m, 500 + s, m.max_iterations, g)
         })
         .collect();
-    for (s, (req, res)) in reqs.iter().zip(engine.plan(&reqs).unwrap()).enumerate() {
+    for (s, (req, res)) in reqs
+        .iter()
+        .zip(engine.plan_requests(&reqs).unwrap())
+        .enumerate()
+    {
         let w = req.preference.map(f64::from);
         let k = req.iterations;
         for (t, r) in res.rounds.iter().enumerate() {
@@ -109,7 +113,10 @@ fn paper_loop_on_tiny() {
     let m = engine.manifest().clone();
     let len = m.n_poses * 3;
     let req = common::synthetic_request(&m, 9, 3, 3);
-    let res = engine.plan(std::slice::from_ref(&req)).unwrap().remove(0);
+    let res = engine
+        .plan_requests(std::slice::from_ref(&req))
+        .unwrap()
+        .remove(0);
     for (t, r) in res.rounds.iter().enumerate() {
         assert!(r.elites.is_empty(), "round {t}");
         if let Some(next) = res.rounds.get(t + 1) {
@@ -124,13 +131,16 @@ fn paper_loop_on_tiny() {
     }
     // Round 0 is the same network on the same inputs as the elitist loop's round 0.
     let elitist = Engine::load(common::model_dir("tiny"), BackendKind::Cpu).unwrap();
-    let e = elitist.plan(std::slice::from_ref(&req)).unwrap().remove(0);
+    let e = elitist
+        .plan_requests(std::slice::from_ref(&req))
+        .unwrap()
+        .remove(0);
     assert_eq!(e.rounds[0].rewards, res.rounds[0].rewards);
     assert_eq!(e.rounds[0].candidates, res.rounds[0].candidates);
     // Another preference changes the network's outputs (actor and critic are conditioned on it).
     let mut other = req.clone();
     other.preference = [1.0, 0.0, 0.0, 0.0, 4.0];
-    let o = engine.plan(&[other]).unwrap().remove(0);
+    let o = engine.plan_requests(&[other]).unwrap().remove(0);
     assert_ne!(o.rounds[0].candidates, res.rounds[0].candidates);
     assert_ne!(o.rounds[0].rewards, res.rounds[0].rewards);
 }

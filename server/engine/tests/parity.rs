@@ -12,7 +12,7 @@ fn parity(config: &str) {
     let cases: Vec<usize> = (0..n_cases).collect();
     let requests: Vec<_> = cases.iter().map(|&c| golden.request(c)).collect();
     // All cases in one batch: parity and mixed batches at once.
-    let results = engine.plan(&requests).expect("valid requests");
+    let results = engine.plan_requests(&requests).expect("valid requests");
     let (compared, total, finals) = golden_check::check(config, &golden, &cases, &results);
     // The test must be able to fail: near-ties may excuse only a few rounds.
     assert!(

@@ -56,8 +56,8 @@ fn batch_invariance_and_mixed_k_m_tiny() {
     };
     let m = engine.manifest().clone();
     let (target, batch) = batch(&m);
-    let alone = engine.plan(std::slice::from_ref(&target)).unwrap();
-    let mixed = engine.plan(&batch).unwrap();
+    let alone = engine.plan_requests(std::slice::from_ref(&target)).unwrap();
+    let mixed = engine.plan_requests(&batch).unwrap();
     assert_eq!(alone[0], mixed[6], "alone vs. in a batch of 17");
     assert_eq!(alone[0].rounds.len(), 3);
     for (r, res) in batch.iter().zip(&mixed) {
@@ -78,7 +78,11 @@ fn batch_invariance_and_mixed_k_m_tiny() {
     let model = Model::load(common::model_dir("tiny")).unwrap();
     let small = WgpuBackend::with_chunk(&model, AdapterPolicy::Any, Some(5)).unwrap();
     let split = Engine::with_backend(&model, small);
-    assert_eq!(split.plan(&batch).unwrap(), mixed, "one set vs. four sets");
+    assert_eq!(
+        split.plan_requests(&batch).unwrap(),
+        mixed,
+        "one set vs. four sets"
+    );
 
     let stepwise = engine.plan_stepwise(&batch).unwrap();
     for (i, (a, b)) in mixed.iter().zip(&stepwise).enumerate() {
@@ -96,7 +100,7 @@ fn paper_loop_device_vs_host_tiny() {
     model.manifest.n_elite = 0;
     let engine = Engine::from_model(&model, evadrive_engine::BackendKind::WgpuSoftware).unwrap();
     let (_, batch) = batch(&model.manifest);
-    let device = engine.plan(&batch).unwrap();
+    let device = engine.plan_requests(&batch).unwrap();
     let host = engine.plan_stepwise(&batch).unwrap();
     for (i, (a, b)) in device.iter().zip(&host).enumerate() {
         assert!(a.rounds.iter().all(|r| r.elites.is_empty()), "scene {i}");

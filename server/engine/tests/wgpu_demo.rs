@@ -26,7 +26,10 @@ fn demo_round0_matches_cpu() {
     let reqs: Vec<_> = (0..6u64)
         .map(|s| common::synthetic_request(&m, 40 + s, 1 + s as usize % 2, m.default_guidance))
         .collect();
-    let (a, b) = (gpu.plan(&reqs).unwrap(), cpu.plan(&reqs).unwrap());
+    let (a, b) = (
+        gpu.plan_requests(&reqs).unwrap(),
+        cpu.plan_requests(&reqs).unwrap(),
+    );
     for (s, (x, y)) in a.iter().zip(&b).enumerate() {
         let (x, y) = (&x.rounds[0], &y.rounds[0]);
         for (name, u, v) in [

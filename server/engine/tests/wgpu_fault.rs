@@ -12,7 +12,7 @@ use evadrive_engine::{Engine, Model, PlanError, SceneRequest, SceneResult};
 use std::sync::{mpsc, Arc};
 use std::time::Duration;
 
-/// `engine.plan(reqs)` on another thread; panics if it takes longer than `limit` (a hang).
+/// `engine.plan_requests(reqs)` on another thread; panics if it takes longer than `limit` (a hang).
 fn plan_within(
     engine: &Arc<Engine>,
     reqs: &[SceneRequest],
@@ -21,7 +21,7 @@ fn plan_within(
     let (tx, rx) = mpsc::channel();
     let (e, r) = (engine.clone(), reqs.to_vec());
     std::thread::spawn(move || {
-        let _ = tx.send(e.plan(&r));
+        let _ = tx.send(e.plan_requests(&r));
     });
     rx.recv_timeout(limit)
         .unwrap_or_else(|e| panic!("plan did not return within {limit:?} ({e})"))
@@ -71,7 +71,7 @@ fn a_lost_device_fails_every_plan_after_it() {
     // A refused request is still refused as such (not fatal).
     let mut bad = reqs[0].clone();
     bad.iterations = 0;
-    let e = engine.plan(&[bad]).unwrap_err();
+    let e = engine.plan_requests(&[bad]).unwrap_err();
     assert!(matches!(e, PlanError::Request(_)) && !e.is_fatal(), "{e}");
 }
 

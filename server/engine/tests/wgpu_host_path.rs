@@ -11,7 +11,7 @@ use evadrive_engine::backend::wgpu::context::{is_software, probe, AdapterPolicy}
 use evadrive_engine::backend::wgpu::pipelines::OpCounts;
 use evadrive_engine::backend::wgpu::{PlanOptions, WgpuBackend};
 use evadrive_engine::loop_params::LoopParams;
-use evadrive_engine::{BackendKind, Engine, Manifest, Model, SceneRequest};
+use evadrive_engine::{BackendKind, Engine, Manifest, Model, SceneRequest, ValidScene};
 
 fn batch(m: &Manifest) -> Vec<SceneRequest> {
     [(3, 2), (1, 4), (2, 7), (4, 1), (2, 16)]
@@ -24,7 +24,7 @@ fn batch(m: &Manifest) -> Vec<SceneRequest> {
 /// Bytes one chunk's inputs take: per scene image features, ego, history, the critic's vector,
 /// its row map entry, 16 settings words and the anchors; per round and scene `c_t` and the
 /// diffusion noise; the Gumbel draws the scene uses.
-fn input_bytes(m: &Manifest, reqs: &[SceneRequest]) -> u64 {
+fn input_bytes(m: &Manifest, reqs: &[ValidScene]) -> u64 {
     let span = m.n_candidates * m.n_poses * 3;
     let s = reqs.len();
     let rounds = reqs.iter().map(|r| r.iterations).max().unwrap();
@@ -65,7 +65,7 @@ fn bytes_dispatches_and_passes_per_call() {
     let m = model.manifest.clone();
     let params = LoopParams::new(&model);
     let gpu = WgpuBackend::new(&model, AdapterPolicy::Any).unwrap();
-    let reqs = batch(&m);
+    let reqs = evadrive_engine::validation::validate_all(&m, batch(&m)).unwrap();
     let want = input_bytes(&m, &reqs);
     let opts = PlanOptions::default();
 
@@ -150,6 +150,7 @@ fn paper_dispatches_per_round() {
     let reqs: Vec<SceneRequest> = (0..2)
         .map(|i| common::synthetic_request(&m, 7 + i, 3, 8))
         .collect();
+    let reqs = evadrive_engine::validation::validate_all(&m, reqs).unwrap();
     let opts = PlanOptions {
         skip_compute: true,
         ..PlanOptions::default()

@@ -44,7 +44,7 @@ fn run(config: &str, cases: &[usize], stepwise: bool) {
     let results = if stepwise {
         engine.plan_stepwise(&requests)
     } else {
-        engine.plan(&requests)
+        engine.plan_requests(&requests)
     }
     .expect("valid requests");
     let (compared, total, finals) = golden_check::check(config, &golden, cases, &results);
@@ -57,7 +57,12 @@ fn run(config: &str, cases: &[usize], stepwise: bool) {
         "{config}: only {finals} answers compared"
     );
     let cpu = Engine::load(common::model_dir(config), BackendKind::Cpu).unwrap();
-    same_choices(&golden, cases, &results, &cpu.plan(&requests).unwrap());
+    same_choices(
+        &golden,
+        cases,
+        &results,
+        &cpu.plan_requests(&requests).unwrap(),
+    );
 }
 
 fn tiny_cases() -> Vec<usize> {

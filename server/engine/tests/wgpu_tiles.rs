@@ -26,6 +26,7 @@ fn tile_kernels_agree_end_to_end() {
         .enumerate()
         .map(|(i, &(k, g))| common::synthetic_request(&m, 90 + i as u64, k, g))
         .collect();
+    let reqs = evadrive_engine::validation::validate_all(&m, reqs).unwrap();
     let plan = |tile| {
         force_gemm_tile(Some(tile));
         // A fresh backend: recordings are cached with their tiles.

@@ -8,7 +8,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use clap::Parser;
-use evadrive_engine::{BackendKind, Engine, SceneRequest};
+use evadrive_engine::{BackendKind, Engine, SceneRequest, ValidScene};
 use evadrive_server::proto::planner::planner_client::PlannerClient;
 use tonic_health::pb::{
     health_check_response::ServingStatus, health_client::HealthClient, HealthCheckRequest,
@@ -28,12 +28,12 @@ struct Args {
     requests: usize,
 }
 
-fn scene(engine: &Engine, k: usize, seed: u64) -> SceneRequest {
+fn scene(engine: &Engine, k: usize, seed: u64) -> ValidScene {
     let m = engine.manifest();
     let mut ego = vec![0.0; m.d_ego];
     ego[1] = 1.0;
     ego[4] = 8.0;
-    SceneRequest {
+    let request = SceneRequest {
         ego_status: ego,
         history: (0..m.n_history)
             .flat_map(|i| [4.0 * (i as f32 + 1.0 - m.n_history as f32), 0.0, 0.0])
@@ -45,7 +45,8 @@ fn scene(engine: &Engine, k: usize, seed: u64) -> SceneRequest {
         iterations: k,
         guidance: m.default_guidance,
         seed,
-    }
+    };
+    engine.validate(request).expect("a valid scene")
 }
 
 fn median(mut v: Vec<f64>) -> f64 {

@@ -6,7 +6,8 @@ use evadrive_proto::kserve as kv;
 
 use crate::errors::{check_name, echo, ServeError};
 use crate::model::ModelDims;
-use crate::validate::{self, Scene};
+use crate::validate;
+use evadrive_engine::{SceneRequest, ValidScene};
 
 use super::schema::{INPUT_NAMES, MODEL_NAME, OUTPUT_NAMES};
 
@@ -249,7 +250,10 @@ pub(super) fn check_request_names(req: &InferRequest) -> Result<(), ServeError> 
 }
 
 /// Splits a gRPC KServe request into validated scenes.
-pub fn scenes(dims: &ModelDims, req: &kv::ModelInferRequest) -> Result<Vec<Scene>, ServeError> {
+pub fn scenes(
+    dims: &ModelDims,
+    req: &kv::ModelInferRequest,
+) -> Result<Vec<ValidScene>, ServeError> {
     if !req.model_name.is_empty() && req.model_name != MODEL_NAME {
         return Err(ServeError::UnknownModel(req.model_name.clone()));
     }
@@ -257,7 +261,7 @@ pub fn scenes(dims: &ModelDims, req: &kv::ModelInferRequest) -> Result<Vec<Scene
 }
 
 /// Splits a KServe request, from either transport, into validated scenes.
-pub fn scenes_of(dims: &ModelDims, req: &InferRequest) -> Result<Vec<Scene>, ServeError> {
+pub fn scenes_of(dims: &ModelDims, req: &InferRequest) -> Result<Vec<ValidScene>, ServeError> {
     if !req.model_name.is_empty() && req.model_name != MODEL_NAME {
         return Err(ServeError::UnknownModel(req.model_name.into()));
     }
@@ -342,23 +346,26 @@ pub fn scenes_of(dims: &ModelDims, req: &InferRequest) -> Result<Vec<Scene>, Ser
     (0..b)
         .map(|i| {
             let w: [f32; 5] = prefs[i * 5..i * 5 + 5].try_into().unwrap();
-            Ok(Scene {
-                ego_status: ego[i * dims.d_ego..(i + 1) * dims.d_ego].to_vec(),
-                history: hist[i * dims.n_history * 3..(i + 1) * dims.n_history * 3].to_vec(),
-                image_features: img[i * img_len..(i + 1) * img_len].to_vec(),
-                preference: validate::preference(&format!("inputs[preference][{i}]"), w)?,
-                iterations: validate::iterations(
-                    dims,
-                    &format!("inputs[iterations][{i}]"),
-                    to_u32("inputs[iterations]", ks[i])?,
-                )?,
-                guidance: validate::guidance(
-                    dims,
-                    &format!("inputs[guidance][{i}]"),
-                    to_u32("inputs[guidance]", ms[i])?,
-                )?,
-                seed: seeds[i],
-            })
+            validate::checked(
+                dims,
+                SceneRequest {
+                    ego_status: ego[i * dims.d_ego..(i + 1) * dims.d_ego].to_vec(),
+                    history: hist[i * dims.n_history * 3..(i + 1) * dims.n_history * 3].to_vec(),
+                    image_features: img[i * img_len..(i + 1) * img_len].to_vec(),
+                    preference: validate::preference(&format!("inputs[preference][{i}]"), w)?,
+                    iterations: validate::iterations(
+                        dims,
+                        &format!("inputs[iterations][{i}]"),
+                        to_u32("inputs[iterations]", ks[i])?,
+                    )?,
+                    guidance: validate::guidance(
+                        dims,
+                        &format!("inputs[guidance][{i}]"),
+                        to_u32("inputs[guidance]", ms[i])?,
+                    )?,
+                    seed: seeds[i],
+                },
+            )
         })
         .collect()
 }

@@ -71,7 +71,7 @@ pub fn scenes(
     dims: &crate::model::ModelDims,
     headers: &HeaderMap,
     body: &[u8],
-) -> Result<Vec<crate::validate::Scene>, ServeError> {
+) -> Result<Vec<evadrive_engine::ValidScene>, ServeError> {
     let parsed = Parsed::new(headers, body)?;
     kserve::scenes_of(dims, &parsed.request(kserve::MODEL_NAME, ""))
 }

@@ -214,7 +214,9 @@ impl<S: Send + 'static, A: Send + 'static> Queue<S, A> {
         self.fault.borrow().clone()
     }
 
-    /// After a fault: no more admissions, every queued scene answered UNAVAILABLE.
+    /// After a fault: no more admissions, every queued scene answered UNAVAILABLE. The fault
+    /// is recorded before anyone is answered, so a caller who got an error and then asks
+    /// health (or [`Queue::failed`]) already sees it.
     fn fail(&self, message: String) {
         let queued: Vec<_> = {
             let mut st = self.state.lock().unwrap();
@@ -222,6 +224,8 @@ impl<S: Send + 'static, A: Send + 'static> Queue<S, A> {
             st.jobs.drain(..).collect()
         };
         self.metrics.queue_depth.set(0);
+        self.fault.send_replace(Some(message));
+        self.ready.notify_all();
         for job in queued {
             let _ = job.reply.send(Delivered {
                 answer: Err(ServeError::EngineFailed),
@@ -230,8 +234,6 @@ impl<S: Send + 'static, A: Send + 'static> Queue<S, A> {
                 batch_size: 0,
             });
         }
-        self.fault.send_replace(Some(message));
-        self.ready.notify_all();
     }
 
     fn engine_loop<R: BatchRunner<Scene = S, Answer = A>>(&self, mut runner: R) {
@@ -290,6 +292,7 @@ impl<S: Send + 'static, A: Send + 'static> Queue<S, A> {
                     (msg, answer)
                 }
             };
+            self.fail(msg);
             for (_, reply) in meta {
                 let _ = reply.send(Delivered {
                     answer: Err(ServeError::Engine(answer.clone())),
@@ -298,7 +301,6 @@ impl<S: Send + 'static, A: Send + 'static> Queue<S, A> {
                     batch_size: n,
                 });
             }
-            self.fail(msg);
             return;
         }
     }

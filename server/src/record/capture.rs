@@ -13,7 +13,7 @@ use crate::errors::ServeError;
 use crate::metrics::Metrics;
 use crate::model::{Answer, ModelDims};
 use crate::queue::Delivered;
-use crate::validate::Scene;
+use evadrive_engine::ValidScene;
 
 use super::plan_record::{Outcome, PlanRecord, SceneMeta};
 use super::writer::{Msg, Options, Writer};
@@ -40,7 +40,12 @@ pub struct Pending {
 }
 
 impl Pending {
-    pub fn new(dims: &Arc<ModelDims>, api: &'static str, scenes: &[Scene], origin: Origin) -> Self {
+    pub fn new(
+        dims: &Arc<ModelDims>,
+        api: &'static str,
+        scenes: &[ValidScene],
+        origin: Origin,
+    ) -> Self {
         let arrival = SystemTime::now();
         let meta = scenes
             .iter()
@@ -150,7 +155,7 @@ fn clone_error(e: &ServeError) -> ServeError {
 /// The native request that plans `s` as it was planned: f32 features, and a preset when the
 /// preference is one bit for bit, else its weights (made exact by the writer thread,
 /// `exact_weights.rs`).
-pub fn native_equivalent(dims: &ModelDims, s: &Scene, request_id: String) -> pb::PlanRequest {
+pub fn native_equivalent(dims: &ModelDims, s: &ValidScene, request_id: String) -> pb::PlanRequest {
     let preset = dims
         .presets
         .iter()

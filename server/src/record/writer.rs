@@ -13,7 +13,6 @@ use crate::metrics::Metrics;
 use crate::model::ModelDims;
 use crate::queue::Delivered;
 use crate::retention::Retention;
-use crate::validate::Scene;
 
 use super::exact_weights::exact_weights;
 use super::mcap_file::OpenFile;
@@ -241,19 +240,14 @@ impl Writer {
                             )?;
                         }
                         Ok(a) => {
-                            let shell = Scene {
-                                ego_status: Vec::new(),
-                                history: Vec::new(),
-                                image_features: Vec::new(),
-                                preference: meta.preference,
-                                iterations: meta.iterations,
-                                guidance: meta.guidance,
-                                seed: meta.seed,
-                            };
                             let resp = crate::planner::response(
                                 &dims,
                                 req.request_id.clone(),
-                                &shell,
+                                crate::planner::Resolved {
+                                    preference: meta.preference,
+                                    iterations: meta.iterations,
+                                    guidance: meta.guidance,
+                                },
                                 Delivered {
                                     answer: Ok(a.clone()),
                                     queue: *queue,

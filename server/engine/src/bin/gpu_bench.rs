@@ -150,6 +150,7 @@ fn main() {
     for &k in &ks {
         for &b in &batches {
             let reqs: Vec<SceneRequest> = (0..b).map(|s| request(&m, s, k)).collect();
+            let reqs = evadrive_engine::validation::validate_all(&m, reqs).expect("valid");
             let t0 = time_it(min_time, || {
                 gpu.plan(&params, &reqs).expect("no device fault");
             });
@@ -238,6 +239,7 @@ fn host_table(
     for &k in ks {
         for &b in batches {
             let reqs: Vec<SceneRequest> = (0..b).map(|s| request(m, s, k)).collect();
+            let reqs = evadrive_engine::validation::validate_all(m, reqs).expect("valid");
             let call = || {
                 let (r, st) = gpu.plan_with_stats(params, &reqs, opts);
                 r.expect("no device fault");

@@ -19,6 +19,7 @@ use crate::error::DeviceFault;
 use crate::loop_params::LoopParams;
 use crate::manifest::O;
 use crate::types::{RoundResult, SceneRequest, SceneResult};
+use crate::validation::ValidScene;
 use crate::{preference, rng};
 use rayon::prelude::*;
 use std::time::Instant;
@@ -42,7 +43,7 @@ struct Chunk {
 pub fn plan(
     net: &Net,
     params: &LoopParams,
-    requests: &[SceneRequest],
+    requests: &[ValidScene],
     opts: PlanOptions,
     stats: &mut CallStats,
 ) -> Result<Vec<SceneResult>, DeviceFault> {
@@ -57,7 +58,7 @@ pub fn plan(
 fn plan_timed(
     net: &Net,
     params: &LoopParams,
-    requests: &[SceneRequest],
+    requests: &[ValidScene],
     opts: PlanOptions,
     stats: &mut CallStats,
     t0: Instant,
@@ -65,7 +66,7 @@ fn plan_timed(
     net.gpu.check()?;
     let mut order: Vec<usize> = (0..requests.len()).collect();
     order.sort_by_key(|&i| std::cmp::Reverse(requests[i].iterations));
-    let sorted: Vec<&SceneRequest> = order.iter().map(|&i| &requests[i]).collect();
+    let sorted: Vec<&SceneRequest> = order.iter().map(|&i| requests[i].request()).collect();
     let planned = plan_sorted(net, params, &sorted, opts, stats, t0)?;
     let mut out: Vec<Option<SceneResult>> = (0..requests.len()).map(|_| None).collect();
     for (res, &i) in planned.into_iter().zip(&order) {

@@ -36,7 +36,8 @@ use crate::backend::{Backend, RoundJob, SceneInput};
 use crate::error::DeviceFault;
 use crate::loop_params::LoopParams;
 use crate::manifest::{Loop, Manifest, O};
-use crate::types::{SceneRequest, SceneResult};
+use crate::types::SceneResult;
+use crate::validation::ValidScene;
 use crate::weights::Model;
 use context::{AdapterPolicy, Gpu, GpuError};
 use pipelines::{f32s, submit_and_read, Pipelines, Recorder};
@@ -247,7 +248,7 @@ impl WgpuBackend {
     pub fn plan_profiled(
         &self,
         params: &LoopParams,
-        requests: &[SceneRequest],
+        requests: &[ValidScene],
         extra: usize,
     ) -> Result<Vec<SceneResult>, DeviceFault> {
         let opts = PlanOptions {
@@ -263,7 +264,7 @@ impl WgpuBackend {
     pub fn plan(
         &self,
         params: &LoopParams,
-        requests: &[SceneRequest],
+        requests: &[ValidScene],
     ) -> Result<Vec<SceneResult>, DeviceFault> {
         let mut stats = CallStats::default();
         device_loop::plan(
@@ -279,7 +280,7 @@ impl WgpuBackend {
     pub fn plan_with_stats(
         &self,
         params: &LoopParams,
-        requests: &[SceneRequest],
+        requests: &[ValidScene],
         opts: PlanOptions,
     ) -> (Result<Vec<SceneResult>, DeviceFault>, CallStats) {
         let mut stats = CallStats::default();
