@@ -7,7 +7,8 @@ use evadrive_engine::{
 
 use crate::config::{BackendChoice, PrecisionChoice};
 use crate::errors::ServeError;
-use crate::model::{Answer, Limits, ModelDims};
+use crate::model::{RequestLimits, ServedModel};
+use evadrive_engine::SceneResult;
 
 /// Loads `folder`, or the embedded default model when there is none; returns the engine, the
 /// backend's name and the adapter it runs on. `--backend wgpu` takes a software adapter only
@@ -44,9 +45,9 @@ pub fn load(
     Ok((engine, name, adapter))
 }
 
-pub fn dims(engine: &Engine, limits: Limits) -> ModelDims {
+pub fn dims(engine: &Engine, limits: RequestLimits) -> ServedModel {
     let m = engine.manifest();
-    ModelDims {
+    ServedModel {
         presets: m
             .presets
             .iter()
@@ -66,12 +67,12 @@ pub fn dims(engine: &Engine, limits: Limits) -> ModelDims {
 pub fn plan(
     engine: &Engine,
     scenes: Vec<ValidScene>,
-) -> Result<Vec<Result<Answer, ServeError>>, DeviceFault> {
+) -> Result<Vec<Result<SceneResult, ServeError>>, DeviceFault> {
     Ok(engine.plan(&scenes)?.into_iter().map(Ok).collect())
 }
 
 /// A realistic scene for the warm-up batch: moving forward at 8 m/s, non-negative features.
-pub fn warmup_scene(d: &ModelDims, seed: u64) -> ValidScene {
+pub fn warmup_scene(d: &ServedModel, seed: u64) -> ValidScene {
     let mut ego = vec![0.0; d.d_ego];
     ego[1] = 1.0;
     ego[4] = 8.0;

@@ -1,8 +1,8 @@
 //! The engine behind the batching queue: the [`BatchRunner`] the queue's engine thread drives,
 //! and the engines a reload hands it.
 use crate::errors::ServeError;
-use crate::model::Answer;
 use crate::queue::{BatchRunner, Fatal};
+use evadrive_engine::SceneResult;
 use evadrive_engine::ValidScene;
 
 /// The engine behind the queue. A device fault (`engine_adapter::plan`'s `Err`) is returned
@@ -28,7 +28,7 @@ pub type ReloadedEngines =
 
 impl BatchRunner for EngineRunner {
     type Scene = ValidScene;
-    type Answer = Answer;
+    type Answer = SceneResult;
 
     fn switch(&mut self, generation: u64) {
         let mut next = self.next.lock().unwrap();
@@ -41,7 +41,10 @@ impl BatchRunner for EngineRunner {
         }
     }
 
-    fn run(&mut self, scenes: Vec<ValidScene>) -> Result<Vec<Result<Answer, ServeError>>, Fatal> {
+    fn run(
+        &mut self,
+        scenes: Vec<ValidScene>,
+    ) -> Result<Vec<Result<SceneResult, ServeError>>, Fatal> {
         let started = std::time::Instant::now();
         self.batches += 1;
         if self.panic_at_batch == Some(self.batches) {

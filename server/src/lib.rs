@@ -38,8 +38,8 @@ use tonic::{Request, Status};
 use crate::config::Args;
 use crate::engine_runner::{EngineRunner, ReloadedEngines};
 use crate::metrics::Metrics;
-use crate::model::Limits;
-use crate::service::Core;
+use crate::model::RequestLimits;
+use crate::service::Admission;
 
 /// Largest answer message: candidates of every round at the paper size stay far below it.
 const MAX_ANSWER_BYTES: usize = 64 << 20;
@@ -68,7 +68,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     }
     let max_batch = args.max_batch.max(1);
     let scene_bytes = model::scene_request_bytes(engine.manifest());
-    let limits = Limits {
+    let limits = RequestLimits {
         max_batch,
         max_queue: args.max_queue.max(1),
         max_message_bytes: args
@@ -121,7 +121,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     }
     let (queue, engine_thread) = queue::Queue::start(
         runner,
-        queue::Limits {
+        queue::QueueLimits {
             max_batch: limits.max_batch,
             max_queue: limits.max_queue,
             max_queue_delay: Duration::from_micros(args.max_queue_delay_us),
@@ -150,7 +150,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         None => None,
     };
     let core = Arc::new(
-        Core::new(
+        Admission::new(
             queue.clone(),
             dims.clone(),
             metrics.clone(),

@@ -3,7 +3,7 @@
 
 /// Request limits, reported by ModelInfo.
 #[derive(Clone, Debug)]
-pub struct Limits {
+pub struct RequestLimits {
     pub max_batch: usize,
     pub max_queue: usize,
     /// Largest native request message (ModelInfo reports it).
@@ -22,24 +22,21 @@ pub fn scene_request_bytes(m: &evadrive_engine::Manifest) -> usize {
 /// The model as requests are validated against it: the manifest (every size, through
 /// `Deref`), its presets as f32 weights, and the server's limits.
 #[derive(Clone, Debug)]
-pub struct ModelDims {
+pub struct ServedModel {
     pub manifest: evadrive_engine::Manifest,
     /// The queue generation this model serves (0 for the model loaded at start; each reload
     /// adds one).
     pub generation: u64,
     pub presets: Vec<(String, [f32; 5])>,
-    pub limits: Limits,
+    pub limits: RequestLimits,
 }
 
-impl std::ops::Deref for ModelDims {
+impl std::ops::Deref for ServedModel {
     type Target = evadrive_engine::Manifest;
     fn deref(&self) -> &Self::Target {
         &self.manifest
     }
 }
-
-/// One scene's answer, as the engine gives it.
-pub type Answer = evadrive_engine::SceneResult;
 
 /// The default model compiled into the binary, used when no `--model` is given: the `demo`
 /// model trained on the synthetic world (`python -m evadrive.train`, models/README.md §17). It is

@@ -9,15 +9,16 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::errors::{check_name, echo, ServeError, MAX_NAME_BYTES};
-use crate::model::{Answer, ModelDims};
+use crate::model::ServedModel;
 use crate::queue::Delivered;
 use crate::record::Origin;
-use crate::service::{grpc_timeout, Core};
+use crate::service::{grpc_timeout, Admission};
 use crate::telemetry::{self, RequestSpan};
 use crate::validate;
+use evadrive_engine::SceneResult;
 
 pub struct PlannerService {
-    pub core: Arc<Core>,
+    pub core: Arc<Admission>,
 }
 
 const API: &str = "native";
@@ -37,7 +38,7 @@ fn trajectory(poses: &[f32]) -> pb::Trajectory {
 }
 
 fn candidate(
-    dims: &ModelDims,
+    dims: &ServedModel,
     round: &evadrive_engine::RoundResult,
     n: usize,
     crowding: f64,
@@ -73,10 +74,10 @@ impl From<&evadrive_engine::SceneRequest> for Resolved {
 }
 
 pub fn response(
-    dims: &ModelDims,
+    dims: &ServedModel,
     id: String,
     s: Resolved,
-    d: Delivered<Answer>,
+    d: Delivered<SceneResult>,
     all: bool,
 ) -> Result<pb::PlanResponse, ServeError> {
     let a = d.answer?;

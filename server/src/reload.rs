@@ -13,11 +13,11 @@ use std::time::{Duration, SystemTime};
 use crate::config::BackendChoice;
 use crate::engine_adapter;
 use crate::engine_runner::ReloadedEngines;
-use crate::model::ModelDims;
-use crate::service::Core;
+use crate::model::ServedModel;
+use crate::service::Admission;
 
 pub struct Reloader {
-    pub core: Arc<Core>,
+    pub core: Arc<Admission>,
     /// The model folder (`None`: the embedded model, reloaded from the binary).
     pub source: Option<PathBuf>,
     pub choice: BackendChoice,
@@ -32,7 +32,7 @@ pub struct Reloader {
 
 impl Reloader {
     /// Loads, verifies and warms the model, then swaps it in; returns the model now served.
-    pub async fn reload(&self, trigger: &'static str) -> Result<Arc<ModelDims>, String> {
+    pub async fn reload(&self, trigger: &'static str) -> Result<Arc<ServedModel>, String> {
         let _one = self.busy.lock().await;
         let old = self.core.dims();
         let (source, choice, timeout) = (self.source.clone(), self.choice, self.device_timeout);
@@ -98,8 +98,8 @@ fn prepare(
     allow_software: bool,
     precision: crate::config::PrecisionChoice,
     timeout: Option<Duration>,
-    limits: crate::model::Limits,
-) -> Result<(evadrive_engine::Engine, ModelDims), String> {
+    limits: crate::model::RequestLimits,
+) -> Result<(evadrive_engine::Engine, ServedModel), String> {
     let (mut engine, _, _) = engine_adapter::load(source, choice, allow_software, precision)
         .map_err(|e| format!("{e:#}"))?;
     if let Some(t) = timeout {

@@ -6,12 +6,13 @@ use tonic::Code;
 
 use crate::errors::{code_label, ServeError};
 use crate::metrics::Metrics;
-use crate::model::{Answer, ModelDims};
+use crate::model::ServedModel;
 use crate::queue::{Delivered, Queue};
 use crate::record::{Origin, Pending};
+use evadrive_engine::SceneResult;
 use evadrive_engine::ValidScene;
 
-pub type PlanQueue = Queue<ValidScene, Answer>;
+pub type PlanQueue = Queue<ValidScene, SceneResult>;
 
 /// The server gives up on a scene this long before the caller's deadline, so the caller gets
 /// DEADLINE_EXCEEDED from us (tonic's own deadline enforcement answers CANCELLED).
@@ -20,16 +21,16 @@ const DEADLINE_MARGIN: Duration = Duration::from_millis(5);
 /// A request's answers and the model that planned them (tag answers with its version and
 /// shape them with its sizes).
 pub struct Served {
-    pub dims: Arc<ModelDims>,
-    pub answers: Vec<Delivered<Answer>>,
+    pub dims: Arc<ServedModel>,
+    pub answers: Vec<Delivered<SceneResult>>,
 }
 
 /// The state every handler holds.
-pub struct Core {
+pub struct Admission {
     pub queue: Arc<PlanQueue>,
     /// The model new requests are validated against and run on; a reload replaces it
-    /// ([`Core::publish`], under the queue's lock).
-    model: std::sync::RwLock<Arc<ModelDims>>,
+    /// ([`Admission::publish`], under the queue's lock).
+    model: std::sync::RwLock<Arc<ServedModel>>,
     pub metrics: Arc<Metrics>,
     pub backend: String,
     pub adapter: String,
@@ -37,7 +38,7 @@ pub struct Core {
     pub inflight: std::sync::atomic::AtomicUsize,
     /// The MCAP recorder (`--record`), if any.
     pub recorder: Option<Arc<crate::record::Recorder>>,
-    /// OpenTelemetry (`--otlp-endpoint`), if on ([`Core::with_telemetry`]).
+    /// OpenTelemetry (`--otlp-endpoint`), if on ([`Admission::with_telemetry`]).
     pub telemetry: Option<Arc<crate::telemetry::Telemetry>>,
 }
 
@@ -50,16 +51,16 @@ impl Drop for InflightGuard<'_> {
     }
 }
 
-impl Core {
+impl Admission {
     pub fn new(
         queue: Arc<PlanQueue>,
-        dims: Arc<ModelDims>,
+        dims: Arc<ServedModel>,
         metrics: Arc<Metrics>,
         backend: String,
         adapter: String,
         recorder: Option<Arc<crate::record::Recorder>>,
     ) -> Self {
-        Core {
+        Admission {
             queue,
             model: std::sync::RwLock::new(dims),
             metrics,
@@ -78,23 +79,23 @@ impl Core {
     }
 
     /// The model serving new requests now. A handler validates against one snapshot and
-    /// passes it to [`Core::plan_traced`].
-    pub fn dims(&self) -> Arc<ModelDims> {
+    /// passes it to [`Admission::plan_traced`].
+    pub fn dims(&self) -> Arc<ServedModel> {
         self.model.read().unwrap().clone()
     }
 
     /// Makes `dims` the current model (the reloader calls it inside the queue's generation
     /// change).
-    pub fn publish(&self, dims: Arc<ModelDims>) {
+    pub fn publish(&self, dims: Arc<ServedModel>) {
         *self.model.write().unwrap() = dims;
     }
 
-    /// Admits a request's scenes, validated against `dims` (a [`Core::dims`] snapshot), and
+    /// Admits a request's scenes, validated against `dims` (a [`Admission::dims`] snapshot), and
     /// waits for all their answers, untraced and recorded from the scenes (the warm-up).
     pub async fn plan(
         &self,
         api: &'static str,
-        dims: &Arc<ModelDims>,
+        dims: &Arc<ServedModel>,
         scenes: Vec<ValidScene>,
         timeout: Option<Duration>,
     ) -> Result<Served, ServeError> {
@@ -102,7 +103,7 @@ impl Core {
             .await
     }
 
-    /// [`Core::plan`] for the APIs: `origin` tells the recorder where the scenes came from;
+    /// [`Admission::plan`] for the APIs: `origin` tells the recorder where the scenes came from;
     /// with a `trace`, its queue and compute spans are added to it (the caller ends it) and
     /// its trace id goes into the recording. `timeout` is the caller's gRPC deadline, if any:
     /// a scene still queued when it passes is dropped before compute.
@@ -114,7 +115,7 @@ impl Core {
     pub async fn plan_traced(
         &self,
         api: &'static str,
-        dims: &Arc<ModelDims>,
+        dims: &Arc<ServedModel>,
         scenes: Vec<ValidScene>,
         timeout: Option<Duration>,
         origin: Origin,

@@ -16,7 +16,7 @@
 //! ([`crate::queue::Delivered`]), so the engine thread is not instrumented at all.
 //!
 //! Off when no endpoint is set: no exporter, no provider, and the request path only checks an
-//! `Option` ([`crate::service::Core::telemetry`]). Spans are exported by the SDK's batch
+//! `Option` ([`crate::service::Admission::telemetry`]). Spans are exported by the SDK's batch
 //! processor on its own thread (the tonic channel's I/O runs on the tokio runtime); a full
 //! buffer drops spans rather than slowing requests; [`Telemetry::shutdown`] flushes the rest.
 use std::time::{Duration, Instant, SystemTime};
@@ -31,8 +31,8 @@ use opentelemetry_sdk::propagation::TraceContextPropagator;
 use opentelemetry_sdk::trace::{SdkTracer, SdkTracerProvider};
 
 use crate::errors::ServeError;
-use crate::model::Answer;
 use crate::queue::Delivered;
+use evadrive_engine::SceneResult;
 
 /// The tracer behind `--otlp-endpoint`.
 pub struct Telemetry {
@@ -209,12 +209,12 @@ impl RequestSpan {
     pub fn batches(
         &self,
         admitted: Instant,
-        answers: &[Delivered<Answer>],
+        answers: &[Delivered<SceneResult>],
         ks: &[usize],
         backend: &str,
         model_version: &str,
     ) {
-        let mut groups: Vec<(&Delivered<Answer>, usize, usize)> = Vec::new();
+        let mut groups: Vec<(&Delivered<SceneResult>, usize, usize)> = Vec::new();
         for (d, &k) in answers.iter().zip(ks) {
             match groups.iter_mut().find(|(g, ..)| {
                 (g.queue, g.compute, g.batch_size) == (d.queue, d.compute, d.batch_size)

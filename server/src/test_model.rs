@@ -1,11 +1,11 @@
 //! The `tiny` model's dimensions, for the unit tests of validation and decoding.
 use crate::errors::ServeError;
-use crate::model::{Limits, ModelDims};
+use crate::model::{RequestLimits, ServedModel};
 
-pub fn tiny() -> ModelDims {
+pub fn tiny() -> ServedModel {
     let manifest: evadrive_engine::Manifest =
         serde_json::from_slice(include_bytes!("../../models/tiny/manifest.json")).unwrap();
-    ModelDims {
+    ServedModel {
         presets: manifest
             .presets
             .iter()
@@ -13,7 +13,7 @@ pub fn tiny() -> ModelDims {
             .collect(),
         manifest,
         generation: 0,
-        limits: Limits {
+        limits: RequestLimits {
             max_batch: 8,
             max_queue: 64,
             max_message_bytes: 1 << 20,

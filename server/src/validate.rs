@@ -4,7 +4,7 @@ use evadrive_proto::planner as pb;
 use evadrive_proto::wire;
 
 use crate::errors::ServeError;
-use crate::model::ModelDims;
+use crate::model::ServedModel;
 
 pub fn finite(field: &str, v: &[f32]) -> Result<(), ServeError> {
     match v.iter().position(|x| !x.is_finite()) {
@@ -42,14 +42,14 @@ pub fn preference(field: &str, w: [f32; 5]) -> Result<[f32; 5], ServeError> {
     Ok(w.map(|x| x / sum))
 }
 
-pub fn preset(dims: &ModelDims, name: &str) -> Option<[f32; 5]> {
+pub fn preset(dims: &ServedModel, name: &str) -> Option<[f32; 5]> {
     dims.presets
         .iter()
         .find(|(n, _)| n == name)
         .map(|(_, w)| *w)
 }
 
-pub fn iterations(dims: &ModelDims, field: &str, k: u32) -> Result<usize, ServeError> {
+pub fn iterations(dims: &ServedModel, field: &str, k: u32) -> Result<usize, ServeError> {
     match k {
         0 => Ok(dims.default_iterations),
         k if k as usize <= dims.max_iterations => Ok(k as usize),
@@ -60,7 +60,7 @@ pub fn iterations(dims: &ModelDims, field: &str, k: u32) -> Result<usize, ServeE
     }
 }
 
-pub fn guidance(dims: &ModelDims, field: &str, m: u32) -> Result<usize, ServeError> {
+pub fn guidance(dims: &ServedModel, field: &str, m: u32) -> Result<usize, ServeError> {
     match m {
         0 => Ok(dims.default_guidance),
         m if m as usize <= dims.n_candidates => Ok(m as usize),
@@ -103,7 +103,7 @@ pub fn decode_floats(
 }
 
 /// The native API's request.
-pub fn plan_request(dims: &ModelDims, r: &pb::PlanRequest) -> Result<ValidScene, ServeError> {
+pub fn plan_request(dims: &ServedModel, r: &pb::PlanRequest) -> Result<ValidScene, ServeError> {
     let scene = r
         .scene
         .as_ref()
@@ -190,7 +190,7 @@ pub fn plan_request(dims: &ModelDims, r: &pb::PlanRequest) -> Result<ValidScene,
 /// the one place a [`ValidScene`] is made on the request path. The wire checks above come
 /// first and name the wire's fields, so this refuses nothing they let through; its error
 /// names the engine's field.
-pub fn checked(dims: &ModelDims, scene: SceneRequest) -> Result<ValidScene, ServeError> {
+pub fn checked(dims: &ServedModel, scene: SceneRequest) -> Result<ValidScene, ServeError> {
     evadrive_engine::validation::validate(&dims.manifest, 0, scene)
         .map_err(|e| ServeError::invalid(e.field, e.reason))
 }

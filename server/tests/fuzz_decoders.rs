@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use evadrive_server::config::{BackendChoice, PrecisionChoice};
-use evadrive_server::model::{Limits, ModelDims};
+use evadrive_server::model::{RequestLimits, ServedModel};
 use evadrive_server::proto::kserve as kv;
 use evadrive_server::proto::planner as pb;
 use evadrive_server::{engine_adapter, kserve, kserve_http, validate};
@@ -18,8 +18,8 @@ fn tiny() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/tiny")
 }
 
-fn dims() -> &'static ModelDims {
-    static DIMS: OnceLock<ModelDims> = OnceLock::new();
+fn dims() -> &'static ServedModel {
+    static DIMS: OnceLock<ServedModel> = OnceLock::new();
     DIMS.get_or_init(|| {
         let (engine, _, _) = engine_adapter::load(
             Some(&tiny()),
@@ -28,7 +28,7 @@ fn dims() -> &'static ModelDims {
             PrecisionChoice::F32,
         )
         .expect("tiny");
-        let limits = Limits {
+        let limits = RequestLimits {
             max_batch: 8,
             max_queue: 64,
             max_message_bytes: 1 << 20,

@@ -5,7 +5,7 @@ use std::collections::HashMap;
 use evadrive_proto::kserve as kv;
 
 use crate::errors::{check_name, echo, ServeError};
-use crate::model::ModelDims;
+use crate::model::ServedModel;
 use crate::validate;
 use evadrive_engine::{SceneRequest, ValidScene};
 
@@ -251,7 +251,7 @@ pub(super) fn check_request_names(req: &InferRequest) -> Result<(), ServeError> 
 
 /// Splits a gRPC KServe request into validated scenes.
 pub fn scenes(
-    dims: &ModelDims,
+    dims: &ServedModel,
     req: &kv::ModelInferRequest,
 ) -> Result<Vec<ValidScene>, ServeError> {
     if !req.model_name.is_empty() && req.model_name != MODEL_NAME {
@@ -261,7 +261,7 @@ pub fn scenes(
 }
 
 /// Splits a KServe request, from either transport, into validated scenes.
-pub fn scenes_of(dims: &ModelDims, req: &InferRequest) -> Result<Vec<ValidScene>, ServeError> {
+pub fn scenes_of(dims: &ServedModel, req: &InferRequest) -> Result<Vec<ValidScene>, ServeError> {
     if !req.model_name.is_empty() && req.model_name != MODEL_NAME {
         return Err(ServeError::UnknownModel(req.model_name.into()));
     }

@@ -1,5 +1,5 @@
 //! Answers as KServe output tensors (the last round of each scene, batched).
-use crate::model::ModelDims;
+use crate::model::ServedModel;
 
 /// One output of the answer: little-endian bytes, row major.
 pub struct OutputTensor {
@@ -18,10 +18,10 @@ fn i32_bytes(v: impl IntoIterator<Item = i32>) -> Vec<u8> {
 }
 
 /// Every output of the answers, in [`OUTPUT_NAMES`](super::schema::OUTPUT_NAMES) order.
-pub fn outputs(dims: &ModelDims, answers: &[crate::model::Answer]) -> Vec<OutputTensor> {
+pub fn outputs(dims: &ServedModel, answers: &[evadrive_engine::SceneResult]) -> Vec<OutputTensor> {
     let b = answers.len() as i64;
     let (n, p) = (dims.n_candidates, dims.n_poses);
-    fn last(a: &crate::model::Answer) -> &evadrive_engine::RoundResult {
+    fn last(a: &evadrive_engine::SceneResult) -> &evadrive_engine::RoundResult {
         a.rounds.last().expect("K >= 1")
     }
     let mut crowd = Vec::with_capacity(answers.len() * n);

@@ -7,7 +7,7 @@ use evadrive_proto::kserve as kv;
 use tonic::{Request, Response, Status};
 
 use crate::errors::ServeError;
-use crate::service::{grpc_timeout, Core};
+use crate::service::{grpc_timeout, Admission};
 use crate::telemetry::{self, RequestSpan};
 
 use super::decode::InferRequest;
@@ -18,7 +18,7 @@ const API: &str = "kserve";
 const SERVICE: &str = "inference.GRPCInferenceService";
 
 pub struct KserveService {
-    pub core: Arc<Core>,
+    pub core: Arc<Admission>,
     pub ready: Arc<std::sync::atomic::AtomicBool>,
     /// The model repository calls (`--repository-api`); `None`: they answer UNIMPLEMENTED.
     pub reloader: Option<Arc<crate::reload::Reloader>>,

@@ -6,7 +6,7 @@ use evadrive_proto::kserve as kv;
 
 use crate::errors::ServeError;
 use crate::record::Origin;
-use crate::service::Core;
+use crate::service::Admission;
 use crate::telemetry::RequestSpan;
 
 use super::decode::{check_request_names, scenes_of, InferRequest};
@@ -20,7 +20,7 @@ use super::schema::MODEL_NAME;
 /// the caller's deadline, if any. With a `span`, queue and compute spans go to it, and its
 /// `encode` span starts once the answers are in (the caller ends it with the request).
 pub async fn infer_traced(
-    core: &Core,
+    core: &Admission,
     api: &'static str,
     req: &InferRequest<'_>,
     timeout: Option<Duration>,
@@ -92,7 +92,7 @@ fn tensor_meta(
 }
 
 /// The model's metadata (both transports answer it).
-pub fn model_metadata(core: &Core) -> kv::ModelMetadataResponse {
+pub fn model_metadata(core: &Admission) -> kv::ModelMetadataResponse {
     let d = &core.dims();
     let (n, p) = (d.n_candidates as i64, d.n_poses as i64);
     kv::ModelMetadataResponse {

@@ -68,7 +68,7 @@ impl<'a> Parsed<'a> {
 /// endpoint reads them (for tests and fuzzing; `headers` may carry
 /// `Inference-Header-Content-Length`).
 pub fn scenes(
-    dims: &crate::model::ModelDims,
+    dims: &crate::model::ServedModel,
     headers: &HeaderMap,
     body: &[u8],
 ) -> Result<Vec<evadrive_engine::ValidScene>, ServeError> {

@@ -15,7 +15,7 @@ use serde::Deserialize;
 
 use crate::errors::ServeError;
 use crate::kserve;
-use crate::service::Core;
+use crate::service::Admission;
 
 use super::body::{decode_content, read_body};
 use super::error::{error_response, shorten, HttpError};
@@ -28,7 +28,7 @@ pub const API: &str = "kserve_http";
 /// What the handlers share.
 #[derive(Clone)]
 pub struct HttpState {
-    pub core: Arc<Core>,
+    pub core: Arc<Admission>,
     pub ready: Arc<AtomicBool>,
     pub auth: crate::Auth,
     /// Largest request body (the KServe message limit).

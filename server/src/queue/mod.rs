@@ -54,7 +54,7 @@ struct State<S, A> {
     last_arrival: Option<Instant>,
 }
 
-pub struct Limits {
+pub struct QueueLimits {
     pub max_batch: usize,
     pub max_queue: usize,
     pub max_queue_delay: Duration,
@@ -63,7 +63,7 @@ pub struct Limits {
 pub struct Queue<S, A> {
     state: Mutex<State<S, A>>,
     ready: Condvar,
-    limits: Limits,
+    limits: QueueLimits,
     metrics: Arc<Metrics>,
     /// `Some(message)` once the engine has failed.
     fault: watch::Sender<Option<String>>,
@@ -92,7 +92,7 @@ impl<S: Send + 'static, A: Send + 'static> Queue<S, A> {
     /// Starts the engine thread and returns the queue that feeds it.
     pub fn start<R>(
         runner: R,
-        limits: Limits,
+        limits: QueueLimits,
         metrics: Arc<Metrics>,
     ) -> (Arc<Self>, std::thread::JoinHandle<()>)
     where

@@ -30,7 +30,7 @@ fn start(
 ) {
     let (go_tx, go) = mpsc::channel();
     let (sizes, sizes_rx) = mpsc::channel();
-    let limits = Limits {
+    let limits = QueueLimits {
         max_batch,
         max_queue,
         max_queue_delay: Duration::from_millis(delay_ms),
@@ -152,7 +152,7 @@ impl BatchRunner for Faulty {
 /// The batch that met the fault gets INTERNAL with `says` in it, what was queued
 /// UNAVAILABLE, later requests are refused and the fault is published.
 fn fails_its_batch_and_the_queue(fatal: bool, says: &str) {
-    let limits = Limits {
+    let limits = QueueLimits {
         max_batch: 1,
         max_queue: 8,
         max_queue_delay: Duration::ZERO,
@@ -213,7 +213,7 @@ impl BatchRunner for Log {
 fn a_generation_change_falls_between_batches_and_batches_never_mix() {
     let log = Arc::new(Mutex::new(Vec::new()));
     let (go, gate) = mpsc::channel();
-    let limits = Limits {
+    let limits = QueueLimits {
         max_batch: 8,
         max_queue: 64,
         max_queue_delay: Duration::ZERO,
@@ -257,7 +257,7 @@ fn a_generation_change_falls_between_batches_and_batches_never_mix() {
 fn an_idle_engine_switches_at_once() {
     let log = Arc::new(Mutex::new(Vec::new()));
     let (_go, gate) = mpsc::channel();
-    let limits = Limits {
+    let limits = QueueLimits {
         max_batch: 8,
         max_queue: 64,
         max_queue_delay: Duration::ZERO,

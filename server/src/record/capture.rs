@@ -11,8 +11,9 @@ use evadrive_proto::wire;
 
 use crate::errors::ServeError;
 use crate::metrics::Metrics;
-use crate::model::{Answer, ModelDims};
+use crate::model::ServedModel;
 use crate::queue::Delivered;
+use evadrive_engine::SceneResult;
 use evadrive_engine::ValidScene;
 
 use super::plan_record::{Outcome, PlanRecord, SceneMeta};
@@ -31,7 +32,7 @@ pub enum Origin {
 /// Started when a request is admitted; finished with its answers or its refusal.
 pub struct Pending {
     api: &'static str,
-    dims: Arc<ModelDims>,
+    dims: Arc<ServedModel>,
     arrival: SystemTime,
     requests: Vec<pb::PlanRequest>,
     meta: Vec<SceneMeta>,
@@ -41,7 +42,7 @@ pub struct Pending {
 
 impl Pending {
     pub fn new(
-        dims: &Arc<ModelDims>,
+        dims: &Arc<ServedModel>,
         api: &'static str,
         scenes: &[ValidScene],
         origin: Origin,
@@ -101,7 +102,12 @@ impl Pending {
 
     /// `dims`: the model that planned them (after a reload raced the admission, not the one
     /// the request was validated against).
-    pub fn answered(mut self, rec: &Recorder, dims: &Arc<ModelDims>, out: &[Delivered<Answer>]) {
+    pub fn answered(
+        mut self,
+        rec: &Recorder,
+        dims: &Arc<ServedModel>,
+        out: &[Delivered<SceneResult>],
+    ) {
         self.dims = dims.clone();
         let answers = out
             .iter()
@@ -155,7 +161,11 @@ fn clone_error(e: &ServeError) -> ServeError {
 /// The native request that plans `s` as it was planned: f32 features, and a preset when the
 /// preference is one bit for bit, else its weights (made exact by the writer thread,
 /// `exact_weights.rs`).
-pub fn native_equivalent(dims: &ModelDims, s: &ValidScene, request_id: String) -> pb::PlanRequest {
+pub fn native_equivalent(
+    dims: &ServedModel,
+    s: &ValidScene,
+    request_id: String,
+) -> pb::PlanRequest {
     let preset = dims
         .presets
         .iter()
@@ -183,7 +193,7 @@ pub struct Recorder {
 impl Recorder {
     pub fn start(
         opts: Options,
-        dims: Arc<ModelDims>,
+        dims: Arc<ServedModel>,
         backend: String,
         metrics: Arc<Metrics>,
     ) -> anyhow::Result<Self> {

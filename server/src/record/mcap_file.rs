@@ -12,7 +12,7 @@ use evadrive_proto::recording::{
 };
 
 use crate::config::RecordCompression;
-use crate::model::ModelDims;
+use crate::model::ServedModel;
 
 use super::descriptors::schema_set;
 
@@ -89,7 +89,7 @@ impl OpenFile {
         path: PathBuf,
         compression: RecordCompression,
         max_bytes: u64,
-        dims: &ModelDims,
+        dims: &ServedModel,
         backend: &str,
     ) -> anyhow::Result<OpenFile> {
         let size = Arc::new(std::sync::atomic::AtomicU64::new(0));

@@ -5,7 +5,8 @@ use std::time::{Duration, SystemTime};
 use evadrive_proto::planner as pb;
 
 use crate::errors::ServeError;
-use crate::model::{Answer, ModelDims};
+use crate::model::ServedModel;
+use evadrive_engine::SceneResult;
 
 /// The small per-scene facts the response and the picture need.
 pub(super) struct SceneMeta {
@@ -17,7 +18,7 @@ pub(super) struct SceneMeta {
 }
 
 pub(super) enum Outcome {
-    Answered(Vec<(Result<Answer, ServeError>, Duration, Duration, usize)>),
+    Answered(Vec<(Result<SceneResult, ServeError>, Duration, Duration, usize)>),
     Refused(i32, String),
 }
 
@@ -25,7 +26,7 @@ pub(super) enum Outcome {
 pub struct PlanRecord {
     pub(super) api: &'static str,
     /// The model that planned (or refused) it: its version tags the recorded answer.
-    pub(super) dims: Arc<ModelDims>,
+    pub(super) dims: Arc<ServedModel>,
     pub(super) arrival: SystemTime,
     pub(super) answered: SystemTime,
     pub(super) requests: Vec<pb::PlanRequest>,

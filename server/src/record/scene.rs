@@ -4,7 +4,8 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use evadrive_proto::foxglove as fx;
 use evadrive_proto::planner as pb;
 
-use crate::model::{Answer, ModelDims};
+use crate::model::ServedModel;
+use evadrive_engine::SceneResult;
 
 use super::plan_record::{PlanRecord, SceneMeta};
 
@@ -85,10 +86,10 @@ fn rgba(c: [f64; 4]) -> Option<fx::Color> {
 /// trajectory, the last round's other front members, every other candidate, the history and
 /// the ego box. Each update first deletes the previous picture.
 pub(super) fn scene_update(
-    dims: &ModelDims,
+    dims: &ServedModel,
     r: &PlanRecord,
     meta: &SceneMeta,
-    a: &Answer,
+    a: &SceneResult,
     req: &pb::PlanRequest,
     seq: u32,
 ) -> fx::SceneUpdate {

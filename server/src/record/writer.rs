@@ -10,7 +10,7 @@ use evadrive_proto::recording::files_in;
 use prost::Message;
 
 use crate::metrics::Metrics;
-use crate::model::ModelDims;
+use crate::model::ServedModel;
 use crate::queue::Delivered;
 use crate::retention::Retention;
 
@@ -43,7 +43,7 @@ pub(super) enum Msg {
 
 pub(super) struct Writer {
     opts: Options,
-    dims: Arc<ModelDims>,
+    dims: Arc<ServedModel>,
     backend: String,
     metrics: Arc<Metrics>,
     file: Option<OpenFile>,
@@ -59,7 +59,7 @@ fn nanos(t: SystemTime) -> u64 {
 impl Writer {
     pub(super) fn new(
         opts: Options,
-        dims: Arc<ModelDims>,
+        dims: Arc<ServedModel>,
         backend: String,
         metrics: Arc<Metrics>,
     ) -> Self {
