@@ -58,6 +58,18 @@ def _crop(line, cum, lo=-30.0, hi=100.0):
 
 def bev(scene: Scene) -> np.ndarray:
     g = _GRID
+    # a scene from another source (highway.SimScene, README §16a) rasterises its own map layers
+    layers = list(scene.map_layers(g)) if hasattr(scene, "map_layers") else _map_layers(scene, g)
+    movers = ~scene.agent_static
+    for t in (0.0, 1.0, 2.0):
+        i = int(round(t / (TIME_GRID[1] - TIME_GRID[0])))
+        layers.append(_in_boxes(g, scene.agents[movers, i], scene.agent_size[movers]))
+    layers.append(_in_boxes(g, scene.agents[scene.agent_static, 0], scene.agent_size[scene.agent_static]))
+    return np.stack(layers).astype(np.float32)
+
+
+def _map_layers(scene: Scene, g: np.ndarray) -> list:
+    """The synthetic world's drivable, route, lane-centre and oncoming-lane masks [H, W]."""
     s, d = project(*_crop(scene.ref, scene.ref_cum), g)
     on_road = (d >= scene.road_d[0]) & (d <= scene.road_d[1])
     rline, rcum = _crop(scene.route, scene.route_cum)
@@ -68,13 +80,7 @@ def bev(scene: Scene) -> np.ndarray:
     onc = off[scene.lane_dirs < 0]
     centres = on_road & (np.abs(d[..., None] - same).min(-1) <= 0.5)
     oncoming = on_road & (np.abs(d[..., None] - onc).min(-1) <= 1.75) if len(onc) else np.zeros_like(on_road)
-    movers = ~scene.agent_static
-    layers = [on_road, route, centres, oncoming]
-    for t in (0.0, 1.0, 2.0):
-        i = int(round(t / (TIME_GRID[1] - TIME_GRID[0])))
-        layers.append(_in_boxes(g, scene.agents[movers, i], scene.agent_size[movers]))
-    layers.append(_in_boxes(g, scene.agents[scene.agent_static, 0], scene.agent_size[scene.agent_static]))
-    return np.stack(layers).astype(np.float32)
+    return [on_road, route, centres, oncoming]
 
 
 def tokens(raster: np.ndarray) -> np.ndarray:

@@ -1,0 +1,317 @@
+"""highway-env -> the model's scene (README §16a): the adapter of the closed loop (issue 18).
+
+Public API:
+- `SCENARIOS`, `make_env(name, render=False)`: the four highway-env scenarios with the closed
+  loop's configuration (continuous action, 5 Hz policy, 15 Hz simulation, reward disabled).
+- `Adapter(env, name)`: call `reset()` after `env.reset`, then `scene()` once per policy step:
+  a `SimScene` in the ego frame that `features.encode` turns into the model's inputs exactly as
+  for the synthetic world (same raster, same channels, same projection).
+- `Frame`: the ego frame at one instant, to and from highway-env's world coordinates.
+
+Frames. highway-env draws on a screen: x to the right, y *down*, headings turning from +x
+towards +y. Seen from a driver going along +x, y points to the right, so highway-env's world is
+the mirror image of the contract's (x forward, y left, heading counter-clockwise, README §1).
+Every point is mirrored (y -> -y, heading -> -heading) and then expressed relative to the ego's
+pose; the steering angle the controller computes (left positive) is negated back for the env.
+
+What the scene holds (the fields `features.bev` reads; README §16's channels):
+- drivable area: within half a lane width plus the synthetic world's 0.5 m shoulder of any lane
+  centre of the simulator's road network (`road.network`, lanes sampled every 0.25 m with
+  `lane.position`, `heading_at`, `width_at`);
+- lane centres (same direction as the ego, within 0.5 m) and oncoming lanes (within half a lane
+  width): a lane point counts as oncoming where its heading points against the ego's (the
+  synthetic world only has with- and against-traffic lanes; crossing lanes at an intersection
+  fall on whichever side their angle is);
+- the route: the ego's current lane, then the lanes of the network's shortest path to the
+  scenario's destination (roundabout `nxs`, intersection the env's `destination`), or, without a
+  destination (highway, merge), the same lane id on the following roads; the command is
+  left/right when the route turns by more than 0.5 rad within 50 m, else forward (as world.py);
+- other vehicles and obstacles on world.TIME_GRID: a constant-velocity roll-out of each
+  (inference; training data would take the simulator's own future instead), obstacles static;
+- ego speed, acceleration (finite differences over policy steps; lateral = v * yaw rate) and
+  the 4-pose 2 Hz history, interpolated from the poses the adapter kept at earlier steps and
+  extrapolated backwards at constant speed before the episode's first step.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import List, Optional
+
+import numpy as np
+
+from . import world
+from .world import N_HISTORY, TIME_GRID, project, polyline_at
+
+POLICY_HZ, SIM_HZ = 5, 15
+# (highway-env id, config overrides, episode length s, destination node)
+SCENARIOS = {
+    "highway": ("highway-v0", {"vehicles_count": 20, "lanes_count": 4}, 15.0, None),
+    "merge": ("merge-v0", {}, 20.0, None),
+    "roundabout": ("roundabout-v0", {}, 11.0, "nxs"),
+    "intersection": ("intersection-v0", {}, 13.0, "o1"),
+}
+LANE_STEP = 0.25          # m between lane samples: exact enough for the 0.5 m centre-line test
+VIEW_RADIUS = 90.0        # m around the ego kept for the raster (x in [-8, 56), |y| <= 16)
+ROUTE_AHEAD = 130.0       # m of route ahead of the ego
+
+
+def make_env(name: str, render: bool = False):
+    """The scenario's env (the bare highway-env class, no gymnasium wrappers), configured for
+    continuous control, with its reward switched off: it is not used here, and merge-v0's reward
+    code breaks on a continuous action (already inside the constructor's reset)."""
+    import gymnasium as gym
+    import highway_env  # noqa: F401  (registers the envs)
+    from gymnasium.envs.registration import load_env_creator
+
+    if render and os.environ.get("SDL_VIDEODRIVER", "dummy") == "dummy":
+        # highway-env's viewer draws nothing under SDL's "dummy" driver; "offscreen" is headless too
+        os.environ["SDL_VIDEODRIVER"] = "offscreen"
+    env_id, extra, duration, _ = SCENARIOS[name]
+    base = load_env_creator(gym.spec(env_id).entry_point)
+    cls = type(base.__name__ + "NoReward", (base,),
+               {"_reward": lambda self, action: 0.0, "_rewards": lambda self, action: {}})
+    config = {"action": {"type": "ContinuousAction"}, "policy_frequency": POLICY_HZ,
+              "simulation_frequency": SIM_HZ, "duration": duration, "offroad_terminal": False,
+              "offscreen_rendering": render,
+              **extra}
+    return cls(config=config, render_mode="rgb_array" if render else None)
+
+
+# --- frames ---------------------------------------------------------------------------------
+
+def mirror(xy):
+    """highway-env world -> a right-handed world (y left)."""
+    xy = np.asarray(xy, dtype=np.float64)
+    return np.stack([xy[..., 0], -xy[..., 1]], -1)
+
+
+class Frame:
+    """The ego frame at one instant; `pose` is the ego's highway-env (x, y, heading)."""
+
+    def __init__(self, x: float, y: float, heading: float):
+        self.origin = mirror([x, y])
+        self.h = -float(heading)
+        self.c, self.s = np.cos(self.h), np.sin(self.h)
+
+    def points(self, xy_hw):
+        d = mirror(xy_hw) - self.origin
+        return np.stack([self.c * d[..., 0] + self.s * d[..., 1], -self.s * d[..., 0] + self.c * d[..., 1]], -1)
+
+    def headings(self, heading_hw):
+        return np.angle(np.exp(1j * (-np.asarray(heading_hw, dtype=np.float64) - self.h)))
+
+    def poses(self, xyh_hw):
+        xyh_hw = np.asarray(xyh_hw, dtype=np.float64)
+        return np.concatenate([self.points(xyh_hw[..., :2]), self.headings(xyh_hw[..., 2])[..., None]], -1)
+
+    def to_world(self, xyh_ego):
+        """Ego-frame poses [..., 3] -> highway-env (x, y, heading)."""
+        p = np.asarray(xyh_ego, dtype=np.float64)
+        x = self.origin[0] + self.c * p[..., 0] - self.s * p[..., 1]
+        y = self.origin[1] + self.s * p[..., 0] + self.c * p[..., 1]
+        return np.stack([x, -y, -(p[..., 2] + self.h)], -1)
+
+
+# --- the road network -----------------------------------------------------------------------
+
+def _sample_lane(lane, step=LANE_STEP):
+    """Points [n, 2], headings [n] and widths [n] along a lane's centre (highway-env frame)."""
+    from highway_env.road.lane import StraightLane
+    s = np.arange(0.0, lane.length + step / 2, step)
+    if type(lane) is StraightLane:        # the highway's 10 km lanes: vectorised
+        pts = lane.start[None] + s[:, None] * lane.direction[None]
+        return pts, np.full(len(s), lane.heading), np.full(len(s), lane.width)
+    pts = np.array([lane.position(si, 0.0) for si in s])
+    return pts, np.array([lane.heading_at(si) for si in s]), np.array([lane.width_at(si) for si in s])
+
+
+@dataclass
+class SimScene:
+    """What `features.bev` needs of a scene (a duck-typed world.Scene), built from highway-env."""
+    lane_pts: np.ndarray          # [P, 2] lane-centre samples near the ego, ego frame
+    lane_heading: np.ndarray      # [P] their heading, ego frame
+    lane_width: np.ndarray        # [P]
+    route: np.ndarray             # [R, 2] route centreline, ego frame
+    route_cum: np.ndarray         # [R] arc length, 0 at the ego
+    command: int
+    speed_limit: float
+    ego_speed: float
+    ego_accel: np.ndarray         # [2] (longitudinal, lateral)
+    history: np.ndarray           # [4, 3]
+    agents: np.ndarray            # [A, len(TIME_GRID), 3]
+    agent_size: np.ndarray        # [A, 2]
+    agent_static: np.ndarray      # [A]
+    agent_kind: List[str] = None
+
+    ego_status = world.Scene.ego_status
+    agents_at = world.Scene.agents_at
+
+    def map_layers(self, grid: np.ndarray):
+        """drivable, route, lane centres, oncoming lanes [4, H, W] on grid [H, W, 2] (README §16)."""
+        from scipy.spatial import cKDTree
+        g = grid.reshape(-1, 2)
+        dist, k = cKDTree(self.lane_pts).query(g)
+        on_road = dist <= self.lane_width[k] / 2 + world.SHOULDER
+        same = np.cos(self.lane_heading) >= 0.0
+
+        def near(mask, tol):
+            if not mask.any():
+                return np.zeros(len(g), dtype=bool)
+            d, j = cKDTree(self.lane_pts[mask]).query(g)
+            return d <= (tol if tol is not None else self.lane_width[mask][j] / 2)
+
+        centres = on_road & near(same, 0.5)
+        oncoming = on_road & near(~same, None)
+        rs, rd = project(self.route, self.route_cum, g)
+        route = (np.abs(rd) <= 1.75) & (rs >= -2.0)
+        return [m.reshape(grid.shape[:-1]) for m in (on_road, route, centres, oncoming)]
+
+
+class Adapter:
+    """Builds the model's scene from an env at each policy step, keeping the ego's past poses."""
+
+    def __init__(self, env, name: str):
+        self.env, self.name = env, name
+        self.destination = SCENARIOS[name][3]
+        self.dt = 1.0 / POLICY_HZ
+
+    @property
+    def road(self):
+        return self.env.unwrapped.road
+
+    @property
+    def ego(self):
+        return self.env.unwrapped.vehicle
+
+    def reset(self):
+        """After env.reset: samples the (static) road network once, forgets the past."""
+        pts, hd, wd = [], [], []
+        for lane in self.road.network.lanes_list():
+            p, h, w = _sample_lane(lane)
+            pts.append(p), hd.append(h), wd.append(w)
+        self.net = (np.concatenate(pts), np.concatenate(hd), np.concatenate(wd))
+        self.past: list = []             # (t, x, y, heading, speed) in highway-env's frame
+        self.t = 0.0
+
+    def record(self):
+        e = self.ego
+        self.past.append((self.t, *e.position, e.heading, e.speed))
+
+    # -- the route
+    def route_lanes(self) -> list:
+        net, cur = self.road.network, self.ego.lane_index
+        seq = [cur]
+        path = net.shortest_path(cur[1], self.destination) if self.destination else []
+        if self.destination and cur[1] != self.destination and len(path) > 1:
+            for a, b in zip(path[:-1], path[1:]):
+                seq.append((a, b, min(seq[-1][2], len(net.graph[a][b]) - 1)))
+        else:                            # the same lane id on the following roads
+            while len(seq) < 6 and seq[-1][1] in net.graph and net.graph[seq[-1][1]]:
+                a = seq[-1][1]
+                b = next(iter(net.graph[a]))
+                seq.append((a, b, min(seq[-1][2], len(net.graph[a][b]) - 1)))
+        return seq
+
+    def route_world(self, ahead: float = ROUTE_AHEAD) -> np.ndarray:
+        """The route centreline [R, 2] (highway-env frame), from 10 m behind the ego on."""
+        net, pts = self.road.network, []
+        seq = self.route_lanes()
+        s0 = net.get_lane(seq[0]).local_coordinates(self.ego.position)[0]
+        total = 0.0
+        for i, idx in enumerate(seq):
+            lane = net.get_lane(idx)
+            lo = s0 - 10.0 if i == 0 else 0.0
+            hi = lane.length if i < len(seq) - 1 else max(lane.length, lo + 1.0)
+            hi = min(hi, lo + ahead + 10.0 - total)
+            s = np.arange(lo, hi, 1.0)
+            if len(s):
+                pts.extend(lane.position(si, 0.0) for si in s)
+                total += hi - lo
+            if total >= ahead + 10.0:
+                break
+        last = net.get_lane(seq[-1])
+        if total < ahead + 10.0:         # past the network's end: straight on
+            end, h = last.position(last.length, 0.0), last.heading_at(last.length)
+            for u in np.arange(1.0, ahead + 10.0 - total, 1.0):
+                pts.append(end + u * np.array([np.cos(h), np.sin(h)]))
+        return np.array(pts)
+
+    # -- the scene
+    def frame(self) -> Frame:
+        e = self.ego
+        return Frame(e.position[0], e.position[1], e.heading)
+
+    def _history(self, fr: Frame) -> np.ndarray:
+        past = np.array(self.past)       # [n, 5], the last is now
+        ts = self.t - world.DT * np.arange(N_HISTORY - 1, -1, -1)
+        t0, x0, y0, h0, v0 = past[0]
+        out = []
+        for t in ts:
+            if t >= t0 and len(past) > 1:
+                x, y = np.interp(t, past[:, 0], past[:, 1]), np.interp(t, past[:, 0], past[:, 2])
+                h = np.interp(t, past[:, 0], np.unwrap(past[:, 3]))
+            elif t >= t0:
+                x, y, h = x0, y0, h0
+            else:                        # before the episode: straight back at the first speed
+                x, y, h = x0 + v0 * (t - t0) * np.cos(h0), y0 + v0 * (t - t0) * np.sin(h0), h0
+            out.append((x, y, h))
+        hist = fr.poses(np.array(out))
+        hist[-1] = 0.0
+        return hist
+
+    def _accel(self) -> np.ndarray:
+        if len(self.past) < 2:
+            return np.zeros(2)
+        (_, _, _, h1, v1), (_, _, _, h2, v2) = self.past[-2], self.past[-1]
+        yaw_rate = -np.angle(np.exp(1j * (h2 - h1))) / self.dt     # mirrored: left positive
+        return np.array([(v2 - v1) / self.dt, v2 * yaw_rate])
+
+    def _agents(self, fr: Frame):
+        e, poses, sizes, static, kinds = self.ego, [], [], [], []
+        others = [v for v in self.road.vehicles if v is not e] + \
+                 [o for o in self.road.objects if o.collidable]
+        for v in others:
+            if np.linalg.norm(v.position - e.position) > VIEW_RADIUS:
+                continue
+            moving = v in self.road.vehicles and v.speed != 0.0
+            vel = v.speed * np.array([np.cos(v.heading), np.sin(v.heading)]) if moving else np.zeros(2)
+            xy = v.position[None] + TIME_GRID[:, None] * vel[None]
+            poses.append(fr.poses(np.concatenate([xy, np.full((len(TIME_GRID), 1), v.heading)], -1)))
+            sizes.append((v.LENGTH, v.WIDTH)), static.append(not moving)
+            kinds.append(type(v).__name__)
+        n = len(poses)
+        return (np.array(poses).reshape(n, len(TIME_GRID), 3), np.array(sizes, dtype=np.float64).reshape(n, 2),
+                np.array(static, dtype=bool), kinds)
+
+    def scene(self) -> SimScene:
+        """The scene now; records the ego's pose for later histories (call once per step)."""
+        self.record()
+        fr, e = self.frame(), self.ego
+        pts, hd, wd = self.net
+        near = np.linalg.norm(pts - e.position[None], axis=1) <= VIEW_RADIUS
+        route = fr.points(self.route_world())
+        cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(route, axis=0), axis=1))])
+        cum -= project(route, cum, np.zeros((1, 2)))[0][0]
+        (_, h0), (_, h50) = polyline_at(route, cum, 0.0), polyline_at(route, cum, 50.0)
+        turn = float(np.angle(np.exp(1j * (h50 - h0))))
+        command = 0 if turn > 0.5 else 2 if turn < -0.5 else 1
+        agents, sizes, static, kinds = self._agents(fr)
+        limit = getattr(e.lane, "speed_limit", None) or 20.0
+        return SimScene(lane_pts=fr.points(pts[near]), lane_heading=fr.headings(hd[near]), lane_width=wd[near],
+                        route=route, route_cum=cum, command=command, speed_limit=float(limit),
+                        ego_speed=float(e.speed), ego_accel=self._accel(), history=self._history(fr),
+                        agents=agents, agent_size=sizes, agent_static=static, agent_kind=kinds)
+
+    def advance(self):
+        self.t += self.dt
+
+
+def route_tangent(route_ego: np.ndarray, cum: np.ndarray) -> np.ndarray:
+    """The route's unit direction at the ego (ego frame)."""
+    (_, h) = polyline_at(route_ego, cum, 0.0)
+    return np.array([np.cos(h), np.sin(h)])
+
+
+def destination_of(name: str) -> Optional[str]:
+    return SCENARIOS[name][3]
