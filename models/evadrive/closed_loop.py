@@ -8,8 +8,10 @@ feature encoder, one Plan goes over gRPC to the server (the real binary, through
 client; started here on loopback with its embedded default model unless `--addr` names a running
 one), and a tracking controller (pure pursuit for steering, a PI speed controller with the plan's
 acceleration as feed-forward) turns the returned trajectory into highway-env's continuous action
-(acceleration, steering). A plan whose encode + Plan time exceeds the step period (200 ms) is a
-deadline miss: it is counted and dropped, and the car keeps following its previous plan.
+(acceleration, steering). A trajectory that arrives later than the step period (200 ms) after its
+Plan request is a deadline miss: it is counted and dropped, and the car keeps following its
+previous plan. The client's own encoding time is reported beside it (in a car it is the
+perception stack's, not the service's).
 
 Drivers: the served model (K, preset); highway-env's own IDM/MOBIL ego (the ego is replaced by an
 `IDMVehicle` with the scenario's destination; it drives itself); constant velocity (the current
@@ -121,7 +123,7 @@ def _goal_reached(env, name: str) -> bool:
 
 
 def run_episode(name: str, seed: int, driver: str = "model", planner=None, k: int = 2,
-                preset: str = "balanced", period: float = PERIOD, max_steps: int = None,
+                preset: str = "balanced", deadline: float = PERIOD, max_steps: int = None,
                 picture_steps=(), env=None) -> dict:
     """One seeded episode of scenario `name`; driver "model" (needs `planner`, an
     evadrive_client.Planner), "idm" or "cv". Returns the episode's metrics (and `frames`,
@@ -137,7 +139,8 @@ def run_episode(name: str, seed: int, driver: str = "model", planner=None, k: in
     duration = highway.SCENARIOS[name][2]
     n_steps = max_steps or int(round(duration * highway.POLICY_HZ))
     v0 = float(u.vehicle.speed)
-    speeds, plan_ms, total_ms, step_ms, frames = [v0], [], [], [], []
+    speeds, plan_ms, encode_ms, step_ms, frames = [v0], [], [], [], []
+    period = PERIOD
     misses, progress, offroad, goal = 0, 0.0, False, False
     t_ep = time.perf_counter()
     for step in range(n_steps):
@@ -155,8 +158,8 @@ def run_episode(name: str, seed: int, driver: str = "model", planner=None, k: in
                                 seed=int(seed) * 1000 + step, preset=preset)
             t2 = time.perf_counter()
             plan_ms.append(1e3 * (t2 - t1))
-            total_ms.append(1e3 * (t2 - ts))
-            late = t2 - ts > period
+            encode_ms.append(1e3 * (t1 - ts))
+            late = t2 - t1 > deadline
             misses += int(late)
             if not late or tracker.plan is None:   # the first plan has nothing to fall back on
                 traj = np.concatenate([np.zeros((1, 3)), plan.trajectory.astype(np.float64)])
@@ -188,7 +191,7 @@ def run_episode(name: str, seed: int, driver: str = "model", planner=None, k: in
            "route_completion": 1.0 if goal else float(np.clip(progress / budget, 0.0, 1.0)),
            "goal": float(goal), "progress_m": progress, "mean_speed": float(v[1:].mean()),
            "mean_abs_jerk": float(jerk.mean()) if len(jerk) else 0.0, "misses": misses,
-           "plan_ms": plan_ms, "total_ms": total_ms, "step_ms": float(np.mean(step_ms)),
+           "plan_ms": plan_ms, "encode_ms": encode_ms, "step_ms": float(np.mean(step_ms)),
            "episode_s": time.perf_counter() - t_ep}
     if picture_steps:
         out["frames"] = frames
@@ -207,3 +210,83 @@ def _frame(env, plan_world):
         for p in pts[1:]:
             draw.ellipse([p[0] - 3, p[1] - 3, p[0] + 3, p[1] + 3], fill=(220, 30, 30))
     return np.asarray(img)
+
+
+# --- the evaluation ---------------------------------------------------------------------------
+
+MAIN = {"model K = 2, balanced": ("model", 2, "balanced"), "IDM/MOBIL": ("idm", 2, "balanced"),
+        "constant velocity": ("cv", 2, "balanced")}
+VARIATIONS = {f"model K = {k}, balanced": ("model", k, "balanced") for k in (1, 3, 4)}
+VARIATIONS.update({f"model K = 2, {p}": ("model", 2, p) for p in ("conservative", "aggressive")})
+METRICS = ("collision", "offroad", "route_completion", "mean_speed", "mean_abs_jerk")
+
+
+def evaluate(addr: str, scenarios, n_main: int, n_var: int, out_json: Path, log=print) -> dict:
+    """Every (scenario, setting) over seeded episodes; the JSON is rewritten after each setting,
+    so an interrupted run keeps what it finished. Variations use the first n_var seeds."""
+    from evadrive_client import Planner
+    planner = Planner(addr, timeout=30.0)
+    info = planner.info()
+    res = {"model": info.name, "backend": info.backend, "eval_seed0": EVAL_SEED0,
+           "step_period_ms": 1e3 * PERIOD, "policy_hz": highway.POLICY_HZ, "sim_hz": highway.SIM_HZ,
+           "machine": machine(), "episodes": {}}
+    jobs = [(s, name, n_main) for s in scenarios for name in MAIN] + \
+           [(s, name, n_var) for s in scenarios for name in VARIATIONS if n_var > 0]
+    for scenario, name, n in jobs:
+        driver, k, preset = {**MAIN, **VARIATIONS}[name]
+        env, eps, t0 = highway.make_env(scenario), [], time.time()
+        for i in range(n):
+            eps.append(run_episode(scenario, EVAL_SEED0 + i, driver, planner=planner, k=k, preset=preset, env=env))
+        env.close()
+        res["episodes"].setdefault(scenario, {})[name] = eps
+        log(f"{scenario:12s} {name:28s} {n:3d} episodes in {time.time() - t0:6.1f} s: "
+            + " ".join(f"{m}={np.mean([e[m] for e in eps]):.3f}" for m in METRICS))
+        out_json.write_text(json.dumps(res))
+    return res
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        cpu = next(l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    import os
+    return f"{cpu}, {os.cpu_count()} cores, {platform.system()} (shared with other jobs)"
+
+
+def main(argv=None):
+    from .evaluate import ROOT, Server
+    from . import closed_loop_report as report
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=20, help="per scenario, model K = 2 and the baselines")
+    ap.add_argument("--variation-episodes", type=int, default=8, help="per scenario, K = 1, 3, 4 and the presets")
+    ap.add_argument("--scenarios", default=",".join(highway.SCENARIOS))
+    ap.add_argument("--addr", help="a running server (default: start the binary's embedded model here)")
+    ap.add_argument("--out", type=Path, default=ROOT / "models" / "eval")
+    ap.add_argument("--report-only", action="store_true", help="rewrite the report from closed_loop.json")
+    args = ap.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    out_json = args.out / "closed_loop.json"
+    command = "python -m evadrive.closed_loop " + " ".join(argv if argv is not None else sys.argv[1:])
+    server = None
+    if not args.report_only:
+        addr = args.addr
+        if addr is None:
+            server = Server(None, args.out / "closed_loop_server.log")
+            server.wait_serving()
+            addr = server.addr
+        try:
+            res = evaluate(addr, args.scenarios.split(","), args.episodes, args.variation_episodes, out_json)
+            res["command"] = command
+            out_json.write_text(json.dumps(res))
+            report.picture(addr, args.out / "closed_loop.png")
+        finally:
+            if server:
+                server.close()
+                (args.out / "closed_loop_server.log").unlink(missing_ok=True)
+    report.write(json.loads(out_json.read_text()), args.out / "CLOSED_LOOP.md")
+
+
+if __name__ == "__main__":
+    main()

@@ -53,13 +53,15 @@ class Server:
     """The release server binary on loopback, until close()."""
 
     def __init__(self, model: Path, log: Path):
-        binary = ROOT / "target" / "release" / "evadrive-server"
+        """`model` None: the binary's embedded default model. The binary is
+        target/release/evadrive-server, or $EVADRIVE_SERVER_BIN (as the tests' harness)."""
+        binary = Path(os.environ.get("EVADRIVE_SERVER_BIN", ROOT / "target" / "release" / "evadrive-server"))
         if not binary.exists():
             sys.exit(f"{binary} is missing: run `cargo build --release -p evadrive-server` first")
         self.addr = f"127.0.0.1:{_free_port()}"
         self.log = open(log, "w")
         self.proc = subprocess.Popen(
-            [str(binary), "--model", str(model), "--addr", self.addr,
+            [str(binary), *(["--model", str(model)] if model is not None else []), "--addr", self.addr,
              "--metrics-addr", f"127.0.0.1:{_free_port()}"],
             stdout=self.log, stderr=subprocess.STDOUT)
 
