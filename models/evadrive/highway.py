@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from typing import List, Optional
+from typing import List
 
 import numpy as np
 
@@ -191,6 +191,8 @@ class Adapter:
             p, h, w = _sample_lane(lane)
             pts.append(p), hd.append(h), wd.append(w)
         self.net = (np.concatenate(pts), np.concatenate(hd), np.concatenate(wd))
+        from scipy.spatial import cKDTree
+        self.net_tree = cKDTree(self.net[0])      # the highway's lanes are 10 km long
         self.past: list = []             # (t, x, y, heading, speed) in highway-env's frame
         self.t = 0.0
 
@@ -289,7 +291,7 @@ class Adapter:
         self.record()
         fr, e = self.frame(), self.ego
         pts, hd, wd = self.net
-        near = np.linalg.norm(pts - e.position[None], axis=1) <= VIEW_RADIUS
+        near = np.sort(self.net_tree.query_ball_point(e.position, VIEW_RADIUS))
         route = fr.points(self.route_world())
         cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(route, axis=0), axis=1))])
         cum -= project(route, cum, np.zeros((1, 2)))[0][0]
@@ -306,12 +308,3 @@ class Adapter:
     def advance(self):
         self.t += self.dt
 
-
-def route_tangent(route_ego: np.ndarray, cum: np.ndarray) -> np.ndarray:
-    """The route's unit direction at the ego (ego frame)."""
-    (_, h) = polyline_at(route_ego, cum, 0.0)
-    return np.array([np.cos(h), np.sin(h)])
-
-
-def destination_of(name: str) -> Optional[str]:
-    return SCENARIOS[name][3]
