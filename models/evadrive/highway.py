@@ -151,6 +151,8 @@ class SimScene:
         """drivable, route, lane centres, oncoming lanes [4, H, W] on grid [H, W, 2] (README §16)."""
         from scipy.spatial import cKDTree
         g = grid.reshape(-1, 2)
+        if len(self.lane_pts) == 0:            # far off the network: no road in view
+            return [np.zeros(grid.shape[:-1], dtype=bool)] * 2 + [np.zeros(grid.shape[:-1], dtype=bool)] * 2
         dist, k = cKDTree(self.lane_pts).query(g)
         on_road = dist <= self.lane_width[k] / 2 + world.SHOULDER
         same = np.cos(self.lane_heading) >= 0.0
@@ -291,7 +293,7 @@ class Adapter:
         self.record()
         fr, e = self.frame(), self.ego
         pts, hd, wd = self.net
-        near = np.sort(self.net_tree.query_ball_point(e.position, VIEW_RADIUS))
+        near = np.sort(np.asarray(self.net_tree.query_ball_point(e.position, VIEW_RADIUS), dtype=int))
         route = fr.points(self.route_world())
         cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(route, axis=0), axis=1))])
         cum -= project(route, cum, np.zeros((1, 2)))[0][0]
