@@ -236,7 +236,10 @@ def evaluate(addr: str, scenarios, n_main: int, n_var: int, out_json: Path, log=
         driver, k, preset = {**MAIN, **VARIATIONS}[name]
         env, eps, t0 = highway.make_env(scenario), [], time.time()
         for i in range(n):
-            eps.append(run_episode(scenario, EVAL_SEED0 + i, driver, planner=planner, k=k, preset=preset, env=env))
+            e = run_episode(scenario, EVAL_SEED0 + i, driver, planner=planner, k=k, preset=preset, env=env)
+            for key in ("plan_ms", "encode_ms"):          # 0.1 ms is plenty, and keeps the JSON small
+                e[key] = [round(x, 1) for x in e[key]]
+            eps.append(e)
         env.close()
         res["episodes"].setdefault(scenario, {})[name] = eps
         log(f"{scenario:12s} {name:28s} {n:3d} episodes in {time.time() - t0:6.1f} s: "
