@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -229,7 +230,7 @@ def evaluate(addr: str, scenarios, n_main: int, n_var: int, out_json: Path, log=
     info = planner.info()
     res = {"model": info.name, "backend": info.backend, "eval_seed0": EVAL_SEED0,
            "step_period_ms": 1e3 * PERIOD, "policy_hz": highway.POLICY_HZ, "sim_hz": highway.SIM_HZ,
-           "machine": machine(), "episodes": {}}
+           "machine": machine(), "load_avg": [os.getloadavg()[0], None], "episodes": {}}
     jobs = [(s, name, n_main) for s in scenarios for name in MAIN] + \
            [(s, name, n_var) for s in scenarios for name in VARIATIONS if n_var > 0]
     for scenario, name, n in jobs:
@@ -244,6 +245,7 @@ def evaluate(addr: str, scenarios, n_main: int, n_var: int, out_json: Path, log=
         res["episodes"].setdefault(scenario, {})[name] = eps
         log(f"{scenario:12s} {name:28s} {n:3d} episodes in {time.time() - t0:6.1f} s: "
             + " ".join(f"{m}={np.mean([e[m] for e in eps]):.3f}" for m in METRICS))
+        res["load_avg"][1] = os.getloadavg()[0]
         out_json.write_text(json.dumps(res))
     return res
 
@@ -254,7 +256,6 @@ def machine() -> str:
         cpu = next(l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name"))
     except (OSError, StopIteration):
         pass
-    import os
     return f"{cpu}, {os.cpu_count()} cores, {platform.system()} (shared with other jobs)"
 
 
