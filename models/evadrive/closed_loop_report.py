@@ -132,7 +132,7 @@ def verdict(eps_all: dict) -> str:
             lines.append(f"  Presets ({d['n']} paired episodes): aggressive - conservative speed {sp[0]:+.2f} "
                          f"[{sp[1]:+.2f}, {sp[2]:+.2f}] m/s ({'faster' if sp[1] > 0 else 'not shown faster'}), "
                          f"collision {co[0]:+.2f} [{co[1]:+.2f}, {co[2]:+.2f}] (conservative "
-                         f"{'collides no more often' if co[0] >= 0 else 'collides more often'}).")
+                         f"{'collides less often' if co[1] > 0 else 'collides no more often on the mean, the interval includes 0' if co[0] >= 0 else 'collides more often'}).")
     return "\n".join(lines) + "\n"
 
 
