@@ -1,0 +1,296 @@
+"""Closed-loop driving in highway-env through the running gRPC server (issue 18; README §16a).
+
+    python -m evadrive.closed_loop [--episodes 20] [--variation-episodes 8] [--out models/eval]
+                                   [--addr HOST:PORT] [--scenarios highway,merge,roundabout,intersection]
+
+At each 5 Hz policy step the env's state goes through the adapter (`highway.Adapter`) and the
+feature encoder, one Plan goes over gRPC to the server (the real binary, through the Python
+client; started here on loopback with its embedded default model unless `--addr` names a running
+one), and a tracking controller (pure pursuit for steering, a PI speed controller with the plan's
+acceleration as feed-forward) turns the returned trajectory into highway-env's continuous action
+(acceleration, steering). A trajectory that arrives later than the step period (200 ms) after its
+Plan request is a deadline miss: it is counted and dropped, and the car keeps following its
+previous plan. The client's own encoding time is reported beside it (in a car it is the
+perception stack's, not the service's).
+
+Drivers: the served model (K, preset); highway-env's own IDM/MOBIL ego (the ego is replaced by an
+`IDMVehicle` with the scenario's destination; it drives itself); constant velocity (the current
+speed along the route, through the same controller).
+
+Metrics per episode (`run_episode`): collision (the ego crashed), off-road (the ego's centre left
+its closest lane at some step, highway-env's `on_road`), route completion (1 if the scenario's
+goal was reached, merge's end line or an intersection exit, else the distance travelled along the
+route over the distance at the ego's initial speed for the whole episode, capped at 1), mean
+speed, mean absolute longitudinal jerk (from the speeds at the policy steps), Plan latency and
+deadline misses. Evaluation seeds are `EVAL_SEED0 + i`: no model has been trained on highway-env,
+and seeds below 5 000 000 are left to a future highway-env training set.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import features, highway
+from .world import polyline_at
+
+EVAL_SEED0 = 5_000_000
+PERIOD = 1.0 / highway.POLICY_HZ        # s, the deadline of one plan
+PLAN_DT = 0.5                           # s between the plan's poses (README §1)
+A_MAX, STEER_MAX = 5.0, np.pi / 4       # ContinuousAction's ranges
+LENGTH = 5.0                            # highway-env's vehicle length; the pose is its centre
+
+
+# --- tracking ---------------------------------------------------------------------------------
+
+class Tracker:
+    """Pure pursuit on the plan's path plus a PI controller on the plan's speed profile.
+
+    A plan is the ego's pose at planning time followed by the model's 8 poses (0.5 .. 4 s), in
+    highway-env's world frame; it is followed until a new plan replaces it (or, after a deadline
+    miss, for longer: past its end the path goes straight on at its last speed)."""
+
+    KP, KI, I_MAX = 1.0, 0.2, 5.0
+
+    def __init__(self, dt: float = PERIOD):
+        self.dt, self.integral = dt, 0.0
+        self.plan, self.t0 = None, 0.0
+
+    def set_plan(self, poses_world: np.ndarray, t0: float):
+        self.plan, self.t0 = poses_world, t0
+
+    def action(self, fr: highway.Frame, speed: float, t: float) -> np.ndarray:
+        pts = fr.points(self.plan[:, :2])                       # ego frame now
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        v_seg = seg / PLAN_DT                                   # speed over each 0.5 s
+        # the path, extended straight past its end so a lookahead point always exists
+        d = pts[-1] - pts[-2] if seg[-1] > 1e-3 else np.array([np.cos(self.plan[-1, 2]), -np.sin(self.plan[-1, 2])])
+        path = np.concatenate([pts, pts[-1] + np.outer(np.arange(1, 61), d / max(np.linalg.norm(d), 1e-6))])
+        cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+        i = int(np.argmin(np.linalg.norm(path, axis=1)))        # the path point nearest the ego
+        ld = max(5.0, 1.0 * speed)                              # lookahead: 1 s, at least 5 m
+        (target, _) = polyline_at(path, cum, cum[i] + ld)
+        alpha = np.arctan2(target[1], target[0])
+        kappa = 2.0 * np.sin(alpha) / max(np.linalg.norm(target), 1e-3)
+        # highway-env's bicycle turns at v sin(beta) / (L/2), beta = atan(tan(delta) / 2)
+        beta = np.arcsin(np.clip(kappa * LENGTH / 2, -1.0, 1.0))
+        delta = np.arctan(2.0 * np.tan(beta))
+        tau = t - self.t0
+        mids = PLAN_DT * (np.arange(len(v_seg)) + 0.5)
+        v_ref = float(np.interp(tau + self.dt / 2, mids, v_seg))
+        a_ff = float(np.interp(tau + self.dt / 2, mids[1:] - PLAN_DT / 2, np.diff(v_seg) / PLAN_DT)) \
+            if tau + self.dt / 2 < mids[-1] else 0.0
+        e = v_ref - speed
+        self.integral = float(np.clip(self.integral + e * self.dt, -self.I_MAX, self.I_MAX))
+        accel = a_ff + self.KP * e + self.KI * self.integral
+        # the contract's steering is left positive; highway-env's is mirrored
+        return np.array([np.clip(accel / A_MAX, -1, 1), np.clip(-delta / STEER_MAX, -1, 1)])
+
+
+def constant_velocity(scene, speed: float) -> np.ndarray:
+    """[8, 3] ego-frame poses: the current speed along the route (the lane-keeping baseline)."""
+    t = PLAN_DT * np.arange(1, 9)
+    p, h = polyline_at(scene.route, scene.route_cum, speed * t)
+    return np.concatenate([p, h[:, None]], -1)
+
+
+# --- one episode ------------------------------------------------------------------------------
+
+def _use_idm(env, destination):
+    """Replaces the ego by highway-env's IDM/MOBIL vehicle (same pose and speed)."""
+    from highway_env.vehicle.behavior import IDMVehicle
+    u = env.unwrapped
+    ego = u.vehicle
+    idm = IDMVehicle(u.road, ego.position.copy(), heading=ego.heading, speed=ego.speed)
+    if destination:
+        idm.plan_route_to(destination)
+    u.road.vehicles[u.road.vehicles.index(ego)] = idm
+    u.vehicle = idm
+
+
+def _goal_reached(env, name: str) -> bool:
+    u = env.unwrapped
+    if name == "merge":
+        return bool(u.vehicle.position[0] > 370)
+    if name == "intersection":
+        return bool(u.has_arrived(u.vehicle))
+    return False
+
+
+def run_episode(name: str, seed: int, driver: str = "model", planner=None, k: int = 2,
+                preset: str = "balanced", deadline: float = PERIOD, max_steps: int = None,
+                picture_steps=(), env=None) -> dict:
+    """One seeded episode of scenario `name`; driver "model" (needs `planner`, an
+    evadrive_client.Planner), "idm" or "cv". Returns the episode's metrics (and `frames`,
+    rendered with the plan drawn, at `picture_steps` when the env renders)."""
+    env = env or highway.make_env(name, render=bool(picture_steps))
+    env.reset(seed=int(seed))
+    if driver == "idm":
+        _use_idm(env, highway.SCENARIOS[name][3])
+    ad = highway.Adapter(env, name)
+    ad.reset()
+    tracker = Tracker()
+    u = env.unwrapped
+    duration = highway.SCENARIOS[name][2]
+    n_steps = max_steps or int(round(duration * highway.POLICY_HZ))
+    v0 = float(u.vehicle.speed)
+    speeds, plan_ms, encode_ms, step_ms, frames = [v0], [], [], [], []
+    period = PERIOD
+    misses, progress, offroad, goal = 0, 0.0, False, False
+    t_ep = time.perf_counter()
+    for step in range(n_steps):
+        t = step * period
+        ts = time.perf_counter()
+        scene = ad.scene()
+        fr = ad.frame()
+        (_, hr) = polyline_at(scene.route, scene.route_cum, 0.0)
+        tangent = np.array([np.cos(hr), np.sin(hr)])
+        action = np.zeros(2)
+        if driver == "model":
+            f = features.encode(scene)
+            t1 = time.perf_counter()
+            plan = planner.plan(f["ego_status"], f["history"], f["image_features"], iterations=k,
+                                seed=int(seed) * 1000 + step, preset=preset)
+            t2 = time.perf_counter()
+            plan_ms.append(1e3 * (t2 - t1))
+            encode_ms.append(1e3 * (t1 - ts))
+            late = t2 - t1 > deadline
+            misses += int(late)
+            if not late or tracker.plan is None:   # the first plan has nothing to fall back on
+                traj = np.concatenate([np.zeros((1, 3)), plan.trajectory.astype(np.float64)])
+                tracker.set_plan(fr.to_world(traj), t)
+        elif driver == "cv":
+            traj = np.concatenate([np.zeros((1, 3)), constant_velocity(scene, v0)])
+            tracker.set_plan(fr.to_world(traj), t)
+        if driver != "idm":
+            action = tracker.action(fr, float(u.vehicle.speed), t)
+        if step in picture_steps and u.render_mode:
+            frames.append(_frame(env, tracker.plan if driver != "idm" else None))
+        _, _, terminated, truncated, _ = env.step(action)
+        ad.advance()
+        progress += float(fr.points(u.vehicle.position) @ tangent)   # along the route
+        speeds.append(float(u.vehicle.speed))
+        offroad |= not u.vehicle.on_road
+        goal |= _goal_reached(env, name)
+        step_ms.append(1e3 * (time.perf_counter() - ts))
+        if terminated or truncated or u.vehicle.crashed:
+            break
+    crashed = bool(u.vehicle.crashed)
+    # after a crash highway-env brakes the car to a stop: not the driver's speed or jerk
+    v = np.array(speeds[:-1] if crashed and len(speeds) > 2 else speeds)
+    acc = np.diff(v) / period
+    jerk = np.abs(np.diff(acc)) / period
+    budget = v0 * duration
+    out = {"scenario": name, "seed": int(seed), "driver": driver, "k": k, "preset": preset,
+           "steps": len(speeds) - 1, "collision": float(crashed), "offroad": float(offroad),
+           "route_completion": 1.0 if goal else float(np.clip(progress / budget, 0.0, 1.0)),
+           "goal": float(goal), "progress_m": progress, "mean_speed": float(v[1:].mean()),
+           "mean_abs_jerk": float(jerk.mean()) if len(jerk) else 0.0, "misses": misses,
+           "plan_ms": plan_ms, "encode_ms": encode_ms, "step_ms": float(np.mean(step_ms)),
+           "episode_s": time.perf_counter() - t_ep}
+    if picture_steps:
+        out["frames"] = frames
+    return out
+
+
+def _frame(env, plan_world):
+    """The env's offscreen render with the plan (highway-env world poses) drawn on it."""
+    from PIL import Image, ImageDraw
+    img = Image.fromarray(env.render())
+    if plan_world is not None:
+        surf = env.unwrapped.viewer.sim_surface
+        pts = [surf.pos2pix(x, y) for x, y, _ in plan_world]
+        draw = ImageDraw.Draw(img)
+        draw.line(pts, fill=(220, 30, 30), width=3)
+        for p in pts[1:]:
+            draw.ellipse([p[0] - 3, p[1] - 3, p[0] + 3, p[1] + 3], fill=(220, 30, 30))
+    return np.asarray(img)
+
+
+# --- the evaluation ---------------------------------------------------------------------------
+
+MAIN = {"model K = 2, balanced": ("model", 2, "balanced"), "IDM/MOBIL": ("idm", 2, "balanced"),
+        "constant velocity": ("cv", 2, "balanced")}
+VARIATIONS = {f"model K = {k}, balanced": ("model", k, "balanced") for k in (1, 3, 4)}
+VARIATIONS.update({f"model K = 2, {p}": ("model", 2, p) for p in ("conservative", "aggressive")})
+METRICS = ("collision", "offroad", "route_completion", "mean_speed", "mean_abs_jerk")
+
+
+def evaluate(addr: str, scenarios, n_main: int, n_var: int, out_json: Path, log=print) -> dict:
+    """Every (scenario, setting) over seeded episodes; the JSON is rewritten after each setting,
+    so an interrupted run keeps what it finished. Variations use the first n_var seeds."""
+    from evadrive_client import Planner
+    planner = Planner(addr, timeout=30.0)
+    info = planner.info()
+    res = {"model": info.name, "backend": info.backend, "eval_seed0": EVAL_SEED0,
+           "step_period_ms": 1e3 * PERIOD, "policy_hz": highway.POLICY_HZ, "sim_hz": highway.SIM_HZ,
+           "machine": machine(), "load_avg": [os.getloadavg()[0], None], "episodes": {}}
+    jobs = [(s, name, n_main) for s in scenarios for name in MAIN] + \
+           [(s, name, n_var) for s in scenarios for name in VARIATIONS if n_var > 0]
+    for scenario, name, n in jobs:
+        driver, k, preset = {**MAIN, **VARIATIONS}[name]
+        env, eps, t0 = highway.make_env(scenario), [], time.time()
+        for i in range(n):
+            e = run_episode(scenario, EVAL_SEED0 + i, driver, planner=planner, k=k, preset=preset, env=env)
+            for key in ("plan_ms", "encode_ms"):          # 0.1 ms is plenty, and keeps the JSON small
+                e[key] = [round(x, 1) for x in e[key]]
+            eps.append(e)
+        env.close()
+        res["episodes"].setdefault(scenario, {})[name] = eps
+        log(f"{scenario:12s} {name:28s} {n:3d} episodes in {time.time() - t0:6.1f} s: "
+            + " ".join(f"{m}={np.mean([e[m] for e in eps]):.3f}" for m in METRICS))
+        res["load_avg"][1] = os.getloadavg()[0]
+        out_json.write_text(json.dumps(res))
+    return res
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        cpu = next(l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, {platform.system()} (shared with other jobs)"
+
+
+def main(argv=None):
+    from .eval_serving import ROOT, Server
+    from . import closed_loop_report as report
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=20, help="per scenario, model K = 2 and the baselines")
+    ap.add_argument("--variation-episodes", type=int, default=8, help="per scenario, K = 1, 3, 4 and the presets")
+    ap.add_argument("--scenarios", default=",".join(highway.SCENARIOS))
+    ap.add_argument("--addr", help="a running server (default: start the binary's embedded model here)")
+    ap.add_argument("--out", type=Path, default=ROOT / "models" / "eval")
+    ap.add_argument("--report-only", action="store_true", help="rewrite the report from closed_loop.json")
+    args = ap.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    out_json = args.out / "closed_loop.json"
+    command = "python -m evadrive.closed_loop " + " ".join(argv if argv is not None else sys.argv[1:])
+    server = None
+    if not args.report_only:
+        addr = args.addr
+        if addr is None:
+            server = Server(None, args.out / "closed_loop_server.log")
+            server.wait_serving()
+            addr = server.addr
+        try:
+            res = evaluate(addr, args.scenarios.split(","), args.episodes, args.variation_episodes, out_json)
+            res["command"] = command
+            out_json.write_text(json.dumps(res))
+            report.picture(addr, args.out / "closed_loop.png")
+        finally:
+            if server:
+                server.close()
+                (args.out / "closed_loop_server.log").unlink(missing_ok=True)
+    report.write(json.loads(out_json.read_text()), args.out / "CLOSED_LOOP.md")
+
+
+if __name__ == "__main__":
+    main()
