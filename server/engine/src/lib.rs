@@ -15,6 +15,7 @@ pub mod multi_round;
 pub mod pareto;
 pub mod preference;
 pub mod rng;
+pub mod shape;
 pub mod types;
 pub mod validation;
 pub mod weights;

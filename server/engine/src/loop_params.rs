@@ -2,36 +2,30 @@
 //! constants, and the round-0 anchor vocabulary (shared by `multi_round` and the backends that
 //! run the whole loop themselves).
 
-use crate::manifest::Loop;
+use crate::shape::Shape;
 use crate::weights::Model;
 
-/// The loop's view of the model: sizes, the loop and its constants, and the round-0 anchor
+/// The loop's view of the model: its [`Shape`] (through `Deref`) and the round-0 anchor
 /// vocabulary.
 #[derive(Debug, Clone)]
 pub struct LoopParams {
-    pub n_candidates: usize,
-    pub n_poses: usize,
-    pub tau: f64,
-    pub loop_kind: Loop,
-    /// `E` (0 in the paper loop).
-    pub n_elite: usize,
-    /// `tau_w`.
-    pub tau_preference: f64,
+    pub shape: Shape,
     /// `anchors [N, P, 3]`, metric.
     pub vocabulary: Vec<f32>,
 }
 
 impl LoopParams {
     pub fn new(model: &Model) -> LoopParams {
-        let m = &model.manifest;
         LoopParams {
-            n_candidates: m.n_candidates,
-            n_poses: m.n_poses,
-            tau: m.tau,
-            loop_kind: m.loop_kind,
-            n_elite: m.n_elite,
-            tau_preference: m.tau_preference,
+            shape: Shape::new(&model.manifest),
             vocabulary: model.actor("anchors").to_vec(),
         }
+    }
+}
+
+impl std::ops::Deref for LoopParams {
+    type Target = Shape;
+    fn deref(&self) -> &Shape {
+        &self.shape
     }
 }

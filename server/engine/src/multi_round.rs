@@ -41,14 +41,7 @@ pub fn run<B: Backend>(
             .collect();
         let noise: Vec<Vec<f32>> = active
             .par_iter()
-            .map(|&s| {
-                rng::diffusion_noise(
-                    requests[s].seed,
-                    t as u32,
-                    params.n_candidates,
-                    params.n_poses,
-                )
-            })
+            .map(|&s| rng::diffusion_noise(requests[s].seed, t as u32, params.n, params.p))
             .collect();
         let mut jobs: Vec<RoundJob<'_, B::Scene>> = active
             .iter()
@@ -86,7 +79,7 @@ pub fn run<B: Backend>(
             let rewards = as_rewards(&last.rewards);
             let w = req.preference.map(f64::from);
             let final_index = pareto::select_final(&last.front, &rewards, &w);
-            let len = params.n_poses * 3;
+            let len = params.p * 3;
             let trajectory = last.candidates[final_index * len..(final_index + 1) * len].to_vec();
             SceneResult {
                 rounds,
@@ -129,7 +122,7 @@ fn select<S>(
         } else {
             pareto::guidance_logits(&crowding, params.tau)
         };
-        let (n, m) = (params.n_candidates, req.guidance);
+        let (n, m) = (params.n, req.guidance);
         guidance = pareto::draw(&front, &logits, n, m, req.seed, t as u32);
         if elitist {
             let w = req.preference.map(f64::from);
@@ -153,7 +146,7 @@ fn select<S>(
 /// Step 2 (elitist, `t >= 1`): slot `n` takes row `e_n` of the previous round's stage-I poses,
 /// candidates and rewards, copied, so an elite keeps the scores it was chosen for.
 fn splice<S>(params: &LoopParams, prev: &RoundResult, job: &mut RoundJob<'_, S>) {
-    let len = params.n_poses * 3;
+    let len = params.p * 3;
     for (n, &e) in prev.elites.iter().enumerate() {
         let (dst, src) = (n * len..(n + 1) * len, e * len..(e + 1) * len);
         job.stage1_poses[dst.clone()].copy_from_slice(&prev.stage1_poses[src.clone()]);
@@ -165,9 +158,9 @@ fn splice<S>(params: &LoopParams, prev: &RoundResult, job: &mut RoundJob<'_, S>)
 /// Step 6: slot `n < E'` of the next round takes elite `e_n`, slot `n >= E'` guidance
 /// trajectory `g[(n - E') mod M]` (`E' = 0` in the paper loop).
 fn next_anchors(params: &LoopParams, round: &RoundResult) -> Vec<f32> {
-    let len = params.n_poses * 3;
+    let len = params.p * 3;
     let (g, e) = (&round.guidance, &round.elites);
-    (0..params.n_candidates)
+    (0..params.n)
         .flat_map(|n| {
             let c = e
                 .get(n)

@@ -1,36 +1,22 @@
-//! Sizes and constants the CPU backend reads from the manifest.
+//! The model's shape as the CPU backend reads it, and its block of candidates.
 
 use crate::manifest::Manifest;
+use crate::shape::Shape;
 
+/// The CPU backend's view of the model: its [`Shape`] (through `Deref`) and the block of
+/// candidates that is its unit of parallel work.
 #[derive(Debug, Clone)]
 pub struct Config {
-    /// `d`.
-    pub d: usize,
-    /// `h`.
-    pub heads: usize,
-    /// `d_h = d / h`.
-    pub dh: usize,
-    /// `F`.
-    pub ffn: usize,
-    /// `N`.
-    pub n: usize,
-    /// `P`.
-    pub p: usize,
-    /// `M_h`.
-    pub mh: usize,
-    /// `L`.
-    pub l: usize,
-    /// `D_f`.
-    pub df: usize,
-    /// `E`.
-    pub e: usize,
-    pub eps: f32,
-    pub pose_offset: [f64; 3],
-    pub pose_scale: [f64; 3],
-    pub c_a: f32,
-    pub c_s: f32,
+    pub shape: Shape,
     /// Candidates per block: the unit of parallel work, fixed by the model alone.
     pub block: usize,
+}
+
+impl std::ops::Deref for Config {
+    type Target = Shape;
+    fn deref(&self) -> &Shape {
+        &self.shape
+    }
 }
 
 /// Query rows per block a GEMM should see: large enough for faer to run near its peak,
@@ -42,21 +28,7 @@ impl Config {
     pub fn new(m: &Manifest) -> Config {
         let block = (BLOCK_ROWS / m.n_poses).clamp(1, m.n_candidates);
         Config {
-            d: m.d_model,
-            heads: m.n_heads,
-            dh: m.d_head(),
-            ffn: m.d_ffn,
-            n: m.n_candidates,
-            p: m.n_poses,
-            mh: m.n_history,
-            l: m.n_image_tokens,
-            df: m.d_image,
-            e: m.d_ego,
-            eps: m.layer_norm_eps as f32,
-            pose_offset: m.pose_offset,
-            pose_scale: m.pose_scale,
-            c_a: m.diffusion.c_a as f32,
-            c_s: m.diffusion.c_s as f32,
+            shape: Shape::new(m),
             block,
         }
     }

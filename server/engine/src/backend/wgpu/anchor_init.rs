@@ -39,7 +39,7 @@ pub fn record(
             div,
         },
         Prologue {
-            norm_pose: Some((d.pose_offset, d.pose_scale)),
+            norm_pose: Some((d.pose_offset_v4(), d.pose_scale_v4())),
             embed3: Some((w.anchor_fold, &set.ctab, set.sbias_off() as u32)),
             ..Default::default()
         },

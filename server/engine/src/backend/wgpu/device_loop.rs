@@ -294,7 +294,7 @@ fn plan_sorted(
                 let mt = rec.mark();
                 let anchors = (&set.hist_anchors, t * s * span);
                 record_round(&mut rec, net, &set, a, t * s * span, t * s * d.d, anchors);
-                if d.elitist && t > 0 {
+                if d.elitist() && t > 0 {
                     pareto::splice(&mut rec, net, &set, a, s, t);
                 }
                 for _ in 0..=opts.pareto_repeat {

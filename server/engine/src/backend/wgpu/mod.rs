@@ -35,7 +35,7 @@ mod weights;
 use crate::backend::{Backend, RoundJob, SceneInput};
 use crate::error::DeviceFault;
 use crate::loop_params::LoopParams;
-use crate::manifest::{Loop, Manifest, O};
+use crate::manifest::O;
 use crate::types::SceneResult;
 use crate::validation::ValidScene;
 use crate::weights::Model;
@@ -46,63 +46,8 @@ use std::sync::Arc;
 use std::time::Duration;
 use weights::DevWeights;
 
-/// Sizes and constants the kernels read.
-#[derive(Debug, Clone)]
-pub struct Dims {
-    pub d: usize,
-    pub heads: usize,
-    pub dh: usize,
-    pub f: usize,
-    pub n: usize,
-    pub p: usize,
-    pub mh: usize,
-    pub l: usize,
-    pub df: usize,
-    pub e: usize,
-    pub n1: usize,
-    pub dc: usize,
-    pub k_max: usize,
-    pub eps: f32,
-    pub c_a: f32,
-    pub c_s: f32,
-    pub tau: f32,
-    /// The elitist loop (else the paper loop), `E` and `tau_w`.
-    pub elitist: bool,
-    pub n_elite: usize,
-    pub tau_w: f32,
-    pub pose_offset: [f32; 4],
-    pub pose_scale: [f32; 4],
-}
-
-impl Dims {
-    fn new(m: &Manifest) -> Dims {
-        let v4 = |v: [f64; 3]| [v[0] as f32, v[1] as f32, v[2] as f32, 0.0];
-        Dims {
-            d: m.d_model,
-            heads: m.n_heads,
-            dh: m.d_head(),
-            f: m.d_ffn,
-            n: m.n_candidates,
-            p: m.n_poses,
-            mh: m.n_history,
-            l: m.n_image_tokens,
-            df: m.d_image,
-            e: m.d_ego,
-            n1: m.n_stage1_layers,
-            dc: m.d_critic,
-            k_max: m.max_iterations,
-            eps: m.layer_norm_eps as f32,
-            c_a: m.diffusion.c_a as f32,
-            c_s: m.diffusion.c_s as f32,
-            tau: m.tau as f32,
-            elitist: m.loop_kind == Loop::Elitist,
-            n_elite: m.n_elite,
-            tau_w: m.tau_preference as f32,
-            pose_offset: v4(m.pose_offset),
-            pose_scale: v4(m.pose_scale),
-        }
-    }
-}
+/// Sizes and constants the kernels read: the model's [`Shape`].
+pub type Dims = crate::shape::Shape;
 
 /// The device, its pipelines and the model's weights on it.
 pub struct Net {

@@ -19,12 +19,12 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, stride: usi
         round: t as u32,
         k_max: d.k_max as u32,
         jobs: jobs as u32,
-        tau: d.tau,
+        tau: d.tau as f32,
         inf_bits: f32::INFINITY.to_bits(),
         stride: stride as u32,
         n_elite: d.n_elite as u32,
-        elitist: d.elitist as u32,
-        tau_w: d.tau_w,
+        elitist: d.elitist() as u32,
+        tau_w: d.tau_preference as f32,
         anchors_off: ((t + 1) * stride * d.n * d.p * 3) as u32,
     };
     rec.dispatch(

@@ -67,7 +67,7 @@ pub fn finish_layer(
         let (wb, map) = (&net.w.buf, &set.rowmap);
         super::ops::gemm(rec, wb, map, layer.attn.o, rows, o, xm, 0, resid);
     }
-    let hidden = Mat::at(&set.h, 0, d.f);
+    let hidden = Mat::at(&set.h, 0, d.ffn);
     normed(
         rec,
         net,

@@ -105,7 +105,7 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
         0,
         Extra::None,
         Prologue {
-            decode: Some((d.pose_offset, d.pose_scale)),
+            decode: Some((d.pose_offset_v4(), d.pose_scale_v4())),
             ..Default::default()
         },
     );

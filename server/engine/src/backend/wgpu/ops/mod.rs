@@ -90,8 +90,8 @@ pub fn pose_map(
         (src, 0),
         (dst, 0),
         [0, 0],
-        d.pose_offset,
-        d.pose_scale,
+        d.pose_offset_v4(),
+        d.pose_scale_v4(),
     );
 }
 
