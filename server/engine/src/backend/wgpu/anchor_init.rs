@@ -5,14 +5,14 @@
 //! (the `EMBED3` prologue; the ego half per scene lies behind the `c_t` table in `set.ctab`).
 
 use super::ops::{gemm_pro, Extra, Mat, Prologue};
-use super::pipelines::Recorder;
+use super::pipelines::OpRecorder;
 use super::pool::Set;
 use super::Net;
 
 /// `A0` of `jobs` jobs into `set.a0` from the anchors at float `anchors.1` of `anchors.0`; the
 /// round's `c_t` of scene `i` is at float `ct_off + i d` of `set.ctab`.
 pub fn record(
-    rec: &mut Recorder,
+    rec: &mut OpRecorder,
     net: &Net,
     set: &Set,
     jobs: usize,

@@ -4,12 +4,12 @@
 //! prologue.
 
 use super::ops::{gemm_pro, linear, Extra, Mat, Prologue, RELU, SIGMOID};
-use super::pipelines::Recorder;
+use super::pipelines::OpRecorder;
 use super::pool::Set;
 use super::Net;
 
-/// Rewards of `jobs` jobs into `set.rewards` from `A_hat` in `set.u`.
-pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
+/// Rewards of `jobs` jobs into `set.rewards` from `A_hat` in `set.normed`.
+pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize) {
     let (d, w) = (&net.dims, &net.w);
     let cands = jobs * d.n;
     gemm_pro(
@@ -18,8 +18,8 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
         &set.rowmap,
         w.critic0,
         cands,
-        Mat::at(&set.u, 0, d.d),
-        Mat::at(&set.ch, 0, d.dc),
+        Mat::at(&set.normed, 0, d.d),
+        Mat::at(&set.critic_hidden, 0, d.dc),
         RELU,
         Extra::PerScene {
             buf: &set.cpref,
@@ -37,7 +37,7 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
         set,
         w.critic2,
         cands,
-        Mat::at(&set.ch, 0, d.dc),
+        Mat::at(&set.critic_hidden, 0, d.dc),
         Mat::at(&set.rewards, 0, crate::manifest::O),
         SIGMOID,
     );

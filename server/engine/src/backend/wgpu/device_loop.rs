@@ -12,7 +12,7 @@
 //! submitted, so the device computes a chunk while the host writes the next. One wait at the
 //! end, then each set's reused readback buffer is read in parallel.
 
-use super::pipelines::Recorder;
+use super::pipelines::OpRecorder;
 use super::pool::{self, Lease, Pool};
 use super::{pareto, record_round, scene, CallStats, Net, PlanOptions};
 use crate::error::DeviceFault;
@@ -278,7 +278,7 @@ fn plan_sorted(
             .collect();
         let key = (s, active.clone(), opts.pareto_repeat);
         let (graph, built) = set.graph(key, || {
-            let mut rec = Recorder::default();
+            let mut rec = OpRecorder::default();
             let m0 = rec.mark();
             scene::encode(&mut rec, net, &set, s);
             let encode_ops = rec.counts(m0..rec.mark());

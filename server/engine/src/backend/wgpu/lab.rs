@@ -4,7 +4,7 @@
 use super::context::{AdapterPolicy, Gpu, GpuError};
 use super::kernel_params::{KernelParams, ParetoParams};
 use super::ops::{self, AttnShape, Extra, Kv, Mat, SharedKv};
-use super::pipelines::{f32s, submit_and_read, u32s, Kernel, Pipelines, Recorder};
+use super::pipelines::{f32s, submit_and_read, u32s, Kernel, OpRecorder, Pipelines};
 use super::weights::{Lin, Ln};
 use wgpu::util::DeviceExt;
 
@@ -47,13 +47,13 @@ impl KernelLab {
             })
     }
 
-    fn run(&self, rec: Recorder, out: &wgpu::Buffer) -> Vec<f32> {
+    fn run(&self, rec: OpRecorder, out: &wgpu::Buffer) -> Vec<f32> {
         let size = out.size();
         f32s(&self.read(rec, &[(out, 0, size)])[0])
     }
 
     /// `submit_and_read`; a device fault fails the test or benchmark that uses the lab.
-    fn read(&self, rec: Recorder, reads: &[(&wgpu::Buffer, u64, u64)]) -> Vec<Vec<u8>> {
+    fn read(&self, rec: OpRecorder, reads: &[(&wgpu::Buffer, u64, u64)]) -> Vec<Vec<u8>> {
         submit_and_read(&self.gpu, &self.pipes, rec, reads).unwrap_or_else(|e| panic!("{e}"))
     }
 
@@ -94,7 +94,7 @@ impl KernelLab {
             _ => Extra::None,
         };
         let map = self.buffer(&[0u32]);
-        let mut rec = Recorder::default();
+        let mut rec = OpRecorder::default();
         ops::gemm_full(
             &mut rec,
             &wb,
@@ -153,7 +153,7 @@ impl KernelLab {
         let cb = self.buffer(&vec![0.0f32; rows * n]);
         let out = self.buffer(&vec![0.0f32; rows * k]);
         let map = self.buffer(&[0u32]);
-        let mut rec = Recorder::default();
+        let mut rec = OpRecorder::default();
         ops::gemm_full(
             &mut rec,
             &wb,
@@ -182,7 +182,7 @@ impl KernelLab {
         blob.extend_from_slice(b);
         let wb = self.buffer(&blob);
         let (xb, yb) = (self.buffer(x), self.buffer(&vec![0.0f32; x.len()]));
-        let mut rec = Recorder::default();
+        let mut rec = OpRecorder::default();
         let ln = Ln { g: 0, b: d as u32 };
         ops::layer_norm(&mut rec, &wb, ln, x.len() / d, d, eps, (&xb, 0), (&yb, 0));
         self.run(rec, &yb)
@@ -213,7 +213,7 @@ impl KernelLab {
             v_off: d,
             ld: 2 * d,
         };
-        let mut rec = Recorder::default();
+        let mut rec = OpRecorder::default();
         ops::attention(
             &mut rec,
             &map,
@@ -235,7 +235,7 @@ impl KernelLab {
     pub fn maxpool(&self, a: &[f32], poses: usize, d: usize) -> Vec<f32> {
         let ab = self.buffer(a);
         let yb = self.buffer(&vec![0.0f32; a.len() / poses]);
-        let mut rec = Recorder::default();
+        let mut rec = OpRecorder::default();
         let n = a.len() / poses;
         ops::pointwise(
             &mut rec,
@@ -282,7 +282,7 @@ impl KernelLab {
             tau_w: 1.0,
             anchors_off: 0,
         };
-        let mut rec = Recorder::default();
+        let mut rec = OpRecorder::default();
         rec.dispatch(
             Kernel::Pareto,
             params.words(),
@@ -313,7 +313,7 @@ impl KernelLab {
         };
         let mut best = f64::INFINITY;
         for round in 0..3 {
-            let mut rec = Recorder::default();
+            let mut rec = OpRecorder::default();
             let count = if round == 0 { 1 } else { reps };
             for _ in 0..count {
                 ops::gemm(

@@ -40,7 +40,7 @@ use crate::types::SceneResult;
 use crate::validation::ValidScene;
 use crate::weights::Model;
 use context::{AdapterPolicy, Gpu, GpuError};
-use pipelines::{f32s, submit_and_read, Pipelines, Recorder};
+use pipelines::{f32s, submit_and_read, OpRecorder, Pipelines};
 use pool::{Lease, Pool};
 use std::sync::Arc;
 use std::time::Duration;
@@ -304,7 +304,7 @@ impl Backend for WgpuBackend {
             write(&net.gpu, &set.hist, &hist);
             write(&net.gpu, &set.image, &image);
             write(&net.gpu, &set.cpref, &cpref);
-            let mut rec = Recorder::default();
+            let mut rec = OpRecorder::default();
             scene::encode(&mut rec, net, &set, chunk.len());
             let mut encoder = net
                 .gpu
@@ -355,7 +355,7 @@ impl Backend for WgpuBackend {
             write(&net.gpu, &set.anchors, &anchors);
             write(&net.gpu, &set.eps, &noise);
             write(&net.gpu, &set.ctab, &ctab);
-            let mut rec = Recorder::default();
+            let mut rec = OpRecorder::default();
             record_round(&mut rec, net, &set, n, 0, 0, (&set.anchors, 0));
             let len = (n * d.n * d.p * 3 * 4) as u64;
             let out = submit_and_read(
@@ -384,7 +384,7 @@ impl Backend for WgpuBackend {
 /// Actor and critic of one round for `jobs` jobs whose anchors, noise, scene map and
 /// conditioning are in `set` (noise from float `eps_off`, `c_t` from float `ct_off`).
 fn record_round(
-    rec: &mut Recorder,
+    rec: &mut OpRecorder,
     net: &Net,
     set: &pool::Set,
     jobs: usize,

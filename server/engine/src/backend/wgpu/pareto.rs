@@ -2,7 +2,7 @@
 //! elitist splice (`kernels/splice.wgsl`).
 
 use super::kernel_params::{KernelParams, ParetoParams, SpliceParams};
-use super::pipelines::{Kernel, Recorder};
+use super::pipelines::{Kernel, OpRecorder};
 use super::pool::Set;
 use super::Net;
 use crate::manifest::O;
@@ -11,7 +11,7 @@ use crate::manifest::O;
 /// round `t` for the first `jobs` scenes; results land in `set.pout` (`stride` scenes per
 /// round), the next anchors in round `t + 1`'s rows of `set.hist_anchors` (where that round's
 /// anchor init reads them).
-pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, stride: usize, t: usize) {
+pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize, stride: usize, t: usize) {
     let d = &net.dims;
     let params = ParetoParams {
         n: d.n as u32,
@@ -45,7 +45,7 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, stride: usi
 /// Round `t >= 1` of the elitist loop: slots `n < E'` of the first `jobs` scenes take round
 /// `t-1`'s elite rows of `Y1`, `T_pred` and `r` from the history buffers (`stride` scenes per
 /// round), before they are recorded as round `t`'s; one dispatch for the three.
-pub fn splice(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, stride: usize, t: usize) {
+pub fn splice(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize, stride: usize, t: usize) {
     let d = &net.dims;
     let span = d.p * 3;
     let params = SpliceParams {

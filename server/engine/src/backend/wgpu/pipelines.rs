@@ -117,7 +117,7 @@ enum Op {
 
 /// Dispatches and copies in submission order.
 #[derive(Default)]
-pub struct Recorder {
+pub struct OpRecorder {
     ops: Vec<Op>,
     /// Encode every dispatch with zero workgroups (the benchmark's host-only mode: all the
     /// host work of a call, none of the device's arithmetic).
@@ -149,7 +149,7 @@ fn grid(groups: u32) -> (u32, u32) {
     (x, groups.div_ceil(x).max(1))
 }
 
-impl Recorder {
+impl OpRecorder {
     /// `bufs` bind to 1.. in order; `params` to binding 0.
     pub fn dispatch(
         &mut self,
@@ -356,7 +356,7 @@ impl Graph {
 pub fn submit_and_read(
     gpu: &Gpu,
     pipes: &Pipelines,
-    rec: Recorder,
+    rec: OpRecorder,
     reads: &[(&wgpu::Buffer, u64, u64)],
 ) -> Result<Vec<Vec<u8>>, DeviceFault> {
     submit_and_read_info(gpu, pipes, rec, reads, &mut SubmitInfo::default())
@@ -366,7 +366,7 @@ pub fn submit_and_read(
 pub fn submit_and_read_info(
     gpu: &Gpu,
     pipes: &Pipelines,
-    mut rec: Recorder,
+    mut rec: OpRecorder,
     reads: &[(&wgpu::Buffer, u64, u64)],
     info: &mut SubmitInfo,
 ) -> Result<Vec<Vec<u8>>, DeviceFault> {

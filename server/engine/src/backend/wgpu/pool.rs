@@ -53,17 +53,24 @@ pub struct Set {
     // One round's activations, `R = cap N P` rows.
     pub anchors: wgpu::Buffer,
     pub eps: wgpu::Buffer,
-    pub x: wgpu::Buffer,
-    pub u: wgpu::Buffer,
-    pub o: wgpu::Buffer,
+    /// Stage I's residual stream `X`.
+    pub stage1_x: wgpu::Buffer,
+    /// A layer norm's output; after stage II, `A_hat` (the critic pools it).
+    pub normed: wgpu::Buffer,
+    /// An attention's output, before its `W_o`.
+    pub attn_out: wgpu::Buffer,
     pub a0: wgpu::Buffer,
-    pub z: wgpu::Buffer,
-    pub q: wgpu::Buffer,
+    /// Stage II's residual stream `Z`.
+    pub stage2_z: wgpu::Buffer,
+    /// Fused `[q; k; v]` projections, `3 d` wide.
+    pub qkv: wgpu::Buffer,
     pub kva: wgpu::Buffer,
-    pub h: wgpu::Buffer,
+    /// The FFN's hidden layer.
+    pub ffn_hidden: wgpu::Buffer,
     pub y1: wgpu::Buffer,
     pub cand: wgpu::Buffer,
-    pub ch: wgpu::Buffer,
+    /// The critic's hidden layer.
+    pub critic_hidden: wgpu::Buffer,
     pub rewards: wgpu::Buffer,
     // The device loop: Gumbel noise, per-scene settings, Pareto outputs and round history.
     pub gumbel: wgpu::Buffer,
@@ -170,17 +177,17 @@ impl Set {
             cpref: buf(cap * d.dc),
             anchors: buf(rows * 3),
             eps: buf(d.k_max * rows * 3),
-            x: buf(rows * d.d),
-            u: buf(rows * d.d),
-            o: buf(rows * d.d),
+            stage1_x: buf(rows * d.d),
+            normed: buf(rows * d.d),
+            attn_out: buf(rows * d.d),
             a0: buf(rows * d.d),
-            z: buf(rows * d.d),
-            q: buf(rows * 3 * d.d),
+            stage2_z: buf(rows * d.d),
+            qkv: buf(rows * 3 * d.d),
             kva: buf(rows * (1 + 2 * d.n1) * d.d),
-            h: buf(rows * d.ffn.max(d.d)),
+            ffn_hidden: buf(rows * d.ffn.max(d.d)),
             y1: buf(rows * 3),
             cand: buf(rows * 3),
-            ch: buf(cap * d.n * d.dc),
+            critic_hidden: buf(cap * d.n * d.dc),
             rewards: buf(cap * d.n * 5),
             gumbel: buf(cap * d.k_max * d.n * d.n),
             info: buf(cap * INFO),

@@ -3,7 +3,7 @@
 //! table in `set.ctab`); all stay on the device.
 
 use super::ops::{gemm, linear, pose_map, Extra, Mat};
-use super::pipelines::{Kernel, Recorder};
+use super::pipelines::{Kernel, OpRecorder};
 use super::pool::Set;
 use super::Net;
 
@@ -18,7 +18,7 @@ pub fn cross_kv_off(net: &Net, set: &Set) -> usize {
 }
 
 /// Records the encoding of the first `scenes` scenes whose inputs are in `set`.
-pub fn encode(rec: &mut Recorder, net: &Net, set: &Set, scenes: usize) {
+pub fn encode(rec: &mut OpRecorder, net: &Net, set: &Set, scenes: usize) {
     let (d, w, wb) = (&net.dims, &net.w, &net.w.buf);
     let mem = d.mh + d.l;
     pose_map(

@@ -10,7 +10,7 @@ use super::ops::{
     attention, gemm_pro, gemm_tile, linear, scene_kv, AttnShape, Extra, Kv, Mat, Prologue, ZOut,
     ACCUMULATE, RELU,
 };
-use super::pipelines::Recorder;
+use super::pipelines::OpRecorder;
 use super::pool::Set;
 use super::scene::stage1_kv_off;
 use super::weights::{Layer, Lin, Ln};
@@ -19,7 +19,7 @@ use super::Net;
 /// `c = epilogue(norm(a) W + b)`, `norm(a)` also into `write` where given.
 #[allow(clippy::too_many_arguments)]
 pub fn normed(
-    rec: &mut Recorder,
+    rec: &mut OpRecorder,
     net: &Net,
     set: &Set,
     (ln, lin): (Ln, Lin),
@@ -47,10 +47,10 @@ pub fn normed(
     );
 }
 
-/// A layer's residual updates after its attention (output in `set.o`): `x = from + o W_o + b`
+/// A layer's residual updates after its attention (output in `set.attn_out`): `x = from + o W_o + b`
 /// (`from` is `x` itself, or `A0` in stage I's first layer), then `x += FFN(norm2(x))`.
 pub fn finish_layer(
-    rec: &mut Recorder,
+    rec: &mut OpRecorder,
     net: &Net,
     set: &Set,
     layer: &Layer,
@@ -59,7 +59,7 @@ pub fn finish_layer(
     from: &wgpu::Buffer,
 ) {
     let d = &net.dims;
-    let (o, xm) = (Mat::at(&set.o, 0, d.d), Mat::at(x, 0, d.d));
+    let (o, xm) = (Mat::at(&set.attn_out, 0, d.d), Mat::at(x, 0, d.d));
     if from == x {
         linear(rec, net, set, layer.attn.o, rows, o, xm, ACCUMULATE);
     } else {
@@ -67,7 +67,7 @@ pub fn finish_layer(
         let (wb, map) = (&net.w.buf, &set.rowmap);
         super::ops::gemm(rec, wb, map, layer.attn.o, rows, o, xm, 0, resid);
     }
-    let hidden = Mat::at(&set.h, 0, d.ffn);
+    let hidden = Mat::at(&set.ffn_hidden, 0, d.ffn);
     normed(
         rec,
         net,
@@ -82,9 +82,9 @@ pub fn finish_layer(
     linear(rec, net, set, layer.down, rows, hidden, xm, ACCUMULATE);
 }
 
-/// Stage I of `jobs` jobs from `A0` in `set.a0`; `X` ends in `set.x`, `Y1` in `set.y1`, and
-/// stage II's `Z` (from `A_AR`, `Y1` and the noise at float `eps_off` of `set.eps`) in `set.z`.
-pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, eps_off: usize) {
+/// Stage I of `jobs` jobs from `A0` in `set.a0`; `X` ends in `set.stage1_x`, `Y1` in `set.y1`, and
+/// stage II's `Z` (from `A_AR`, `Y1` and the noise at float `eps_off` of `set.eps`) in `set.stage2_z`.
+pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize, eps_off: usize) {
     let (d, w) = (&net.dims, &net.w);
     let rows = jobs * d.n * d.p;
     let shape = AttnShape {
@@ -132,11 +132,11 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, eps_off: us
         );
     }
     for (i, layer) in w.stage1.iter().enumerate() {
-        let input = if i == 0 { &set.a0 } else { &set.x };
+        let input = if i == 0 { &set.a0 } else { &set.stage1_x };
         let q = if i == 0 {
             qkva
         } else {
-            Mat::at(&set.q, 0, d.d)
+            Mat::at(&set.qkv, 0, d.d)
         };
         if i > 0 || !stacked {
             normed(
@@ -167,11 +167,15 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, eps_off: us
                 true,
             )),
             Some(scene_kv(net, set, off, d.mh + d.l)),
-            Mat::at(&set.o, 0, d.d),
+            Mat::at(&set.attn_out, 0, d.d),
         );
-        finish_layer(rec, net, set, layer, rows, &set.x, input);
+        finish_layer(rec, net, set, layer, rows, &set.stage1_x, input);
     }
-    let x = if w.stage1.is_empty() { &set.a0 } else { &set.x };
+    let x = if w.stage1.is_empty() {
+        &set.a0
+    } else {
+        &set.stage1_x
+    };
     // Y1 = pose_head(norm(X)); its epilogue starts stage II: Z = A_AR + pose_embed(x_t) + ...
     gemm_pro(
         rec,
@@ -193,7 +197,7 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize, eps_off: us
                 eps_off: eps_off as u32,
                 c_a: d.c_a,
                 c_s: d.c_s,
-                z: Mat::at(&set.z, 0, d.d),
+                z: Mat::at(&set.stage2_z, 0, d.d),
             }),
             ..Default::default()
         },

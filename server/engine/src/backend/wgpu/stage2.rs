@@ -9,15 +9,15 @@
 use super::ops::{
     attention, gemm_pro, linear, scene_kv, AttnShape, Extra, Kv, Mat, Prologue, ACCUMULATE, RELU,
 };
-use super::pipelines::Recorder;
+use super::pipelines::OpRecorder;
 use super::pool::Set;
 use super::scene::cross_kv_off;
 use super::stage1::{finish_layer, normed};
 use super::Net;
 
-/// Stage II of `jobs` jobs from `Z` in `set.z` (stage I's pose head wrote it): `A_hat` ends in
-/// `set.u`, `T_pred` in `set.cand`.
-pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
+/// Stage II of `jobs` jobs from `Z` in `set.stage2_z` (stage I's pose head wrote it): `A_hat` ends in
+/// `set.normed`, `T_pred` in `set.cand`.
+pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize) {
     let (d, w, wb) = (&net.dims, &net.w, &net.w.buf);
     let rows = jobs * d.n * d.p;
     let shape = AttnShape {
@@ -33,8 +33,8 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
         set,
         (w.cross_norm, w.cross.q),
         rows,
-        Mat::at(&set.z, 0, d.d),
-        Mat::at(&set.q, 0, d.d),
+        Mat::at(&set.stage2_z, 0, d.d),
+        Mat::at(&set.qkv, 0, d.d),
         0,
         None,
     );
@@ -43,12 +43,15 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
         rec,
         &set.rowmap,
         &shape,
-        Mat::at(&set.q, 0, d.d),
+        Mat::at(&set.qkv, 0, d.d),
         None,
         Some(scene_kv(net, set, off, d.l)),
-        Mat::at(&set.o, 0, d.d),
+        Mat::at(&set.attn_out, 0, d.d),
     );
-    let (o, zm) = (Mat::at(&set.o, 0, d.d), Mat::at(&set.z, 0, d.d));
+    let (o, zm) = (
+        Mat::at(&set.attn_out, 0, d.d),
+        Mat::at(&set.stage2_z, 0, d.d),
+    );
     linear(rec, net, set, w.cross.o, rows, o, zm, ACCUMULATE);
 
     for layer in &w.decoder {
@@ -59,7 +62,7 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
             (layer.norm1, layer.attn.qkv),
             rows,
             zm,
-            Mat::at(&set.q, 0, 3 * d.d),
+            Mat::at(&set.qkv, 0, 3 * d.d),
             0,
             None,
         );
@@ -67,10 +70,10 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
             rec,
             &set.rowmap,
             &shape,
-            Mat::at(&set.q, 0, 3 * d.d),
+            Mat::at(&set.qkv, 0, 3 * d.d),
             Some((
                 Kv {
-                    buf: &set.q,
+                    buf: &set.qkv,
                     k_off: d.d,
                     v_off: 2 * d.d,
                     ld: 3 * d.d,
@@ -78,11 +81,11 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
                 false,
             )),
             None,
-            Mat::at(&set.o, 0, d.d),
+            Mat::at(&set.attn_out, 0, d.d),
         );
-        finish_layer(rec, net, set, layer, rows, &set.z, &set.z);
+        finish_layer(rec, net, set, layer, rows, &set.stage2_z, &set.stage2_z);
     }
-    // A_hat = norm(Z) into set.u on the way (the critic pools it).
+    // A_hat = norm(Z) into set.normed on the way (the critic pools it).
     normed(
         rec,
         net,
@@ -90,9 +93,9 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
         (w.s2_norm, w.head0),
         rows,
         zm,
-        Mat::at(&set.o, 0, d.d),
+        Mat::at(&set.attn_out, 0, d.d),
         RELU,
-        Some(Mat::at(&set.u, 0, d.d)),
+        Some(Mat::at(&set.normed, 0, d.d)),
     );
     gemm_pro(
         rec,
@@ -100,7 +103,7 @@ pub fn record(rec: &mut Recorder, net: &Net, set: &Set, jobs: usize) {
         &set.rowmap,
         w.head2,
         rows,
-        Mat::at(&set.o, 0, d.d),
+        Mat::at(&set.attn_out, 0, d.d),
         Mat::at(&set.cand, 0, 3),
         0,
         Extra::None,

@@ -2,7 +2,7 @@
 //! softmax.
 
 use super::super::kernel_params::{AttentionParams, KernelParams};
-use super::super::pipelines::{Kernel, Recorder};
+use super::super::pipelines::{Kernel, OpRecorder};
 use super::gemm::Mat;
 use wgpu::Buffer;
 
@@ -40,7 +40,7 @@ pub struct AttnShape {
 /// causal) and shared keys in one softmax; `rows` is a multiple of `poses`.
 #[allow(clippy::too_many_arguments)]
 pub fn attention(
-    rec: &mut Recorder,
+    rec: &mut OpRecorder,
     rowmap: &Buffer,
     s: &AttnShape,
     q: Mat<'_>,

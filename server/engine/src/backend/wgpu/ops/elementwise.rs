@@ -2,14 +2,14 @@
 //! kernels (`kernels/pointwise.wgsl`).
 
 use super::super::kernel_params::{KernelParams, LayerNormParams, PointwiseParams};
-use super::super::pipelines::{Kernel, Recorder};
+use super::super::pipelines::{Kernel, OpRecorder};
 use super::super::weights::Ln;
 use wgpu::Buffer;
 
 /// `y[y_off..] = LN(x[x_off..])` over `rows` rows of width `d`.
 #[allow(clippy::too_many_arguments)]
 pub fn layer_norm(
-    rec: &mut Recorder,
+    rec: &mut OpRecorder,
     weights: &Buffer,
     ln: Ln,
     rows: usize,
@@ -39,7 +39,7 @@ pub fn layer_norm(
 /// An element-wise kernel over `n` outputs: `y[y_off + i] = f(a[a_off + ..], b[b_off + ..])`.
 #[allow(clippy::too_many_arguments)]
 pub fn pointwise(
-    rec: &mut Recorder,
+    rec: &mut OpRecorder,
     kernel: Kernel,
     n: usize,
     (a, a_off): (&Buffer, usize),

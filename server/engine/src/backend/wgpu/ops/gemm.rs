@@ -2,7 +2,7 @@
 //! its operands, the epilogue flags, what the prologue does to A, and the tile choice.
 
 use super::super::kernel_params::{GemmParams, KernelParams};
-use super::super::pipelines::{Kernel, Recorder};
+use super::super::pipelines::{Kernel, OpRecorder};
 use super::super::weights::{Lin, Ln};
 use wgpu::Buffer;
 
@@ -170,7 +170,7 @@ pub fn force_gemm_tile(tile: Option<u32>) {
 /// `c = epilogue(a W^T + b)` over `rows` rows.
 #[allow(clippy::too_many_arguments)]
 pub fn gemm(
-    rec: &mut Recorder,
+    rec: &mut OpRecorder,
     weights: &Buffer,
     rowmap: &Buffer,
     lin: Lin,
@@ -199,7 +199,7 @@ pub fn gemm(
 /// `gemm` with a prologue (what A goes through as it is loaded) and decode epilogue.
 #[allow(clippy::too_many_arguments)]
 pub fn gemm_pro(
-    rec: &mut Recorder,
+    rec: &mut OpRecorder,
     weights: &Buffer,
     rowmap: &Buffer,
     lin: Lin,
@@ -231,7 +231,7 @@ fn same_extra(xb: Option<&Buffer>, buf: &Buffer) {
 /// Every GEMM dispatch: `c = epilogue(prologue(a) W^T + b)`.
 #[allow(clippy::too_many_arguments)]
 pub fn gemm_full(
-    rec: &mut Recorder,
+    rec: &mut OpRecorder,
     weights: &Buffer,
     rowmap: &Buffer,
     lin: Lin,

@@ -13,7 +13,7 @@ pub use gemm::{
     RELU, SIGMOID,
 };
 
-use super::pipelines::{Kernel, Recorder};
+use super::pipelines::{Kernel, OpRecorder};
 use super::pool::Set;
 use super::weights::{Lin, Ln};
 use super::Net;
@@ -25,7 +25,7 @@ use wgpu::Buffer;
 /// `gemm` on `net`'s weights with no extra vector.
 #[allow(clippy::too_many_arguments)]
 pub fn linear(
-    rec: &mut Recorder,
+    rec: &mut OpRecorder,
     net: &Net,
     set: &Set,
     lin: Lin,
@@ -48,7 +48,7 @@ pub fn linear(
 }
 
 /// `y = norm(x)` over `rows` rows of the model width (both buffers from offset 0).
-pub fn norm(rec: &mut Recorder, net: &Net, ln: Ln, rows: usize, x: &Buffer, y: &Buffer) {
+pub fn norm(rec: &mut OpRecorder, net: &Net, ln: Ln, rows: usize, x: &Buffer, y: &Buffer) {
     let d = &net.dims;
     layer_norm(rec, &net.w.buf, ln, rows, d.d, d.eps, (x, 0), (y, 0));
 }
@@ -57,7 +57,7 @@ pub fn norm(rec: &mut Recorder, net: &Net, ln: Ln, rows: usize, x: &Buffer, y: &
 /// `last` is the second layer's epilogue.
 #[allow(clippy::too_many_arguments)]
 pub fn mlp2(
-    rec: &mut Recorder,
+    rec: &mut OpRecorder,
     net: &Net,
     set: &Set,
     (l0, l1): (Lin, Lin),
@@ -74,7 +74,7 @@ pub fn mlp2(
 /// A pose transform (`Kernel::NormPose` or `Kernel::Decode`) of `n` floats under the model's
 /// pose offset and scale.
 pub fn pose_map(
-    rec: &mut Recorder,
+    rec: &mut OpRecorder,
     net: &Net,
     kernel: Kernel,
     n: usize,
