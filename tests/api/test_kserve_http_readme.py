@@ -65,7 +65,7 @@ def test_the_readme_curl_lines_work_as_written():
 
 def test_the_readme_python_and_grpcurl_lines_work_as_written():
     """The section's Python line (the client package, installed editable in .venv; the fresh
-    `pip install` is tested in tests/record/test_python_package.py) and grpcurl line, run as
+    `pip install` is tested in tests/tools/test_python_package.py) and grpcurl line, run as
     written with only the address swapped, against the embedded demo model."""
     import sys
     (block,) = [b for b in readme_blocks() if any(l.startswith("grpcurl ") for l in b)]
