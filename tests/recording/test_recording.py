@@ -2,12 +2,13 @@
 decodable by standard readers at every --record-compression; Foxglove SceneUpdate pictures;
 rotation; drops counted."""
 import concurrent.futures as cf
+import json
 import time
 
 import numpy as np
 import pytest
 
-from harness.paths import ARTIFACTS
+from harness.paths import ARTIFACTS, ROOT
 from harness import Server, planner_pb2 as pb
 from harness import recording as rh
 
@@ -234,3 +235,17 @@ def test_total_size_cap_deletes_the_oldest_files(tmp_path):
     assert deleted >= 2 and total <= cap + 2 * per_file, (deleted, total, [f.stat().st_size for f in files])
     msgs, _ = rh.read(tmp_path)                                 # what is left still reads back
     assert msgs
+
+
+def test_a_recording_made_before_the_layout_change_replays_bit_for_bit():
+    """tests/recording/fixtures/before-layout-d81783a.mcap: 8 native plans on the tiny model
+    (K 1..4, presets and custom weights, with and without candidates) recorded by the server
+    built from commit d81783a, before issue 16's redesign (typed backend, validation once, one
+    shape). The current binary must answer every one bit for bit."""
+    fixture = ROOT / "tests" / "recording" / "fixtures"
+    s = Server()
+    try:
+        j = json.loads(rh.client("--addr", s.addr, "replay", fixture, "--json").stdout)
+        assert j["ok"] and j["match"] == 8, j
+    finally:
+        assert s.stop() == 0
