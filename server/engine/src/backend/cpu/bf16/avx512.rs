@@ -1,4 +1,4 @@
-use super::{add_block, PackedB, AVX_MR};
+use super::{add_block, to_bf16, PackedB, AVX_MR};
 use std::arch::x86_64::*;
 
 /// `MR` rows by two panels (32 columns) of `dst += A B` over the whole padded inner dimension.
@@ -72,4 +72,32 @@ pub unsafe fn gemm(dst: &mut [f32], ds: usize, a: &[u16], m: usize, b: &PackedB)
             _ => rows::<7>(dst, ds, a, i0, b, p),
         }
     }
+}
+
+/// `x [m, k]` (row stride `rs`) in bfloat16, row stride `kp`, zero-padded to `mp` rows: the
+/// activations of every hardware kernel's product, 16 at a time by `vcvtneps2bf16` (round to
+/// nearest even as [`to_bf16`]; the instruction flushes denormals to zero), the row's last
+/// `k % 16` by [`to_bf16`]. A column always takes the same path, so rows stay independent.
+///
+/// # Safety
+/// AVX512F and AVX512-BF16 must be present.
+#[target_feature(enable = "avx512f,avx512bf16")]
+pub unsafe fn pack_a(x: &[f32], m: usize, k: usize, rs: usize, mp: usize, kp: usize) -> Vec<u16> {
+    assert!(m == 0 || (m - 1) * rs + k <= x.len());
+    let mut a = vec![0u16; mp * kp];
+    let body = k / 16 * 16;
+    for i in 0..m {
+        let (src, dst) = (&x[i * rs..i * rs + k], &mut a[i * kp..i * kp + k]);
+        for c in (0..body).step_by(16) {
+            let h = _mm512_cvtneps_pbh(_mm512_loadu_ps(src.as_ptr().add(c)));
+            _mm256_storeu_si256(
+                dst.as_mut_ptr().add(c) as *mut __m256i,
+                std::mem::transmute::<__m256bh, __m256i>(h),
+            );
+        }
+        for (d, &s) in dst[body..].iter_mut().zip(&src[body..]) {
+            *d = to_bf16(s);
+        }
+    }
+    a
 }

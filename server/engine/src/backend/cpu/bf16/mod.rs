@@ -106,17 +106,24 @@ fn detect() -> Caps {
         (false, "the CPU has no AMX-BF16")
     } else if !request_tile_state() {
         (false, "the OS refused the AMX tile state (arch_prctl)")
-    } else if !self_check(Isa::Amx) {
+    } else if !checked(Isa::Amx) {
         (false, "the AMX kernel failed its start-up self-check")
     } else {
         (true, "")
     };
-    let avx512bf16 = avx512bf16 && self_check(Isa::Avx512Bf16);
+    let avx512bf16 = avx512bf16 && checked(Isa::Avx512Bf16);
     Caps {
         amx,
         avx512bf16,
         amx_note,
     }
+}
+
+/// [`self_check`], where a kernel that panics (a bug, not a wrong answer) fails its check too:
+/// the process falls back instead of dying at start-up.
+#[cfg(target_arch = "x86_64")]
+fn checked(isa: Isa) -> bool {
+    std::panic::catch_unwind(|| self_check(isa)).unwrap_or(false)
 }
 
 /// A hardware kernel is enabled only after it reproduces the portable emulation on a product
@@ -146,7 +153,12 @@ fn self_check(isa: Isa) -> bool {
         }
         Isa::Avx512Bf16 => {
             // SAFETY: AVX512F and AVX512-BF16 were detected just before.
-            unsafe { avx512::gemm(&mut got, n, &pack_a(&x, m, k, k, m, hw.kp), m, &hw) }
+            let a = unsafe { avx512::pack_a(&x, m, k, k, m, hw.kp) };
+            if a != pack_a(&x, m, k, k, m, hw.kp) {
+                return false; // the vectorised rounding must be the scalar one, bit for bit
+            }
+            // SAFETY: as above.
+            unsafe { avx512::gemm(&mut got, n, &a, m, &hw) }
         }
         _ => return true,
     }
@@ -287,6 +299,18 @@ fn pack_a(x: &[f32], m: usize, k: usize, rs: usize, mp: usize, kp: usize) -> Vec
     a
 }
 
+/// [`pack_a`] for the hardware kernels: vectorised where the CPU converts to bfloat16 itself
+/// (every AMX-BF16 CPU has AVX512-BF16 too), else [`pack_a`].
+#[cfg(target_arch = "x86_64")]
+fn pack_a_hw(x: &[f32], m: usize, k: usize, rs: usize, mp: usize, kp: usize) -> Vec<u16> {
+    if caps().avx512bf16 {
+        // SAFETY: AVX512F and AVX512-BF16 were detected (and self-checked).
+        unsafe { avx512::pack_a(x, m, k, rs, mp, kp) }
+    } else {
+        pack_a(x, m, k, rs, mp, kp)
+    }
+}
+
 /// `dst [m, n] (row stride ds) += x [m, k] (row stride rs) B`.
 pub fn gemm(dst: &mut [f32], ds: usize, x: &[f32], m: usize, rs: usize, b: &PackedB) {
     let (k, n) = (b.k, b.n);
@@ -300,7 +324,7 @@ pub fn gemm(dst: &mut [f32], ds: usize, x: &[f32], m: usize, rs: usize, b: &Pack
         Isa::Amx => {
             assert!(caps().amx, "AMX kernel on a machine without AMX");
             let mp = round_up(m, AMX_MR);
-            let a = pack_a(x, m, k, rs, mp, b.kp);
+            let a = pack_a_hw(x, m, k, rs, mp, b.kp);
             // SAFETY: AMX was detected and the tile state granted; the buffers are padded to
             // the blocks the kernel reads.
             unsafe { amx::gemm(dst, ds, &a, m, mp, b) }
@@ -308,7 +332,7 @@ pub fn gemm(dst: &mut [f32], ds: usize, x: &[f32], m: usize, rs: usize, b: &Pack
         #[cfg(target_arch = "x86_64")]
         Isa::Avx512Bf16 => {
             assert!(caps().avx512bf16, "AVX512-BF16 kernel without AVX512-BF16");
-            let a = pack_a(x, m, k, rs, m, b.kp);
+            let a = pack_a_hw(x, m, k, rs, m, b.kp);
             // SAFETY: the features were detected; the buffers are padded as the kernel reads.
             unsafe { avx512::gemm(dst, ds, &a, m, b) }
         }
@@ -324,6 +348,9 @@ pub fn gemm(dst: &mut [f32], ds: usize, x: &[f32], m: usize, rs: usize, b: &Pack
 #[inline(always)]
 fn add_block(dst: &mut [f32], ds: usize, i0: usize, rows: usize, j0: usize, n: usize, acc: &[f32]) {
     let cols = n.saturating_sub(j0).min(16);
+    if cols == 0 {
+        return; // a padding panel past the last column (n <= 16 mod 32)
+    }
     for r in 0..rows {
         let d = &mut dst[(i0 + r) * ds + j0..(i0 + r) * ds + j0 + cols];
         for (v, &a) in d.iter_mut().zip(&acc[r * 16..r * 16 + cols]) {

@@ -190,3 +190,29 @@ fn hardware_vs_emulated() {
         );
     }
 }
+
+/// The vectorised activation rounding (`vcvtneps2bf16`) is the scalar one, bit for bit, on
+/// normal numbers, ties, infinities and NaN, for every k (vector body and scalar tail).
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn vector_rounding_is_the_scalar_rounding() {
+    if !caps().avx512bf16 {
+        eprintln!("*** SKIPPED: the CPU has no AVX512-BF16 ***");
+        return;
+    }
+    let mut x: Vec<f32> = (0..40 * 67u32)
+        .map(|i| f32::from_bits(0x3f80_0000 ^ i.wrapping_mul(2_654_435_761) >> 9) - 1.5)
+        .collect();
+    x[3] = 1.0 + 1.0 / 256.0; // a tie (to even: 1)
+    x[5] = 1.0 + 3.0 / 256.0; // a tie (to even: up)
+    x[7] = f32::INFINITY;
+    x[11] = f32::NEG_INFINITY;
+    x[13] = f32::NAN;
+    x[17] = -0.0;
+    for k in [1, 15, 16, 17, 40, 67] {
+        let (m, kp) = (40, round_up(k, KPAD));
+        // SAFETY: AVX512F and AVX512-BF16 are present (checked above).
+        let hw = unsafe { avx512::pack_a(&x, m, k, 67, m + 3, kp) };
+        assert_eq!(hw, pack_a(&x, m, k, 67, m + 3, kp), "k = {k}");
+    }
+}
