@@ -6,14 +6,17 @@
 At each 5 Hz policy step the env's state goes through the adapter (`highway.Adapter`) and the
 feature encoder, one Plan goes over gRPC to the server (the real binary, through the Python
 client; started here on loopback with its embedded default model unless `--addr` names a running
-one), and a tracking controller (pure pursuit for steering, a PI speed controller with the plan's
-acceleration as feed-forward) turns the returned trajectory into highway-env's continuous action
+one), and a tracking controller (pure pursuit for steering, a PI speed controller on the plan's mean speed
+over the next second) turns the returned trajectory into highway-env's continuous action
 (acceleration, steering). A trajectory that arrives later than the step period (200 ms) after its
 Plan request is a deadline miss: it is counted and dropped, and the car keeps following its
 previous plan. The client's own encoding time is reported beside it (in a car it is the
 perception stack's, not the service's).
 
-Drivers: the served model (K, preset); highway-env's own IDM/MOBIL ego (the ego is replaced by an
+Drivers: the served model (K, preset; `--model`, by default the highway model, models/highway,
+trained on highway-env scenes by `python -m evadrive.train_highway`); the previous default model
+(the binary's embedded demo model, trained on the synthetic world only, on a second server);
+highway-env's own IDM/MOBIL ego (the ego is replaced by an
 `IDMVehicle` with the scenario's destination; it drives itself); constant velocity (the current
 speed along the route, through the same controller).
 
@@ -22,8 +25,8 @@ its closest lane at some step, highway-env's `on_road`), route completion (1 if 
 goal was reached, merge's end line or an intersection exit, else the distance travelled along the
 route over the distance at the ego's initial speed for the whole episode, capped at 1), mean
 speed, mean absolute longitudinal jerk (from the speeds at the policy steps), Plan latency and
-deadline misses. Evaluation seeds are `EVAL_SEED0 + i`: no model has been trained on highway-env,
-and seeds below 5 000 000 are left to a future highway-env training set.
+deadline misses. Evaluation seeds are `EVAL_SEED0 + i`; the training episodes' seeds are below
+it (highway_data.SEED0: train from 0, validation from 1 000 000).
 """
 from __future__ import annotations
 
@@ -50,13 +53,14 @@ LENGTH = 5.0                            # highway-env's vehicle length; the pose
 # --- tracking ---------------------------------------------------------------------------------
 
 class Tracker:
-    """Pure pursuit on the plan's path plus a PI controller on the plan's speed profile.
+    """Pure pursuit on the plan's path plus a PI controller on the plan's speed, previewed.
 
     A plan is the ego's pose at planning time followed by the model's 8 poses (0.5 .. 4 s), in
     highway-env's world frame; it is followed until a new plan replaces it (or, after a deadline
     miss, for longer: past its end the path goes straight on at its last speed)."""
 
     KP, KI, I_MAX = 1.0, 0.2, 5.0
+    PREVIEW = 1.0                     # s of the plan the speed reference averages
 
     def __init__(self, dt: float = PERIOD):
         self.dt, self.integral = dt, 0.0
@@ -82,13 +86,19 @@ class Tracker:
         beta = np.arcsin(np.clip(kappa * LENGTH / 2, -1.0, 1.0))
         delta = np.arctan(2.0 * np.tan(beta))
         tau = t - self.t0
-        mids = PLAN_DT * (np.arange(len(v_seg)) + 0.5)
-        v_ref = float(np.interp(tau + self.dt / 2, mids, v_seg))
-        a_ff = float(np.interp(tau + self.dt / 2, mids[1:] - PLAN_DT / 2, np.diff(v_seg) / PLAN_DT)) \
-            if tau + self.dt / 2 < mids[-1] else 0.0
+        # the speed reference previews the plan: its mean speed over the next PREVIEW seconds
+        # (a receding-horizon plan's first half second alone is too short a target; a
+        # model that starts every plan at the current speed would never slow down)
+        times = PLAN_DT * np.arange(len(pts))
+        s_plan = np.concatenate([[0.0], np.cumsum(seg)])
+        t_end = times[-1]
+
+        def s_at(u):                                            # arc length at plan time u
+            return float(np.interp(u, times, s_plan)) + max(u - t_end, 0.0) * v_seg[-1]
+        v_ref = (s_at(tau + self.PREVIEW) - s_at(tau)) / self.PREVIEW
         e = v_ref - speed
         self.integral = float(np.clip(self.integral + e * self.dt, -self.I_MAX, self.I_MAX))
-        accel = a_ff + self.KP * e + self.KI * self.integral
+        accel = self.KP * e + self.KI * self.integral
         # the contract's steering is left positive; highway-env's is mirrored
         return np.array([np.clip(accel / A_MAX, -1, 1), np.clip(-delta / STEER_MAX, -1, 1)])
 
@@ -101,18 +111,6 @@ def constant_velocity(scene, speed: float) -> np.ndarray:
 
 
 # --- one episode ------------------------------------------------------------------------------
-
-def _use_idm(env, destination):
-    """Replaces the ego by highway-env's IDM/MOBIL vehicle (same pose and speed)."""
-    from highway_env.vehicle.behavior import IDMVehicle
-    u = env.unwrapped
-    ego = u.vehicle
-    idm = IDMVehicle(u.road, ego.position.copy(), heading=ego.heading, speed=ego.speed)
-    if destination:
-        idm.plan_route_to(destination)
-    u.road.vehicles[u.road.vehicles.index(ego)] = idm
-    u.vehicle = idm
-
 
 def _goal_reached(env, name: str) -> bool:
     u = env.unwrapped
@@ -127,12 +125,12 @@ def run_episode(name: str, seed: int, driver: str = "model", planner=None, k: in
                 preset: str = "balanced", deadline: float = PERIOD, max_steps: int = None,
                 picture_steps=(), env=None) -> dict:
     """One seeded episode of scenario `name`; driver "model" (needs `planner`, an
-    evadrive_client.Planner), "idm" or "cv". Returns the episode's metrics (and `frames`,
+    evadrive_client.Planner), "demo" (the same, the previous default's server), "idm" or "cv". Returns the episode's metrics (and `frames`,
     rendered with the plan drawn, at `picture_steps` when the env renders)."""
     env = env or highway.make_env(name, render=bool(picture_steps))
     env.reset(seed=int(seed))
     if driver == "idm":
-        _use_idm(env, highway.SCENARIOS[name][3])
+        highway.use_idm(env, highway.SCENARIOS[name][3])
     ad = highway.Adapter(env, name)
     ad.reset()
     tracker = Tracker()
@@ -152,7 +150,7 @@ def run_episode(name: str, seed: int, driver: str = "model", planner=None, k: in
         (_, hr) = polyline_at(scene.route, scene.route_cum, 0.0)
         tangent = np.array([np.cos(hr), np.sin(hr)])
         action = np.zeros(2)
-        if driver == "model":
+        if driver in ("model", "demo"):
             f = features.encode(scene)
             t1 = time.perf_counter()
             plan = planner.plan(f["ego_status"], f["history"], f["image_features"], iterations=k,
@@ -215,38 +213,57 @@ def _frame(env, plan_world):
 
 # --- the evaluation ---------------------------------------------------------------------------
 
-MAIN = {"model K = 2, balanced": ("model", 2, "balanced"), "IDM/MOBIL": ("idm", 2, "balanced"),
-        "constant velocity": ("cv", 2, "balanced")}
+PREVIOUS = "previous default (demo) K = 2"
+MAIN = {"model K = 2, balanced": ("model", 2, "balanced"), PREVIOUS: ("demo", 2, "balanced"),
+        "IDM/MOBIL": ("idm", 2, "balanced"), "constant velocity": ("cv", 2, "balanced")}
 VARIATIONS = {f"model K = {k}, balanced": ("model", k, "balanced") for k in (1, 3, 4)}
 VARIATIONS.update({f"model K = 2, {p}": ("model", 2, p) for p in ("conservative", "aggressive")})
 METRICS = ("collision", "offroad", "route_completion", "mean_speed", "mean_abs_jerk")
 
 
-def evaluate(addr: str, scenarios, n_main: int, n_var: int, out_json: Path, log=print) -> dict:
-    """Every (scenario, setting) over seeded episodes; the JSON is rewritten after each setting,
-    so an interrupted run keeps what it finished. Variations use the first n_var seeds."""
+def _run_setting(job) -> tuple:
+    """One (scenario, setting) over its seeds, in a worker process with its own env and channel."""
+    scenario, name, n, addrs = job
     from evadrive_client import Planner
-    planner = Planner(addr, timeout=30.0)
-    info = planner.info()
+    driver, k, preset = {**MAIN, **VARIATIONS}[name]
+    planner = Planner(addrs[driver], timeout=30.0) if driver in addrs else None
+    env, eps, t0 = highway.make_env(scenario), [], time.time()
+    for i in range(n):
+        e = run_episode(scenario, EVAL_SEED0 + i, driver, planner=planner, k=k, preset=preset, env=env)
+        for key in ("plan_ms", "encode_ms"):          # 0.1 ms is plenty, and keeps the JSON small
+            e[key] = [round(x, 1) for x in e[key]]
+        eps.append(e)
+    env.close()
+    return scenario, name, eps, time.time() - t0
+
+
+def evaluate(addr: str, scenarios, n_main: int, n_var: int, out_json: Path, log=print,
+             previous_addr: str = None, n_previous: int = None, jobs: int = 1) -> dict:
+    """Every (scenario, setting) over seeded episodes, `jobs` settings at a time (worker
+    processes); the JSON is rewritten after each setting, so an interrupted run keeps what it
+    finished. The previous default model's episodes (`n_previous`, default n_main) run where
+    `previous_addr` serves it; variations use the first n_var seeds."""
+    from multiprocessing import get_context
+
+    from evadrive_client import Planner
+    addrs = {"model": addr, **({"demo": previous_addr} if previous_addr else {})}
+    info = Planner(addr, timeout=30.0).info()
     res = {"model": info.name, "backend": info.backend, "eval_seed0": EVAL_SEED0,
+           "previous_model": Planner(previous_addr, timeout=30.0).info().name if previous_addr else None,
            "step_period_ms": 1e3 * PERIOD, "policy_hz": highway.POLICY_HZ, "sim_hz": highway.SIM_HZ,
-           "machine": machine(), "load_avg": [os.getloadavg()[0], None], "episodes": {}}
-    jobs = [(s, name, n_main) for s in scenarios for name in MAIN] + \
-           [(s, name, n_var) for s in scenarios for name in VARIATIONS if n_var > 0]
-    for scenario, name, n in jobs:
-        driver, k, preset = {**MAIN, **VARIATIONS}[name]
-        env, eps, t0 = highway.make_env(scenario), [], time.time()
-        for i in range(n):
-            e = run_episode(scenario, EVAL_SEED0 + i, driver, planner=planner, k=k, preset=preset, env=env)
-            for key in ("plan_ms", "encode_ms"):          # 0.1 ms is plenty, and keeps the JSON small
-                e[key] = [round(x, 1) for x in e[key]]
-            eps.append(e)
-        env.close()
-        res["episodes"].setdefault(scenario, {})[name] = eps
-        log(f"{scenario:12s} {name:28s} {n:3d} episodes in {time.time() - t0:6.1f} s: "
-            + " ".join(f"{m}={np.mean([e[m] for e in eps]):.3f}" for m in METRICS))
-        res["load_avg"][1] = os.getloadavg()[0]
-        out_json.write_text(json.dumps(res))
+           "machine": machine(), "jobs": jobs, "load_avg": [os.getloadavg()[0], None], "episodes": {}}
+    count = {"model": n_main, "idm": n_main, "cv": n_main, "demo": n_main if n_previous is None else n_previous}
+    settings = [(s, name, count[MAIN[name][0]], addrs) for s in scenarios for name in MAIN
+                if MAIN[name][0] in addrs or MAIN[name][0] in ("idm", "cv")]
+    settings += [(s, name, n_var, addrs) for s in scenarios for name in VARIATIONS if n_var > 0]
+    settings = [j for j in settings if j[2] > 0]
+    with get_context("spawn").Pool(jobs) as pool:
+        for scenario, name, eps, secs in pool.imap_unordered(_run_setting, settings):
+            res["episodes"].setdefault(scenario, {})[name] = eps
+            log(f"{scenario:12s} {name:32s} {len(eps):3d} episodes in {secs:6.1f} s: "
+                + " ".join(f"{m}={np.mean([e[m] for e in eps]):.3f}" for m in METRICS), flush=True)
+            res["load_avg"][1] = os.getloadavg()[0]
+            out_json.write_text(json.dumps(res))
     return res
 
 
@@ -265,30 +282,42 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=20, help="per scenario, model K = 2 and the baselines")
     ap.add_argument("--variation-episodes", type=int, default=8, help="per scenario, K = 1, 3, 4 and the presets")
+    ap.add_argument("--previous-episodes", type=int, help="per scenario, the previous default model (default: --episodes)")
+    ap.add_argument("--jobs", type=int, default=1, help="settings run at once (worker processes)")
     ap.add_argument("--scenarios", default=",".join(highway.SCENARIOS))
-    ap.add_argument("--addr", help="a running server (default: start the binary's embedded model here)")
+    ap.add_argument("--model", default=str(ROOT / "models" / "highway"),
+                    help="the model folder to serve ('default': the binary's embedded model)")
+    ap.add_argument("--addr", help="a running server of the model (default: start the binary here on --model)")
+    ap.add_argument("--no-previous", action="store_true", help="skip the previous default model's episodes")
     ap.add_argument("--out", type=Path, default=ROOT / "models" / "eval")
     ap.add_argument("--report-only", action="store_true", help="rewrite the report from closed_loop.json")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     out_json = args.out / "closed_loop.json"
     command = "python -m evadrive.closed_loop " + " ".join(argv if argv is not None else sys.argv[1:])
-    server = None
+    servers = []
     if not args.report_only:
-        addr = args.addr
-        if addr is None:
-            server = Server(None, args.out / "closed_loop_server.log")
-            server.wait_serving()
-            addr = server.addr
+        addr, previous = args.addr, None
         try:
-            res = evaluate(addr, args.scenarios.split(","), args.episodes, args.variation_episodes, out_json)
+            if addr is None:
+                model = None if args.model == "default" else Path(args.model)
+                servers.append(Server(model, args.out / "closed_loop_server.log"))
+                addr = servers[-1].addr
+            if not args.no_previous:             # the embedded default: the previous default model
+                servers.append(Server(None, args.out / "closed_loop_previous.log"))
+                previous = servers[-1].addr
+            for s in servers:
+                s.wait_serving()
+            res = evaluate(addr, args.scenarios.split(","), args.episodes, args.variation_episodes, out_json,
+                           previous_addr=previous, n_previous=args.previous_episodes, jobs=args.jobs)
             res["command"] = command
             out_json.write_text(json.dumps(res))
             report.picture(addr, args.out / "closed_loop.png")
         finally:
-            if server:
-                server.close()
-                (args.out / "closed_loop_server.log").unlink(missing_ok=True)
+            for s in servers:
+                s.close()
+            for log in ("closed_loop_server.log", "closed_loop_previous.log"):
+                (args.out / log).unlink(missing_ok=True)
     report.write(json.loads(out_json.read_text()), args.out / "CLOSED_LOOP.md")
 
 

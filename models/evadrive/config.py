@@ -143,5 +143,7 @@ PAPER = Config(name="paper", d_model=256, n_heads=8, d_ffn=1024, n_candidates=64
 DEMO = Config(name="demo", d_model=64, n_heads=4, d_ffn=128, n_candidates=20, n_poses=8,
               n_history=4, n_image_tokens=32, d_image=32, d_ego=8, n_stage1_layers=2,
               n_decoder_layers=1, d_critic=64, default_guidance=4, n_elite=4)
-CONFIGS = {"tiny": TINY, "paper": PAPER, "demo": DEMO}
+# The demo model fine-tuned on highway-env scenes (evadrive.train_highway, issue 18); same shapes.
+HIGHWAY = dataclasses.replace(DEMO, name="highway")
+CONFIGS = {"tiny": TINY, "paper": PAPER, "demo": DEMO, "highway": HIGHWAY}
 RANDOM_CONFIGS = ("tiny", "paper")   # seeded random weights (make_models) and golden vectors

@@ -56,7 +56,7 @@ VIEW_RADIUS = 90.0        # m around the ego kept for the raster (x in [-8, 56),
 ROUTE_AHEAD = 130.0       # m of route ahead of the ego
 
 
-def make_env(name: str, render: bool = False):
+def make_env(name: str, render: bool = False, overrides: dict = None):
     """The scenario's env (the bare highway-env class, no gymnasium wrappers), configured for
     continuous control, with its reward switched off: it is not used here, and merge-v0's reward
     code breaks on a continuous action (already inside the constructor's reset)."""
@@ -68,6 +68,7 @@ def make_env(name: str, render: bool = False):
         # highway-env's viewer draws nothing under SDL's "dummy" driver; "offscreen" is headless too
         os.environ["SDL_VIDEODRIVER"] = "offscreen"
     env_id, extra, duration, _ = SCENARIOS[name]
+    extra = {**extra, **(overrides or {})}
     base = load_env_creator(gym.spec(env_id).entry_point)
     cls = type(base.__name__ + "NoReward", (base,),
                {"_reward": lambda self, action: 0.0, "_rewards": lambda self, action: {}})
@@ -143,9 +144,27 @@ class SimScene:
     agent_size: np.ndarray        # [A, 2]
     agent_static: np.ndarray      # [A]
     agent_kind: List[str] = None
+    expert: np.ndarray = None     # [8, 3] the expert plan (training scenes, highway_data.py)
+    progress_bound: float = 0.0   # EP normaliser (expert.solve)
+    road_pts: np.ndarray = None   # [Q, 2] lane centres for the scorer's DAC (training scenes)
+    road_width: np.ndarray = None # [Q]
+    ego_world: np.ndarray = None  # [3] the ego's pose in highway-env's frame (x, y, heading)
+    inputs: dict = None           # training scenes: the model's inputs (highway_data.py)
+    split: str = "closed-loop"
+    index: int = 0
 
     ego_status = world.Scene.ego_status
     agents_at = world.Scene.agents_at
+
+    def on_road(self, pts: np.ndarray) -> np.ndarray:
+        """Whether points [..., 2] lie on the drivable area: within half a lane width plus the
+        shoulder of a lane centre (the raster's drivable channel, for the scorer's DAC)."""
+        from scipy.spatial import cKDTree
+        lanes, width = (self.lane_pts, self.lane_width) if self.road_pts is None else (self.road_pts, self.road_width)
+        if len(lanes) == 0:
+            return np.zeros(pts.shape[:-1], dtype=bool)
+        dist, k = cKDTree(lanes).query(pts.reshape(-1, 2))
+        return (dist <= width[k] / 2 + world.SHOULDER).reshape(pts.shape[:-1])
 
     def map_layers(self, grid: np.ndarray):
         """drivable, route, lane centres, oncoming lanes [4, H, W] on grid [H, W, 2] (README §16)."""
@@ -272,12 +291,13 @@ class Adapter:
         return np.array([(v2 - v1) / self.dt, v2 * yaw_rate])
 
     def _agents(self, fr: Frame):
+        """Other vehicles and obstacles in view, rolled out at constant velocity; `self.in_view`
+        keeps the objects in the same order (highway_data replaces the roll-out by their future)."""
         e, poses, sizes, static, kinds = self.ego, [], [], [], []
         others = [v for v in self.road.vehicles if v is not e] + \
                  [o for o in self.road.objects if o.collidable]
-        for v in others:
-            if np.linalg.norm(v.position - e.position) > VIEW_RADIUS:
-                continue
+        self.in_view = [v for v in others if np.linalg.norm(v.position - e.position) <= VIEW_RADIUS]
+        for v in self.in_view:
             moving = v in self.road.vehicles and v.speed != 0.0
             vel = v.speed * np.array([np.cos(v.heading), np.sin(v.heading)]) if moving else np.zeros(2)
             xy = v.position[None] + TIME_GRID[:, None] * vel[None]
@@ -305,8 +325,47 @@ class Adapter:
         return SimScene(lane_pts=fr.points(pts[near]), lane_heading=fr.headings(hd[near]), lane_width=wd[near],
                         route=route, route_cum=cum, command=command, speed_limit=float(limit),
                         ego_speed=float(e.speed), ego_accel=self._accel(), history=self._history(fr),
-                        agents=agents, agent_size=sizes, agent_static=static, agent_kind=kinds)
+                        agents=agents, agent_size=sizes, agent_static=static, agent_kind=kinds,
+                        ego_world=np.array([e.position[0], e.position[1], e.heading]))
 
     def advance(self):
         self.t += self.dt
 
+
+def use_idm(env, destination, target_speed: float = None, noise: tuple = None):
+    """Replaces the ego by highway-env's IDM/MOBIL vehicle (same pose and speed): it drives itself
+    (the closed loop's IDM/MOBIL baseline, the training episodes' driver). Training episodes may
+    give it another `target_speed` (m/s) and `noise = (rng, steering rad, acceleration m/s^2)`:
+    Ornstein-Uhlenbeck perturbations (1 s correlation time, those stationary deviations) added
+    to its actions, so the scenes include states off the lane centre and away from the speed a
+    perfect driver keeps, labelled with the way back (noise injection, as DART)."""
+    from highway_env.vehicle.behavior import IDMVehicle
+    u = env.unwrapped
+    ego = u.vehicle
+    cls = IDMVehicle if noise is None else _noisy_idm(*noise)
+    idm = cls(u.road, ego.position.copy(), heading=ego.heading, speed=ego.speed, target_speed=target_speed)
+    if destination:
+        idm.plan_route_to(destination)
+    u.road.vehicles[u.road.vehicles.index(ego)] = idm
+    u.vehicle = idm
+
+
+def _noisy_idm(rng, steer_sd: float, accel_sd: float):
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    class NoisyIDM(IDMVehicle):
+        dt = 1.0 / SIM_HZ            # act() runs once per simulation frame
+        state = np.zeros(2)
+
+        def act(self, action=None):
+            super().act(action)
+            if self.crashed:
+                return
+            a = np.exp(-self.dt)     # OU with a 1 s correlation time
+            self.state = a * self.state + np.sqrt(1 - a * a) * rng.standard_normal(2) * (steer_sd, accel_sd)
+            if self.speed < 1.0:     # no noise pushes a stopped car backwards
+                self.state[1] = max(self.state[1], 0.0)
+            self.action = {**self.action, "steering": float(np.clip(self.action["steering"] + self.state[0],
+                                                                  -self.MAX_STEERING_ANGLE, self.MAX_STEERING_ANGLE)),
+                           "acceleration": float(self.action["acceleration"] + self.state[1])}
+    return NoisyIDM

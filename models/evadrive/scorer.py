@@ -11,7 +11,8 @@ Definitions (NAVSIM v1, evaluated on the 8 poses; the ego is a 4.9 x 2.0 m box c
   obstacle, else 1. A collision is not the ego's fault when the ego is (nearly) stopped
   (< 0.5 m/s) or the other vehicle hits it from behind (its centre was behind the ego's centre,
   along the ego's heading, at the previous pose).
-- DAC: 0 if any box corner at any pose leaves the drivable area (the road of world.Scene).
+- DAC: 0 if any box corner at any pose leaves the drivable area (`scene.on_road`: the road band of
+  world.Scene, or a highway-env scene's lanes, highway.SimScene).
 - EP: progress along the route centreline at the last pose, over `progress_bound` (the expert's
   best safe progress, expert.py), clipped to [0, 1]; 1 when the bound is under 5 m.
 - TTC: 0 if, at some pose where the ego moves (>= 0.5 m/s), its box projected ahead at constant
@@ -164,9 +165,7 @@ def margin(scene: Scene, traj: np.ndarray, horizons=MARGIN_HORIZON) -> np.ndarra
 
 def drivable(scene: Scene, traj: np.ndarray) -> np.ndarray:
     corners = box_corners(traj, EGO_LENGTH, EGO_WIDTH)                       # [N, 8, 4, 2]
-    s, d = project(scene.ref, scene.ref_cum, corners)
-    inside = (d >= scene.road_d[0]) & (d <= scene.road_d[1]) & (s >= scene.ref_cum[0]) & (s <= scene.ref_cum[-1])
-    return inside.all((1, 2)).astype(np.float64)
+    return scene.on_road(corners).all((1, 2)).astype(np.float64)
 
 
 def progress(scene: Scene, traj: np.ndarray) -> np.ndarray:

@@ -57,8 +57,19 @@ LIST_T = 0.05          # ListNet temperature on wbar . r (rewards in [0, 1])
 
 def _make(args):
     split, i = args
-    sc = labelled.generate(split, i)
-    f = features.encode(sc)
+    return _arrays(labelled.generate(split, i))
+
+
+def _make_episode(args):
+    """The scenes of one highway-env episode with their arrays."""
+    from . import highway_data
+    return [_arrays(sc) for sc in highway_data.episode(*args)]
+
+
+def _arrays(sc):
+    """A labelled scene's features, expert proposals and their scores (PDMS, progress, margin)."""
+    # a highway-env scene holds the inputs inference would see (highway_data.py)
+    f = dict(sc.inputs) if getattr(sc, "inputs", None) is not None else features.encode(sc)
     props = expert.proposals(sc)
     sp = scorer.score(sc, props)
     f["proposals"] = props.astype(np.float32)
@@ -66,17 +77,26 @@ def _make(args):
     return sc, f
 
 
-def dataset(split: str, n: int, workers: int, cache: Path):
-    """(scenes, arrays) for scenes 0..n-1 of split, cached as a pickle."""
-    path = cache / f"{split}_{n}_v2.pkl"
+def dataset(split: str, n: int, workers: int, cache: Path, data: str = "world"):
+    """(scenes, arrays) for the first n scenes of split, cached as a pickle: world.py's scenes
+    0..n-1, or (data "highway") the scenes of highway-env episodes 0, 1, ... (highway_data.py)."""
+    path = cache / (f"{split}_{n}_v2.pkl" if data == "world" else f"highway_{split}_{n}_v2.pkl")
     if path.is_file():
         return pickle.loads(path.read_bytes())
     from multiprocessing import Pool
 
     from tqdm import tqdm
-    jobs = [(split, i) for i in range(n)]
     with Pool(workers) as pool:
-        out = list(tqdm(pool.imap(_make, jobs, chunksize=16), total=n, desc=f"scenes {split}"))
+        if data == "world":
+            out = list(tqdm(pool.imap(_make, [(split, i) for i in range(n)], chunksize=16),
+                            total=n, desc=f"scenes {split}"))
+        else:                            # episodes in order until n scenes (deterministic)
+            out, j, bar = [], 0, tqdm(total=n, desc=f"highway-env scenes {split}")
+            while len(out) < n:
+                for got in pool.map(_make_episode, [(split, j + i) for i in range(4 * workers)]):
+                    out.extend(got), bar.update(len(got))
+                j += 4 * workers
+            out = out[:n]
     scenes = [s for s, _ in out]
     arrays = {k: np.stack([f[k] for _, f in out])
               for k in ("ego_status", "history", "image_features", "proposals", "prop_score")}
@@ -294,6 +314,8 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=ROOT / "demo")
     ap.add_argument("--log-dir", type=Path, default=ROOT / "train")
     ap.add_argument("--cache", type=Path, default=ROOT / ".cache")
+    ap.add_argument("--data", choices=("world", "highway"), default="world",
+                    help="training scenes: the synthetic world, or highway-env episodes (highway_data.py)")
     ap.add_argument("--train", type=int, default=6000)
     ap.add_argument("--val", type=int, default=200)
     ap.add_argument("--epochs", type=int, default=30)
@@ -306,6 +328,8 @@ def main(argv=None):
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--init", type=Path, help="fine-tune this model folder (every cycle has all loss terms)")
+    ap.add_argument("--refit-vocabulary", action="store_true",
+                    help="with --init: the anchors become the k-means of this run's training experts")
     ap.add_argument("--refine-step", type=float, default=1.0,
                     help="rounds t >= 1 pull each refined slot to its anchor moved this far towards the expert")
     ap.add_argument("--refine-weight", type=float, default=0.5)
@@ -332,8 +356,8 @@ def main(argv=None):
     assert (cfg.n_image_tokens, cfg.d_image) == (features.N_TOKENS, features.D_FEATURE)
 
     t0 = time.time()
-    train_scenes, tr = dataset("train", args.train, args.workers, args.cache)
-    val_scenes, va = dataset("val", args.val, args.workers, args.cache)
+    train_scenes, tr = dataset("train", args.train, args.workers, args.cache, args.data)
+    val_scenes, va = dataset("val", args.val, args.workers, args.cache, args.data)
     cv = np.mean([scorer.score(s, constant_velocity(s))["PDMS"] for s in val_scenes])
     ex = np.mean([scorer.score(s, s.expert)["PDMS"] for s in val_scenes])
     print(f"data ready in {time.time() - t0:.0f} s; val PDMS: expert {ex:.3f}, constant velocity {cv:.3f}")
@@ -341,6 +365,9 @@ def main(argv=None):
     if args.init is not None:                     # fine-tune: start from a model folder
         actor, critic, _ = export.load(args.init)
         actor.train(), critic.train()
+        if args.refit_vocabulary:          # another world's speeds need other anchors (highway-env)
+            with torch.no_grad():
+                actor.anchors.copy_(torch.from_numpy(kmeans_anchors(tr["expert"], cfg.n_candidates, args.seed)))
     else:
         actor, critic = Actor(cfg), Critic(cfg)
         vocab_np = kmeans_anchors(tr["expert"], cfg.n_candidates, args.seed)

@@ -75,6 +75,11 @@ class Scene:
         e[6:8] = self.ego_accel
         return e
 
+    def on_road(self, pts: np.ndarray) -> np.ndarray:
+        """Whether points [..., 2] lie on the drivable area (the road band of ref's (s, d) frame)."""
+        s, d = project(self.ref, self.ref_cum, pts)
+        return (d >= self.road_d[0]) & (d <= self.road_d[1]) & (s >= self.ref_cum[0]) & (s <= self.ref_cum[-1])
+
     def agents_at(self, t) -> np.ndarray:
         """Object poses [A, ..., 3] at times t (s, any shape), linear in TIME_GRID."""
         t = np.asarray(t, dtype=np.float64)

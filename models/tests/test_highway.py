@@ -45,3 +45,59 @@ def test_highway_raster_puts_the_road_where_the_simulator_has_it():
     assert drivable[(ys < right - 0.5) | (ys > left + 0.5)].max() == 0.0
     # the route channel covers the ego's own lane ahead
     assert raster[1][40:, np.abs(ys) < 1].mean() > 0.9
+
+
+def _world(scene, poses):
+    x, y, h = scene.ego_world
+    return highway.Frame(x, y, h).to_world(poses)
+
+
+def test_training_scenes_carry_the_simulators_own_future():
+    """highway_data: an agent's recorded future 1 s after one scene is where the next scene (1 s
+    later, same episode) finds some agent now, to float precision; and the futures are not
+    constant-velocity lines (some agents accelerate or turn: second differences are not 0)."""
+    from evadrive import highway_data, scorer
+    scenes = highway_data.episode("train", 0)            # a highway episode, IDM/MOBIL ego
+    assert len(scenes) >= 10 and highway_data.EVERY == 5 and highway.POLICY_HZ == 5
+    i1 = int(np.searchsorted(highway.world.TIME_GRID, 1.0))
+    matched, moved, total = 0, 0, 0
+    for a, b in zip(scenes[:-1], scenes[1:]):
+        fut = _world(a, a.agents[:, i1])                  # [A, 3] at +1 s, highway-env frame
+        now = _world(b, b.agents[:, 0])
+        d = np.linalg.norm(fut[:, None, :2] - now[None, :, :2], axis=-1).min(1)
+        matched += int((d < 1e-6).sum())
+        total += len(d)
+        moved += int((np.abs(np.diff(a.agents[..., :2], 2, axis=1)).max((1, 2)) > 1e-3).sum())
+    # agents that leave the 90 m view in that second have no match
+    assert total > 2 * len(scenes) and matched >= 0.8 * total and moved > 0, (matched, total, moved)
+    for sc in scenes:
+        assert sc.expert.shape == (8, 3) and sc.progress_bound > 0
+        s = scorer.score(sc, sc.expert)
+        assert s["DAC"] == 1.0 and s["NC"] == 1.0, s
+        off = sc.expert.copy()
+        off[:, 1] += 25.0                                 # 25 m to the left: off the 4-lane road
+        assert scorer.score(sc, off)["DAC"] == 0.0
+
+
+def _plan(speeds):
+    """Ego-frame poses at 0, 0.5, .., 4 s straight ahead with these speeds per half second."""
+    x = np.concatenate([[0.0], np.cumsum(np.asarray(speeds) * 0.5)])
+    return np.stack([x, 0 * x, 0 * x], -1)
+
+
+def test_tracker_follows_the_plans_speed_previewed():
+    fr = highway.Frame(0.0, 0.0, 0.0)
+    tr = closed_loop.Tracker()
+    tr.set_plan(fr.to_world(_plan([20.0] * 8)), 0.0)
+    assert tr.action(fr, 10.0, 0.0)[0] > 0.5                  # too slow: accelerate
+    tr = closed_loop.Tracker()
+    tr.set_plan(fr.to_world(_plan([10.0] * 8)), 0.0)
+    assert tr.action(fr, 20.0, 0.0)[0] < -0.5                 # too fast: brake
+    # a plan that starts above the current speed but slows down within its first second:
+    # the preview brakes (following the first half second alone would accelerate, and again
+    # at the next plan: the closed loop's runaway)
+    tr = closed_loop.Tracker()
+    tr.set_plan(fr.to_world(_plan([31.0, 24.0] + [20.0] * 6)), 0.0)
+    assert tr.action(fr, 30.0, 0.0)[0] < 0.0
+    tr.set_plan(fr.to_world(_plan([20.0] * 8)), 0.0)
+    assert abs(tr.action(fr, 20.0, 0.0)[1]) < 1e-9            # straight plan: no steering

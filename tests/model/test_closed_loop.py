@@ -1,6 +1,6 @@
 """Closed loop in highway-env through the real server (issue 18): two short highway episodes,
-every policy step one Plan over gRPC to the binary's embedded default model, followed by the
-tracking controller. Checks that the loop ran, its metrics are finite and that on the idle
+every policy step one Plan over gRPC to the binary serving the highway model (models/highway,
+the closed-loop evaluation's model), followed by the tracking controller. Checks that the loop ran, its metrics are finite and that on the idle
 server no trajectory arrived later than the 200 ms step period.
 
 The episodes run in a child process: the harness's generated gRPC stubs are a package named
@@ -37,14 +37,14 @@ print(json.dumps(out))
 
 
 @pytest.fixture(scope="module")
-def demo_server():
-    s = Server(model=None)          # the binary's embedded default model, as served
+def highway_server():
+    s = Server(model=ROOT / "models" / "highway")     # as `python -m evadrive.closed_loop` serves it
     yield s
     assert s.stop() == 0, s.logs()
 
 
-def test_two_short_episodes_through_the_server(demo_server):
-    r = subprocess.run([sys.executable, "-c", EPISODES, demo_server.addr, str(STEPS)], cwd=ROOT / "models",
+def test_two_short_episodes_through_the_server(highway_server):
+    r = subprocess.run([sys.executable, "-c", EPISODES, highway_server.addr, str(STEPS)], cwd=ROOT / "models",
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stdout + r.stderr
     episodes = json.loads(r.stdout.strip().splitlines()[-1])

@@ -1,0 +1,127 @@
+"""Training scenes from highway-env (issue 18; README §16a): the labelled data set of the
+highway model (`python -m evadrive.train_highway`).
+
+Public API:
+- `episode(split, j) -> [SimScene]`: the scenes of episode j of split "train" or "val", each
+  with its expert plan (`scene.expert`, `expert.solve`) and EP normaliser (`scene.progress_bound`).
+- `SEED0`: the splits' first episode seeds (all below the closed-loop evaluation's 5 000 000).
+
+Episode j runs scenario `ORDER[j % 4]` with seed `SEED0[split] + j` and one of the scenario's
+traffic densities (`DENSITIES`, by j // 4). The ego is highway-env's own IDM/MOBIL vehicle
+(`highway.use_idm`): it drives the episode, so the states are those a competent driver visits.
+Half the episodes give the ego another target speed (`SPEED_FACTOR` times its initial speed)
+and half perturb its actions (`NOISE`, highway.use_idm): without them every scene is a perfect
+driver's, at the speed it keeps and on the lane centre, and a model that drifts (in the closed
+loop, it does) meets states it never saw. A scene is taken every `EVERY` policy steps through the closed loop's adapter (the same ego frame,
+raster and features as at inference: `scene.inputs`, encoded with the adapter's constant-velocity
+roll-out of the other agents, as the closed loop encodes them), and labels from what inference
+cannot know:
+- the other agents' futures (world.TIME_GRID, 0..5 s) are the simulator's own, recorded as the
+  episode runs on (it runs 5 s past its duration for that); an agent that leaves the simulation
+  (highway-env removes vehicles at their destination) goes on at its last speed and heading;
+- the drivable area the scorer reads (`road_pts`): lane centres of the road network within
+  `ROAD_RADIUS` (a plan at 35 m/s reaches 140 m), every 1 m, within half a lane width plus the
+  shoulder (as the raster's drivable channel).
+The expert is the project's PDM-style planner (expert.py) on the scene's route, scored by
+scorer.py, as for the synthetic world: highway-env's IDM/MOBIL ego chooses the states, the
+PDM-style expert the labels (its proposals carry the scores the preference-conditioned
+imitation target needs, which a single IDM trajectory does not). Scenes where the ego crashes
+within the next 5 s are dropped.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import expert, features, highway, world
+
+ORDER = ("highway", "merge", "roundabout", "intersection")
+SEED0 = {"train": 0, "val": 1_000_000}
+EVERY = 5                      # policy steps between scenes (1 s)
+ROAD_RADIUS = 160.0            # m of lanes kept for the scorer's drivable area
+SPEED_FACTOR = (0.5, 1.4)       # half the episodes: the ego's IDM target speed, times its initial speed
+NOISE = (0.03, 1.0)             # half the episodes: OU noise on steering (rad) and acceleration (m/s^2)
+DENSITIES = {
+    "highway": ({}, {"vehicles_count": 10}, {"vehicles_count": 30, "vehicles_density": 1.5},
+                {"lanes_count": 3}),
+    "merge": ({},),
+    "roundabout": ({},),
+    "intersection": ({}, {"initial_vehicle_count": 5, "spawn_probability": 0.3},
+                     {"initial_vehicle_count": 15, "spawn_probability": 0.8}),
+}
+
+
+def _track(road, t: float, tracks: dict):
+    for v in list(road.vehicles) + [o for o in road.objects if o.collidable]:
+        tracks.setdefault(id(v), []).append((t, *v.position, v.heading, getattr(v, "speed", 0.0)))
+
+
+def _future(track: list, times: np.ndarray, static: bool) -> np.ndarray:
+    """Poses [T, 3] (highway-env frame) at `times` from a recorded track, extrapolated at the
+    last speed and heading past its end (and held at its first pose before its start)."""
+    tr = np.array(track)                       # [n, 5] (t, x, y, heading, speed)
+    if static or len(tr) == 1:
+        return np.repeat(tr[-1:, 1:4], len(times), 0)
+    h = np.unwrap(tr[:, 3])
+    out = np.stack([np.interp(times, tr[:, 0], tr[:, 1]), np.interp(times, tr[:, 0], tr[:, 2]),
+                    np.interp(times, tr[:, 0], h)], -1)
+    past = times > tr[-1, 0]
+    if past.any():
+        dt = times[past] - tr[-1, 0]
+        out[past, 0] = tr[-1, 1] + tr[-1, 4] * dt * np.cos(tr[-1, 3])
+        out[past, 1] = tr[-1, 2] + tr[-1, 4] * dt * np.sin(tr[-1, 3])
+        out[past, 2] = h[-1]
+    return out
+
+
+def episode(split: str, j: int) -> list:
+    """The labelled scenes of episode j of `split` (see the module docstring)."""
+    name = ORDER[j % len(ORDER)]
+    dens = DENSITIES[name][(j // len(ORDER)) % len(DENSITIES[name])]
+    env = highway.make_env(name, overrides=dens)
+    env.reset(seed=int(SEED0[split] + j))
+    rng = np.random.default_rng(SEED0[split] + j)
+    v0 = float(env.unwrapped.vehicle.speed)
+    target = float(np.clip(v0 * rng.uniform(*SPEED_FACTOR), 4.0, 38.0)) if rng.random() < 0.5 else None
+    noise = (rng, *NOISE) if rng.random() < 0.5 else None
+    highway.use_idm(env, highway.SCENARIOS[name][3], target_speed=target, noise=noise)
+    ad = highway.Adapter(env, name)
+    ad.reset()
+    road_pts, road_width = ad.net[0][::4], ad.net[2][::4]
+    u, duration = env.unwrapped, highway.SCENARIOS[name][2]
+    n_steps = int(round(duration * highway.POLICY_HZ))
+    n_future = int(round(world.TIME_GRID[-1] * highway.POLICY_HZ))
+    tracks, pending, t_crash = {}, [], np.inf
+    for step in range(n_steps + n_future + 1):
+        t = step * ad.dt
+        if step < n_steps and step % EVERY == 0:
+            sc = ad.scene()
+            fr = ad.frame()
+            near = np.linalg.norm(road_pts - u.vehicle.position, axis=1) <= ROAD_RADIUS
+            sc.road_pts, sc.road_width = fr.points(road_pts[near]), road_width[near]
+            # the model's inputs as inference encodes them: agents rolled out at constant velocity
+            sc.inputs = features.encode(sc)
+            sc.lane_pts = sc.lane_heading = sc.lane_width = None
+            pending.append((t, sc, fr, list(ad.in_view)))
+        else:
+            ad.record()
+        _track(u.road, t, tracks)
+        if u.vehicle.crashed:
+            t_crash = t
+            break
+        env.step(np.zeros(2))
+        ad.advance()
+    env.close()
+    out = []
+    for t, sc, fr, objs in pending:
+        if t + world.TIME_GRID[-1] >= t_crash:
+            continue
+        times = t + world.TIME_GRID
+        for a, (v, static) in enumerate(zip(objs, sc.agent_static)):
+            sc.agents[a] = fr.poses(_future(tracks[id(v)], times, bool(static)))
+        sc.split, sc.index = split, j
+        sc.expert, sc.progress_bound = expert.solve(sc)
+        out.append(sc)
+    return out
+
+
+__all__ = ["episode", "SEED0", "ORDER", "DENSITIES", "EVERY"]
