@@ -111,8 +111,10 @@ simulator's 3 frames).
         out.append(f"## {scenario}\n\n{table(eps)}\n\nPaired differences (mean [95% bootstrap CI over "
                    f"episodes]):\n\n{ci_table(comparisons(eps))}\n")
     out.append(verdict(eps_all))
-    out.append("![frames](closed_loop.png)\n\n`closed_loop.png`: one frame per scenario "
-               f"(seed {EVAL_SEED0}, model K = 2 balanced, 2 s in), the plan in red.\n")
+    out.append("![frames](closed_loop.png)\n\n`closed_loop.png`: one row per scenario (highway, merge, "
+               f"roundabout, intersection), frames 1, 3 and 5 s into the episode of seed {EVAL_SEED0} "
+               "(the served model, K = 2, balanced), the plan in red; an episode that ends sooner (a crash) "
+               "has fewer frames.\n")
     path.write_text("\n".join(out))
 
 
@@ -145,25 +147,25 @@ def verdict(eps_all: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def picture(addr: str, path: Path, step: int = 10):
-    """One rendered frame per scenario with the plan drawn, tiled into a small PNG."""
+def picture(addr: str, path: Path, steps=(5, 15, 25)):
+    """A strip per scenario: frames of one episode (seed EVAL_SEED0, the served model, K = 2)
+    at `steps` (5 Hz), rendered offscreen with the plan drawn; one row per scenario."""
     from PIL import Image
     from evadrive_client import Planner
     planner = Planner(addr, timeout=30.0)
-    tiles = {}
+    w, rows = 300, []
     for s in ("highway", "merge", "roundabout", "intersection"):
-        r = run_episode(s, EVAL_SEED0, "model", planner=planner, picture_steps=(step,), max_steps=step + 1)
-        if r["frames"]:
-            tiles[s] = Image.fromarray(r["frames"][0])
-    w = 600
-    top = [tiles[s].resize((w, w * tiles[s].height // tiles[s].width)) for s in ("highway", "merge") if s in tiles]
-    bottom = [tiles[s].resize((w // 2, w // 2)) for s in ("roundabout", "intersection") if s in tiles]
-    h = sum(t.height for t in top) + (w // 2 if bottom else 0)
-    canvas = Image.new("RGB", (w, h), (255, 255, 255))
+        r = run_episode(s, EVAL_SEED0, "model", planner=planner, picture_steps=tuple(steps), max_steps=max(steps) + 1)
+        frames = [Image.fromarray(f) for f in r["frames"]]
+        if frames:
+            h = w * frames[0].height // frames[0].width
+            rows.append([f.resize((w, h)) for f in frames])
+    if not rows:
+        return
+    canvas = Image.new("RGB", (w * len(steps), sum(r[0].height for r in rows)), (255, 255, 255))
     y = 0
-    for t in top:
-        canvas.paste(t, (0, y))
-        y += t.height
-    for i, t in enumerate(bottom):
-        canvas.paste(t, (i * w // 2, y))
+    for r in rows:
+        for i, t in enumerate(r):
+            canvas.paste(t, (i * w, y))
+        y += r[0].height
     canvas.save(path, optimize=True)
