@@ -238,11 +238,14 @@ def _run_setting(job) -> tuple:
 
 
 def evaluate(addr: str, scenarios, n_main: int, n_var: int, out_json: Path, log=print,
-             previous_addr: str = None, n_previous: int = None, jobs: int = 1) -> dict:
+             previous_addr: str = None, n_previous: int = None, jobs: int = 1, only=None,
+             resume: bool = False) -> dict:
     """Every (scenario, setting) over seeded episodes, `jobs` settings at a time (worker
     processes); the JSON is rewritten after each setting, so an interrupted run keeps what it
-    finished. The previous default model's episodes (`n_previous`, default n_main) run where
-    `previous_addr` serves it; variations use the first n_var seeds."""
+    finished, and `resume` keeps the baselines a previous JSON holds with as many episodes (they
+    do not depend on the model: they may run first, beside training). The previous
+    default model's episodes (`n_previous`, default n_main) run where `previous_addr` serves it;
+    variations use the first n_var seeds; `only` names the settings to run (default: all)."""
     from multiprocessing import get_context
 
     from evadrive_client import Planner
@@ -256,7 +259,15 @@ def evaluate(addr: str, scenarios, n_main: int, n_var: int, out_json: Path, log=
     settings = [(s, name, count[MAIN[name][0]], addrs) for s in scenarios for name in MAIN
                 if MAIN[name][0] in addrs or MAIN[name][0] in ("idm", "cv")]
     settings += [(s, name, n_var, addrs) for s in scenarios for name in VARIATIONS if n_var > 0]
-    settings = [j for j in settings if j[2] > 0]
+    settings = [j for j in settings if j[2] > 0 and (only is None or j[1] in only)]
+    if resume and out_json.is_file():
+        old = json.loads(out_json.read_text())
+        for scenario, names in old.get("episodes", {}).items():
+            for name, eps in names.items():
+                if old.get("eval_seed0") == EVAL_SEED0 and (name not in MAIN or MAIN[name][0] in ("idm", "cv")):
+                    res["episodes"].setdefault(scenario, {})[name] = eps
+        have = {(s, name): len(eps) for s, names in res["episodes"].items() for name, eps in names.items()}
+        settings = [j for j in settings if have.get((j[0], j[1])) != j[2]]
     with get_context("spawn").Pool(jobs) as pool:
         for scenario, name, eps, secs in pool.imap_unordered(_run_setting, settings):
             res["episodes"].setdefault(scenario, {})[name] = eps
@@ -284,6 +295,9 @@ def main(argv=None):
     ap.add_argument("--variation-episodes", type=int, default=8, help="per scenario, K = 1, 3, 4 and the presets")
     ap.add_argument("--previous-episodes", type=int, help="per scenario, the previous default model (default: --episodes)")
     ap.add_argument("--jobs", type=int, default=1, help="settings run at once (worker processes)")
+    ap.add_argument("--only", help="comma-separated settings to run (e.g. 'IDM/MOBIL,constant velocity')")
+    ap.add_argument("--resume", action="store_true",
+                    help="keep the baselines' episodes (IDM/MOBIL, constant velocity) of an earlier closed_loop.json")
     ap.add_argument("--scenarios", default=",".join(highway.SCENARIOS))
     ap.add_argument("--model", default=str(ROOT / "models" / "highway"),
                     help="the model folder to serve ('default': the binary's embedded model)")
@@ -309,7 +323,8 @@ def main(argv=None):
             for s in servers:
                 s.wait_serving()
             res = evaluate(addr, args.scenarios.split(","), args.episodes, args.variation_episodes, out_json,
-                           previous_addr=previous, n_previous=args.previous_episodes, jobs=args.jobs)
+                           previous_addr=previous, n_previous=args.previous_episodes, jobs=args.jobs,
+                           only=args.only.split(",") if args.only else None, resume=args.resume)
             res["command"] = command
             out_json.write_text(json.dumps(res))
             report.picture(addr, args.out / "closed_loop.png")
