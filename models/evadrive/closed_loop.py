@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from . import features, highway
+from .closed_loop_report import METRICS
 from .world import polyline_at
 
 EVAL_SEED0 = 5_000_000
@@ -211,6 +212,31 @@ def _frame(env, plan_world):
     return np.asarray(img)
 
 
+def picture(addr: str, path: Path, steps=(5, 15, 25)):
+    """A strip per scenario: frames of one episode (seed EVAL_SEED0, the served model, K = 2)
+    at `steps` (5 Hz), rendered offscreen with the plan drawn; one row per scenario."""
+    from PIL import Image
+
+    from evadrive_client import Planner
+    planner = Planner(addr, timeout=30.0)
+    w, rows = 300, []
+    for s in ("highway", "merge", "roundabout", "intersection"):
+        r = run_episode(s, EVAL_SEED0, "model", planner=planner, picture_steps=tuple(steps), max_steps=max(steps) + 1)
+        frames = [Image.fromarray(f) for f in r["frames"]]
+        if frames:
+            h = w * frames[0].height // frames[0].width
+            rows.append([f.resize((w, h)) for f in frames])
+    if not rows:
+        return
+    canvas = Image.new("RGB", (w * len(steps), sum(r[0].height for r in rows)), (255, 255, 255))
+    y = 0
+    for r in rows:
+        for i, t in enumerate(r):
+            canvas.paste(t, (i * w, y))
+        y += r[0].height
+    canvas.save(path, optimize=True)
+
+
 # --- the evaluation ---------------------------------------------------------------------------
 
 PREVIOUS = "previous default (demo) K = 2"
@@ -218,7 +244,6 @@ MAIN = {"model K = 2, balanced": ("model", 2, "balanced"), PREVIOUS: ("demo", 2,
         "IDM/MOBIL": ("idm", 2, "balanced"), "constant velocity": ("cv", 2, "balanced")}
 VARIATIONS = {f"model K = {k}, balanced": ("model", k, "balanced") for k in (1, 3, 4)}
 VARIATIONS.update({f"model K = 2, {p}": ("model", 2, p) for p in ("conservative", "aggressive")})
-METRICS = ("collision", "offroad", "route_completion", "mean_speed", "mean_abs_jerk")
 
 
 def _run_setting(job) -> tuple:
@@ -254,7 +279,8 @@ def evaluate(addr: str, scenarios, n_main: int, n_var: int, out_json: Path, log=
     res = {"model": info.name, "backend": info.backend, "eval_seed0": EVAL_SEED0,
            "previous_model": Planner(previous_addr, timeout=30.0).info().name if previous_addr else None,
            "step_period_ms": 1e3 * PERIOD, "policy_hz": highway.POLICY_HZ, "sim_hz": highway.SIM_HZ,
-           "machine": machine(), "jobs": jobs, "load_avg": [os.getloadavg()[0], None], "episodes": {}}
+           "machine": machine(), "jobs": jobs,
+           "settings": {"main": list(MAIN), "variations": list(VARIATIONS), "previous": PREVIOUS}, "load_avg": [os.getloadavg()[0], None], "episodes": {}}
     count = {"model": n_main, "idm": n_main, "cv": n_main, "demo": n_main if n_previous is None else n_previous}
     settings = [(s, name, count[MAIN[name][0]], addrs) for s in scenarios for name in MAIN
                 if MAIN[name][0] in addrs or MAIN[name][0] in ("idm", "cv")]
@@ -327,7 +353,7 @@ def main(argv=None):
                            only=args.only.split(",") if args.only else None, resume=args.resume)
             res["command"] = command
             out_json.write_text(json.dumps(res))
-            report.picture(addr, args.out / "closed_loop.png")
+            picture(addr, args.out / "closed_loop.png")
         finally:
             for s in servers:
                 s.close()

@@ -1,17 +1,18 @@
-"""The closed-loop report (`models/eval/CLOSED_LOOP.md`) and picture from `closed_loop.json`
-(written by `python -m evadrive.closed_loop`; README §16a)."""
+"""The closed-loop report (`models/eval/CLOSED_LOOP.md`) from `closed_loop.json` alone (written
+by `python -m evadrive.closed_loop`, README §16a): the settings' names, seeds and step period
+are in the JSON, so this module needs nothing from the loop."""
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
 
-from .closed_loop import EVAL_SEED0, MAIN, METRICS, PERIOD, PREVIOUS, VARIATIONS, run_episode
 from .eval_scores import paired_ci
 
 REFERENCE = "model K = 2, balanced"
 LABELS = {"collision": "collision", "offroad": "off-road", "route_completion": "route compl.",
           "mean_speed": "speed m/s", "mean_abs_jerk": "abs. jerk m/s^3"}
+METRICS = tuple(LABELS)   # per-episode values every episode record carries
 
 
 def row(eps: list) -> dict:
@@ -36,9 +37,9 @@ def diff(a: list, b: list) -> dict:
             for m in METRICS} | {"n": len(seeds)}
 
 
-def comparisons(eps: dict) -> dict:
-    pairs = [(REFERENCE, "IDM/MOBIL"), (REFERENCE, "constant velocity"), (REFERENCE, PREVIOUS)]
-    pairs += [(v, REFERENCE) for v in VARIATIONS]
+def comparisons(eps: dict, settings: dict) -> dict:
+    pairs = [(REFERENCE, "IDM/MOBIL"), (REFERENCE, "constant velocity"), (REFERENCE, settings["previous"])]
+    pairs += [(v, REFERENCE) for v in settings["variations"]]
     pairs += [("model K = 2, aggressive", "model K = 2, conservative")]
     return {f"{a} - {b}": diff(eps[a], eps[b]) for a, b in pairs if a in eps and b in eps}
 
@@ -53,11 +54,11 @@ def _fmt(x, pct=False):
     return "-" if x is None else f"{100 * x:.0f}%" if pct else f"{x:.2f}"
 
 
-def table(eps: dict) -> str:
+def table(eps: dict, settings: dict) -> str:
     head = ("| driver | episodes | collision | off-road | route compl. | speed m/s | abs. jerk m/s^3 | "
             "Plan p50 / p99 ms | misses / plans | encode p50 ms | step ms | episode s |")
     lines = [head, "|" + "---|" * 12]
-    for name in list(MAIN) + list(VARIATIONS):
+    for name in settings["main"] + settings["variations"]:
         if name not in eps:
             continue
         r = row(eps[name])
@@ -108,17 +109,17 @@ client's adapter + feature encoding; step is the whole policy step (adapter, pla
 simulator's 3 frames).
 """]
     for scenario, eps in _in_order(eps_all):
-        out.append(f"## {scenario}\n\n{table(eps)}\n\nPaired differences (mean [95% bootstrap CI over "
-                   f"episodes]):\n\n{ci_table(comparisons(eps))}\n")
-    out.append(verdict(eps_all))
+        out.append(f"## {scenario}\n\n{table(eps, res['settings'])}\n\nPaired differences (mean [95% bootstrap CI over "
+                   f"episodes]):\n\n{ci_table(comparisons(eps, res['settings']))}\n")
+    out.append(verdict(eps_all, res["step_period_ms"]))
     out.append("![frames](closed_loop.png)\n\n`closed_loop.png`: one row per scenario (highway, merge, "
-               f"roundabout, intersection), frames 1, 3 and 5 s into the episode of seed {EVAL_SEED0} "
+               f"roundabout, intersection), frames 1, 3 and 5 s into the episode of seed {res['eval_seed0']} "
                "(the served model, K = 2, balanced), the plan in red; an episode that ends sooner (a crash) "
                "has fewer frames.\n")
     path.write_text("\n".join(out))
 
 
-def verdict(eps_all: dict) -> str:
+def verdict(eps_all: dict, period_ms: float) -> str:
     """The issue's 'done when' figures, as measured (no target is claimed that was not met)."""
     lines = ["## Against the issue's targets\n",
              "As measured in this run; 'met' and 'missed' compare the means (the intervals are in the tables).\n"]
@@ -135,7 +136,7 @@ def verdict(eps_all: dict) -> str:
                      f"half); speed {m['mean_speed']:.1f} vs {idm['mean_speed']:.1f} m/s = "
                      f"{100 * m['mean_speed'] / max(idm['mean_speed'], 1e-9):.0f}% of IDM/MOBIL's "
                      f"({'met' if ok_v else 'missed'}: at least 90%); Plan p99 {m['plan_p99']:.1f} ms vs the "
-                     f"{1e3 * PERIOD:.0f} ms period, {m['misses']} misses in {m['steps']} plans.")
+                     f"{period_ms:.0f} ms period, {m['misses']} misses in {m['steps']} plans.")
         a, c = eps.get("model K = 2, aggressive"), eps.get("model K = 2, conservative")
         if a and c:
             d = diff(a, c)
@@ -145,27 +146,3 @@ def verdict(eps_all: dict) -> str:
                          f"collision {co[0]:+.2f} [{co[1]:+.2f}, {co[2]:+.2f}] (conservative "
                          f"{'collides less often' if co[1] > 0 else 'collides no more often on the mean, the interval includes 0' if co[0] >= 0 else 'collides more often'}).")
     return "\n".join(lines) + "\n"
-
-
-def picture(addr: str, path: Path, steps=(5, 15, 25)):
-    """A strip per scenario: frames of one episode (seed EVAL_SEED0, the served model, K = 2)
-    at `steps` (5 Hz), rendered offscreen with the plan drawn; one row per scenario."""
-    from PIL import Image
-    from evadrive_client import Planner
-    planner = Planner(addr, timeout=30.0)
-    w, rows = 300, []
-    for s in ("highway", "merge", "roundabout", "intersection"):
-        r = run_episode(s, EVAL_SEED0, "model", planner=planner, picture_steps=tuple(steps), max_steps=max(steps) + 1)
-        frames = [Image.fromarray(f) for f in r["frames"]]
-        if frames:
-            h = w * frames[0].height // frames[0].width
-            rows.append([f.resize((w, h)) for f in frames])
-    if not rows:
-        return
-    canvas = Image.new("RGB", (w * len(steps), sum(r[0].height for r in rows)), (255, 255, 255))
-    y = 0
-    for r in rows:
-        for i, t in enumerate(r):
-            canvas.paste(t, (i * w, y))
-        y += r[0].height
-    canvas.save(path, optimize=True)

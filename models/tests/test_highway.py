@@ -101,3 +101,25 @@ def test_tracker_follows_the_plans_speed_previewed():
     assert tr.action(fr, 30.0, 0.0)[0] < 0.0
     tr.set_plan(fr.to_world(_plan([20.0] * 8)), 0.0)
     assert abs(tr.action(fr, 20.0, 0.0)[1]) < 1e-9            # straight plan: no steering
+
+
+def test_report_is_written_from_the_json_alone(tmp_path):
+    """closed_loop_report needs only closed_loop.json: settings, seeds and step period are in it;
+    a paired difference of identical episodes is exactly zero."""
+    from evadrive import closed_loop_report as report
+
+    def ep(seed, speed, crash, plan=True):
+        return {"seed": seed, "collision": crash, "offroad": 0.0, "route_completion": 0.5, "mean_speed": speed,
+                "mean_abs_jerk": 1.0, "steps": 10, "misses": 0, "plan_ms": [5.0, 7.0] if plan else [],
+                "encode_ms": [1.0] if plan else [], "step_ms": 50.0, "episode_s": 1.0}
+    model = [ep(s, 20.0, 0.0) for s in range(4)]
+    eps = {"model K = 2, balanced": model, "IDM/MOBIL": [ep(s, 20.0, 0.0, False) for s in range(4)],
+           "constant velocity": [ep(s, 25.0, float(s % 2), False) for s in range(4)]}
+    res = {"model": "highway", "backend": "cpu-faer", "eval_seed0": closed_loop.EVAL_SEED0,
+           "step_period_ms": 200.0, "sim_hz": 15, "machine": "test", "episodes": {"highway": eps},
+           "settings": {"main": list(closed_loop.MAIN), "variations": list(closed_loop.VARIATIONS),
+                        "previous": closed_loop.PREVIOUS}}
+    report.write(res, tmp_path / "CLOSED_LOOP.md")
+    text = (tmp_path / "CLOSED_LOOP.md").read_text()
+    assert "| model K = 2, balanced - IDM/MOBIL | 4 | +0.000 [+0.000, +0.000]" in text
+    assert "collisions 0% vs IDM/MOBIL 0% (met" in text and "constant velocity 50% (met" in text
