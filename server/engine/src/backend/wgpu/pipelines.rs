@@ -43,6 +43,14 @@ macro_rules! shader {
     };
 }
 
+/// Bounds checks always; naga's loop bounding off unless `EVADRIVE_WGPU_LOOP_BOUNDING=1` (an
+/// A/B switch for a GPU run: both give the same bits).
+fn runtime_checks() -> wgpu::ShaderRuntimeChecks {
+    let mut checks = wgpu::ShaderRuntimeChecks::checked();
+    checks.force_loop_bounding = std::env::var("EVADRIVE_WGPU_LOOP_BOUNDING").as_deref() == Ok("1");
+    checks
+}
+
 impl Kernel {
     fn source(self) -> (&'static str, &'static str) {
         match self {
@@ -70,12 +78,21 @@ impl Pipelines {
             .iter()
             .map(|&k| {
                 let (src, entry) = k.source();
-                let module = gpu
-                    .device
-                    .create_shader_module(wgpu::ShaderModuleDescriptor {
-                        label: Some(entry),
-                        source: wgpu::ShaderSource::Wgsl(src.into()),
-                    });
+                let desc = wgpu::ShaderModuleDescriptor {
+                    label: Some(entry),
+                    source: wgpu::ShaderSource::Wgsl(src.into()),
+                };
+                // SAFETY: the checks kept are the bounds checks (every index stays clamped to
+                // its binding); the one dropped is naga's loop bounding, which only guards
+                // against loops that never end. Every loop in kernels/ is a `for` whose bound
+                // is a constant or a parameter of a validated shape (all far below 2^31) and
+                // whose step is a positive constant (or layernorm.wgsl's `s >>= 1` down to 0),
+                // so each ends; no kernel has `loop` or `while`. The bounding's extra counter
+                // and branch per loop can spill the GEMM's accumulators on some drivers.
+                let module = unsafe {
+                    gpu.device
+                        .create_shader_module_trusted(desc, runtime_checks())
+                };
                 gpu.device
                     .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                         label: Some(entry),
@@ -427,4 +444,51 @@ pub fn f32s(bytes: &[u8]) -> Vec<f32> {
 
 pub fn u32s(bytes: &[u8]) -> Vec<u32> {
     bytemuck::pod_collect_to_vec(bytes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// What makes dropping naga's loop bounding safe (`Pipelines::new`): no kernel has a `loop`
+    /// or `while`, and every `for` steps by a positive amount (`++`, `+= C`) or halves down to
+    /// zero (`>>= 1u` with `> 0u`). A new kernel that breaks this fails here.
+    #[test]
+    fn every_kernel_loop_ends() {
+        for k in ALL {
+            let (src, _) = k.source();
+            for line in src.lines().map(str::trim).filter(|l| !l.starts_with("//")) {
+                let code = line.split("//").next().unwrap_or("");
+                let words: Vec<&str> = code
+                    .split(|c: char| !c.is_alphanumeric() && c != '_')
+                    .collect();
+                assert!(
+                    !words.contains(&"loop") && !words.contains(&"while"),
+                    "{k:?}: {line}"
+                );
+                let Some(at) = code.find("for (") else {
+                    continue;
+                };
+                let header = &code[at..code[at..].find(')').map_or(code.len(), |e| at + e)];
+                let step = header.rsplit(';').next().unwrap_or("").trim();
+                // A literal above 0, a module constant (BK: 16 or 8), or attention's `split`,
+                // which is `max(1u, ...)`.
+                let positive = |c: &str| {
+                    c.trim_end_matches('u').parse::<u32>().is_ok_and(|c| c > 0)
+                        || c.chars().all(|ch| ch.is_ascii_uppercase())
+                        || (c == "split" && src.contains("let split = max(1u,"))
+                };
+                let constant_step = step
+                    .split_once("+=")
+                    .is_some_and(|(_, c)| positive(c.trim()));
+                let ok = step.ends_with("++")
+                    || constant_step
+                    || (step.ends_with(">>= 1u") && header.contains("> 0u"));
+                assert!(
+                    ok,
+                    "{k:?}: a loop whose step is not a positive constant: {line}"
+                );
+            }
+        }
+    }
 }

@@ -28,6 +28,7 @@ const MASKED: f32 = -3.4e38;
 var<workgroup> sc: array<f32, SCORES>; // [qr][width]
 var<workgroup> qs: array<f32, QS>;     // [QR][dh] queries, then [split][QR][dh] partial sums
 var<workgroup> inv: array<f32, QR>;
+var<workgroup> red: array<f32, 64>; // the softmax's partial maxima, then sums
 
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -77,20 +78,40 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     }
     workgroupBarrier();
 
-    // Softmax of row r by thread r, keys in order (deterministic).
-    if (li < nr) {
-        let sr = li * width;
-        var m = MASKED;
-        for (var key = 0u; key < width; key++) { m = max(m, sc[sr + key]); }
-        var sum = 0.0;
-        for (var key = 0u; key < width; key++) {
+    // Softmax: QR rows, 64 / QR = 8 threads per row, thread l of a row over keys l, l + 8, ...
+    // (all 64 threads, where one thread per row left 56 idle over ~280 keys). The 8 partial
+    // maxima and sums combine in a fixed tree, so the bits depend on the row's keys only.
+    let r = li / 8u;
+    let l = li % 8u;
+    let sr = r * width;
+    var m = MASKED;
+    if (r < nr) {
+        for (var key = l; key < width; key += 8u) { m = max(m, sc[sr + key]); }
+    }
+    red[li] = m;
+    workgroupBarrier();
+    for (var half = 4u; half > 0u; half >>= 1u) {
+        if (l < half) { red[li] = max(red[li], red[li + half]); }
+        workgroupBarrier();
+    }
+    let mx = red[r * 8u];
+    workgroupBarrier();
+    var sum = 0.0;
+    if (r < nr) {
+        for (var key = l; key < width; key += 8u) {
             let s = sc[sr + key];
-            let e = select(exp(s - m), 0.0, s == MASKED);
+            let e = select(exp(s - mx), 0.0, s == MASKED);
             sc[sr + key] = e;
             sum += e;
         }
-        inv[li] = 1.0 / sum;
     }
+    red[li] = sum;
+    workgroupBarrier();
+    for (var half = 4u; half > 0u; half >>= 1u) {
+        if (l < half) { red[li] += red[li + half]; }
+        workgroupBarrier();
+    }
+    if (l == 0u && r < nr) { inv[r] = 1.0 / red[li]; }
     workgroupBarrier();
 
     // Output: 64 / dh threads per dimension split the keys; each value is read once for all rows.

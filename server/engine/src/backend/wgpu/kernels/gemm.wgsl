@@ -3,11 +3,12 @@
 // K in steps of 16 through workgroup memory. Every output sums k = 0..K-1 in order, so a row's
 // bits never depend on how many rows the call has (batch invariance).
 
-// Parameters, bindings, load_tiles and store: gemm_common.wgsl, appended by pipelines.rs.
+// Parameters, bindings, fetch_tiles, stash_tiles and store: gemm_common.wgsl, appended by pipelines.rs.
 
 const BM: u32 = 64u;
 const BN: u32 = 64u;
 const BK: u32 = 16u;
+const AS: u32 = BM / 4u + 1u;
 
 @compute @workgroup_size(16, 16, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -21,11 +22,13 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let ty = lid.y;
     if (ln_on(n0)) { ln_stats(li, m0); }
     var acc: array<vec4<f32>, 4>;
+    var f = fetch_tiles(li, m0, n0, 0u);
     for (var k0 = 0u; k0 < p.k; k0 += BK) {
-        load_tiles(li, m0, n0, k0);
+        stash_tiles(li, f);
         workgroupBarrier();
+        if (k0 + BK < p.k) { f = fetch_tiles(li, m0, n0, k0 + BK); }
         for (var kk = 0u; kk < BK; kk++) {
-            let av = as_[kk * 16u + ty];
+            let av = as_[kk * AS + ty];
             let bv = bs[kk * 16u + tx];
             acc[0] = fma(vec4<f32>(av[0]), bv, acc[0]);
             acc[1] = fma(vec4<f32>(av[1]), bv, acc[1]);

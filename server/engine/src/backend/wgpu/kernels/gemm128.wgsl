@@ -1,11 +1,14 @@
 // gemm.wgsl's product for large shapes: a 128 x 128 output tile per workgroup, 16 x 16 threads
 // with an 8 x 8 register block each (two 4-row by two 4-column quads, 64 apart, so workgroup
 // reads are whole vec4s), K in steps of 8. Same parameters and the same per-output summation
-// (fma over k = 0..K-1 in order), so it gives gemm.wgsl's bits // Parameters, bindings, load_tiles and store: gemm_common.wgsl, appended by pipelines.rs.
+// (fma over k = 0..K-1 in order), so it gives gemm.wgsl's bits.
+
+// Parameters, bindings, fetch_tiles, stash_tiles and store: gemm_common.wgsl, appended by pipelines.rs.
 
 const BM: u32 = 128u;
 const BN: u32 = 128u;
 const BK: u32 = 8u;
+const AS: u32 = BM / 4u + 1u;
 
 @compute @workgroup_size(16, 16, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -19,12 +22,14 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let ty = lid.y;
     if (ln_on(n0)) { ln_stats(li, m0); }
     var acc: array<vec4<f32>, 16>; // [row i][column quad h]: acc[i * 2 + h]
+    var f = fetch_tiles(li, m0, n0, 0u);
     for (var k0 = 0u; k0 < p.k; k0 += BK) {
-        load_tiles(li, m0, n0, k0);
+        stash_tiles(li, f);
         workgroupBarrier();
+        if (k0 + BK < p.k) { f = fetch_tiles(li, m0, n0, k0 + BK); }
         for (var kk = 0u; kk < BK; kk++) {
-            let a0 = as_[kk * 32u + ty];
-            let a1 = as_[kk * 32u + 16u + ty];
+            let a0 = as_[kk * AS + ty];
+            let a1 = as_[kk * AS + 16u + ty];
             let b0 = bs[kk * 32u + tx];
             let b1 = bs[kk * 32u + 16u + tx];
             for (var i = 0u; i < 4u; i++) {

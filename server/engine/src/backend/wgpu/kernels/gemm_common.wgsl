@@ -1,6 +1,6 @@
 // Shared by gemm.wgsl (64 x 64 tiles) and gemm128.wgsl (128 x 128): parameters, bindings, the
 // tile loads and the epilogue. pipelines.rs appends this to each of them (WGSL has no #include);
-// the tile constants BM, BN, BK are declared by the including kernel (module-scope declarations
+// the tile constants BM, BN, BK and AS are declared by the including kernel (module-scope declarations
 // may come in any order). Both tiles move 1024 A values and 256 B vec4s per K step, four and one
 // per thread of the 256: BM * BK = 1024 and BK * BN / 4 = 256.
 
@@ -60,7 +60,11 @@ const EMBED3: u32 = 8192u;
 // A_AR residual, in stage II's order of additions); see zout.
 const ZOUT: u32 = 16384u;
 
-var<workgroup> as_: array<vec4<f32>, 256>; // [BK][BM / 4]: a thread's 4 rows are one vec4
+// [BK][AS]: a thread's 4 rows are one vec4; each kernel's row stride AS = BM / 4 + 1 vec4s
+// (one of padding) spreads the column-wise stores of stash_tiles over the banks: with 32 banks
+// of 4 bytes, 16 consecutive k (the 64 tile) fall on 8 bank quads, two each, and 8 (the 128
+// tile) on 8, one each, where the unpadded stride put every k of a warp on one bank.
+var<workgroup> as_: array<vec4<f32>, 272>; // 16 x 17 (64 tile) or 8 x 33 (128 tile)
 var<workgroup> bs: array<vec4<f32>, 256>; // [BK][BN / 4]
 // LN: four partial sums per row, then each row's mean and 1 / std.
 var<workgroup> ln_part: array<f32, 512>;
@@ -147,34 +151,50 @@ fn a_value(r: u32, kg: u32, mm: u32, n0: u32) -> f32 {
     return v;
 }
 
-// The tiles of the K step at k0 into workgroup memory (the caller puts the barriers around it).
-fn load_tiles(li: u32, m0: u32, n0: u32, k0: u32) {
-    // A tile: 1024 values, 4 per thread, read along k (coalesced); stored k-major.
+// One thread's share of the tiles of the K step at k0, fetched into registers so that the
+// next step's global loads are in flight while the current step computes (double buffering:
+// the values and the arithmetic are the same, only their timing moves).
+struct Fetched {
+    a: vec4<f32>, // A values e = li + i 256, i = 0..3
+    b: vec4<f32>, // B's 4 columns at (li / (BN / 4), li % (BN / 4))
+}
+
+fn fetch_tiles(li: u32, m0: u32, n0: u32, k0: u32) -> Fetched {
+    var f: Fetched;
+    // A tile: 1024 values, 4 per thread, read along k (coalesced).
     for (var i = 0u; i < 4u; i++) {
         let e = li + i * 256u;
         let mm = e / BK;
-        let kk = e % BK;
         let r = m0 + mm;
-        let kg = k0 + kk;
+        let kg = k0 + e % BK;
         var v = 0.0;
         if (r < p.rows && kg < p.k) {
             v = a_value(r, kg, mm, n0);
             if ((p.flags & WT) != 0u && n0 == 0u) { aout[p.wt_off + r * p.wt_ld + kg] = v; }
         }
-        as_[kk * (BM / 4u) + mm / 4u][mm % 4u] = v;
+        f.a[i] = v;
     }
     // B tile: BK x BN, one vec4 (4 columns) per thread.
-    let kk = li / (BN / 4u);
+    let kg = k0 + li / (BN / 4u);
     let jj = (li % (BN / 4u)) * 4u;
-    let kg = k0 + kk;
-    var v = vec4<f32>(0.0);
     if (kg < p.k) {
         let base = p.w_off + kg * p.n + n0 + jj;
         for (var q = 0u; q < 4u; q++) {
-            if (n0 + jj + q < p.n) { v[q] = w[base + q]; }
+            if (n0 + jj + q < p.n) { f.b[q] = w[base + q]; }
         }
     }
-    bs[kk * (BN / 4u) + li % (BN / 4u)] = v;
+    return f;
+}
+
+// The fetched values into workgroup memory, A stored k-major (the caller puts the barriers
+// around it).
+fn stash_tiles(li: u32, f: Fetched) {
+    for (var i = 0u; i < 4u; i++) {
+        let e = li + i * 256u;
+        let mm = e / BK;
+        as_[(e % BK) * AS + mm / 4u][mm % 4u] = f.a[i];
+    }
+    bs[(li / (BN / 4u)) * (BN / 4u) + li % (BN / 4u)] = f.b;
 }
 
 // Output (r, j) from its sum over k: bias, the extra vector, accumulation, activation.
