@@ -10,6 +10,7 @@ pub enum Kernel {
     Gemm128,
     LayerNorm,
     Attention,
+    AttentionBlock,
     NormPose,
     NoiseMix,
     Decode,
@@ -18,11 +19,12 @@ pub enum Kernel {
     Splice,
 }
 
-const ALL: [Kernel; 10] = [
+const ALL: [Kernel; 11] = [
     Kernel::Gemm,
     Kernel::Gemm128,
     Kernel::LayerNorm,
     Kernel::Attention,
+    Kernel::AttentionBlock,
     Kernel::NormPose,
     Kernel::NoiseMix,
     Kernel::Decode,
@@ -58,6 +60,7 @@ impl Kernel {
             Kernel::Gemm128 => (shader!("gemm128.wgsl", "gemm_common.wgsl"), "main"),
             Kernel::LayerNorm => (shader!("layernorm.wgsl"), "main"),
             Kernel::Attention => (shader!("attention.wgsl"), "main"),
+            Kernel::AttentionBlock => (shader!("attention.wgsl"), "by_block"),
             Kernel::NormPose => (shader!("pointwise.wgsl"), "norm_pose"),
             Kernel::NoiseMix => (shader!("pointwise.wgsl"), "noise_mix"),
             Kernel::Decode => (shader!("pointwise.wgsl"), "decode"),

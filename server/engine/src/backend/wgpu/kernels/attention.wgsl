@@ -149,3 +149,96 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         }
     }
 }
+
+// --- by_block: the same attention, one workgroup per (scene, head, block of 64 query rows) ---
+// For calls with shared keys (stage I, stage II's cross attention): the block's rows are up to
+// 64 / P candidates of one scene, one row per thread, so each shared key and value row is
+// loaded once per block (FT at a time, coalesced, into workgroup memory) instead of once per
+// candidate. One pass: the online softmax (running maximum m, sum l and output, rescaled per
+// tile) takes the row's own candidate's local keys first, then the shared keys in order, as
+// `main`'s order of keys. A row's arithmetic reads only its own row, candidate and scene, in a
+// fixed order, so its bits do not depend on the batch. Host bounds: dh <= BDH, the call's rows
+// a multiple of map_div (rows per scene slot).
+const FT: u32 = 16u;
+const BDH: u32 = 64u;
+var<workgroup> kt: array<f32, 1024>; // [FT][dh] keys of the tile
+var<workgroup> vt: array<f32, 1024>; // [FT][dh] values
+
+@compute @workgroup_size(64, 1, 1)
+fn by_block(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+            @builtin(local_invocation_index) li: u32) {
+    load_params(li);
+    let blocks = (p.map_div + 63u) / 64u;
+    let item = wid.x + wid.y * nwg.x;
+    if (item >= (p.rows / p.map_div) * blocks * p.heads) { return; }
+    let j = item % p.heads;
+    let slot = item / p.heads / blocks;
+    let within = (item / p.heads % blocks) * 64u + li;
+    let live = within < p.map_div;
+    let row = slot * p.map_div + min(within, p.map_div - 1u);
+    let hc = j * p.dh;
+    let sbase = rowmap[slot] * p.s_scene;
+
+    var qv: array<f32, BDH>;
+    var acc: array<f32, BDH>;
+    for (var i = 0u; i < p.dh; i++) { qv[i] = q[p.q_off + row * p.q_ld + hc + i]; }
+    var m = MASKED;
+    var l = 0.0;
+
+    // Local keys: the row's candidate's P rows (under the causal mask: keys up to its pose).
+    if (p.l_on != 0u) {
+        let base = row / p.poses * p.poses;
+        var n = p.poses;
+        if (p.causal != 0u) { n = row % p.poses + 1u; }
+        var s: array<f32, 64>;
+        var mt = MASKED;
+        for (var key = 0u; key < n; key++) {
+            var t = 0.0;
+            let kb = p.l_k_off + (base + key) * p.l_ld + hc;
+            for (var i = 0u; i < p.dh; i++) { t = fma(qv[i], lkv[kb + i], t); }
+            s[key] = t * p.scale;
+            mt = max(mt, s[key]);
+        }
+        m = mt;
+        for (var key = 0u; key < n; key++) {
+            let e = exp(s[key] - m);
+            l += e;
+            let vb = p.l_v_off + (base + key) * p.l_ld + hc;
+            for (var i = 0u; i < p.dh; i++) { acc[i] = fma(e, lkv[vb + i], acc[i]); }
+        }
+    }
+
+    // Shared keys, FT rows of keys and values at a time.
+    for (var k0 = 0u; k0 < p.s_len; k0 += FT) {
+        let nt = min(FT, p.s_len - k0);
+        workgroupBarrier();
+        for (var e = li; e < nt * p.dh; e += 64u) {
+            let at = sbase + (k0 + e / p.dh) * p.s_ld + hc + e % p.dh;
+            kt[e] = skv[p.s_k_off + at];
+            vt[e] = skv[p.s_v_off + at];
+        }
+        workgroupBarrier();
+        var s: array<f32, FT>;
+        var mt = m;
+        for (var key = 0u; key < nt; key++) {
+            var t = 0.0;
+            for (var i = 0u; i < p.dh; i++) { t = fma(qv[i], kt[key * p.dh + i], t); }
+            s[key] = t * p.scale;
+            mt = max(mt, s[key]);
+        }
+        let c = exp(m - mt);
+        m = mt;
+        l *= c;
+        for (var i = 0u; i < p.dh; i++) { acc[i] *= c; }
+        for (var key = 0u; key < nt; key++) {
+            let e = exp(s[key] - m);
+            l += e;
+            for (var i = 0u; i < p.dh; i++) { acc[i] = fma(e, vt[key * p.dh + i], acc[i]); }
+        }
+    }
+
+    if (live) {
+        let inv_l = 1.0 / l;
+        for (var i = 0u; i < p.dh; i++) { o[p.o_off + row * p.o_ld + hc + i] = acc[i] * inv_l; }
+    }
+}

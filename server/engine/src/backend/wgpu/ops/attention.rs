@@ -1,5 +1,6 @@
 //! The attention dispatch (`kernels/attention.wgsl`): local and shared keys and values in one
-//! softmax.
+//! softmax; `by_block` where there are shared keys (`EVADRIVE_WGPU_ATTENTION=candidate` keeps
+//! `main` everywhere, for A/B runs on a GPU).
 
 use super::super::kernel_params::{AttentionParams, KernelParams};
 use super::super::pipelines::{Kernel, OpRecorder};
@@ -26,8 +27,20 @@ pub struct SharedKv<'a> {
 
 /// Bounds of `kernels/attention.wgsl` (`QR`, `SCORES`, `QS / QR`).
 pub const ATTN_ROWS: usize = 8;
+/// `by_block`'s bound on the head width (`BDH`) and on the local keys (`s`).
+const BLOCK_MAX_DH: usize = 64;
+const BLOCK_MAX_POSES: usize = 64;
 pub const ATTN_SCORES: usize = 2816;
 pub const ATTN_MAX_DH: usize = 128;
+
+static FORCE_CANDIDATE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Every attention call on `main` (one workgroup per candidate), as `EVADRIVE_WGPU_ATTENTION=
+/// candidate`: process-wide, for tests; recordings are cached, so set it before the backend
+/// is built.
+pub fn force_candidate_attention(on: bool) {
+    FORCE_CANDIDATE.store(on, std::sync::atomic::Ordering::Relaxed);
+}
 
 pub struct AttnShape {
     pub rows: usize,
@@ -65,7 +78,14 @@ pub fn attention(
         Some(s) => (s.kv, s.len, s.scene, s.div),
         None => (lk, 0, 0, 1),
     };
-    // Query rows per workgroup: their scores must fit the kernel's workgroup memory.
+    // With shared keys, `by_block` (64 rows of one scene a workgroup, the scene's keys loaded
+    // once per block); else `main`, whose query rows per workgroup must fit their scores.
+    let by_block = shared.is_some()
+        && s.dh <= BLOCK_MAX_DH
+        && s.poses <= BLOCK_MAX_POSES
+        && s.rows % div == 0
+        && !FORCE_CANDIDATE.load(std::sync::atomic::Ordering::Relaxed)
+        && std::env::var("EVADRIVE_WGPU_ATTENTION").as_deref() != Ok("candidate");
     let width = l_on as usize * s.poses + len;
     let qr = s.poses.min(ATTN_ROWS).min(ATTN_SCORES / width.max(1));
     assert!(
@@ -98,9 +118,19 @@ pub fn attention(
         _p1: 0,
         _p2: 0,
     };
-    let groups = (s.rows / s.poses) * s.poses.div_ceil(qr) * s.heads;
+    let (kernel, groups) = if by_block {
+        (
+            Kernel::AttentionBlock,
+            (s.rows / div) * div.div_ceil(64) * s.heads,
+        )
+    } else {
+        (
+            Kernel::Attention,
+            (s.rows / s.poses) * s.poses.div_ceil(qr) * s.heads,
+        )
+    };
     rec.dispatch(
-        Kernel::Attention,
+        kernel,
         params.words(),
         &[q.buf, lk.buf, sk.buf, rowmap, o.buf],
         groups as u32,

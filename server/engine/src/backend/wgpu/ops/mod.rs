@@ -6,7 +6,10 @@ mod attention;
 mod elementwise;
 mod gemm;
 
-pub use attention::{attention, AttnShape, Kv, SharedKv, ATTN_MAX_DH, ATTN_ROWS, ATTN_SCORES};
+pub use attention::{
+    attention, force_candidate_attention, AttnShape, Kv, SharedKv, ATTN_MAX_DH, ATTN_ROWS,
+    ATTN_SCORES,
+};
 pub use elementwise::{layer_norm, pointwise};
 pub use gemm::{
     force_gemm_tile, gemm, gemm_full, gemm_pro, gemm_tile, Extra, Mat, Prologue, ZOut, ACCUMULATE,
