@@ -41,15 +41,17 @@ fn close(got: &[f32], want: &[f64], tol: f64, ctx: &str) {
 #[test]
 fn gemm_shapes_strides_epilogues() {
     let Some(lab) = lab() else { return };
-    // rows >= 8192 with n >= 128 take the 128 x 128 kernel, the rest the 64 x 64 one; both
-    // kernels run every shape and must agree bit for bit.
+    // n <= 8 takes the 128 x 8 kernel, rows >= 8192 with n >= 128 the 128 x 128 one, the rest
+    // the 64 x 64 one; all three run every shape and must agree bit for bit.
     assert_eq!(
         (
             gemm_tile(8200, 130),
             gemm_tile(8200, 127),
-            gemm_tile(300, 200)
+            gemm_tile(300, 200),
+            gemm_tile(300, 8),
+            gemm_tile(8200, 3)
         ),
-        (128, 64, 64)
+        (128, 64, 64, 8, 8)
     );
     let mut rng = Rng(0x5eed);
     let shapes = [
@@ -98,6 +100,10 @@ fn gemm_shapes_strides_epilogues() {
             assert!(
                 got == big,
                 "gemm {rows}x{k}x{n} flags {flags}: 64 vs 128 tile kernels differ"
+            );
+            assert!(
+                got == run(8),
+                "gemm {rows}x{k}x{n} flags {flags}: 64 vs 8 tile kernels differ"
             );
             let mut want: Vec<f64> = c0.iter().map(|&v| v as f64).collect();
             for r in 0..rows {
@@ -175,6 +181,10 @@ fn gemm_prologues() {
             assert!(
                 run(128) == (got.clone(), written.clone()),
                 "{ctx}: 64 vs 128 tiles"
+            );
+            assert!(
+                run(8) == (got.clone(), written.clone()),
+                "{ctx}: 64 vs 8 tiles"
             );
             // The prologue's A in float64: raw, normalised, pooled.
             let row = |r: usize| &a[a_off + r * a_ld..a_off + r * a_ld + k];

@@ -1,5 +1,6 @@
-//! The two GEMM tile kernels (64 x 64 and 128 x 128) give the same bits end to end: the tiny
-//! configuration's whole device loop with every GEMM forced to one tile, then the other, with
+//! The three GEMM tile kernels (128 x 8, 64 x 64 and 128 x 128) give the same bits end to end:
+//! the tiny configuration's whole device loop with every GEMM forced to one tile, then each
+//! other, and as the loop chooses them (narrow heads on the 8-wide tile), with
 //! every prologue and epilogue the loop uses (layer norms, write-through, the pose head's Z,
 //! anchor init's folded first layer, the max-pool, the decode). Its own test binary: the tile
 //! override is process-wide.
@@ -28,7 +29,7 @@ fn tile_kernels_agree_end_to_end() {
         .collect();
     let reqs = evadrive_engine::validation::validate_all(&m, reqs).unwrap();
     let plan = |tile| {
-        force_gemm_tile(Some(tile));
+        force_gemm_tile(tile);
         // A fresh backend: recordings are cached with their tiles.
         let gpu = WgpuBackend::new(&model, AdapterPolicy::Any).unwrap();
         let out = gpu
@@ -37,7 +38,14 @@ fn tile_kernels_agree_end_to_end() {
         force_gemm_tile(None);
         out.unwrap()
     };
-    let small = plan(64);
-    let large = plan(128);
+    let small = plan(Some(64));
+    let large = plan(Some(128));
+    let narrow = plan(Some(8));
+    let chosen = plan(None);
     assert!(small == large, "64 vs 128 tile kernels differ end to end");
+    assert!(narrow == small, "8 vs 64 tile kernels differ end to end");
+    assert!(
+        chosen == small,
+        "the chosen tiles vs the 64 tile differ end to end"
+    );
 }

@@ -57,7 +57,7 @@ impl KernelLab {
         submit_and_read(&self.gpu, &self.pipes, rec, reads).unwrap_or_else(|e| panic!("{e}"))
     }
 
-    /// `c = epilogue(a W^T + b)` with the 64 or 128 tile kernel, `W [n, k]` as PyTorch stores
+    /// `c = epilogue(a W^T + b)` with the 8-, 64- or 128-wide tile kernel, `W [n, k]` as PyTorch stores
     /// it; `c` holds the initial output (read when `flags` has ACCUMULATE); `extra` = (table,
     /// div, modulo).
     #[allow(clippy::too_many_arguments)]

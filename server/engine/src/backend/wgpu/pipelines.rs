@@ -8,6 +8,7 @@ use crate::error::DeviceFault;
 pub enum Kernel {
     Gemm,
     Gemm128,
+    GemmSmall,
     LayerNorm,
     Attention,
     AttentionBlock,
@@ -19,9 +20,10 @@ pub enum Kernel {
     Splice,
 }
 
-const ALL: [Kernel; 11] = [
+const ALL: [Kernel; 12] = [
     Kernel::Gemm,
     Kernel::Gemm128,
+    Kernel::GemmSmall,
     Kernel::LayerNorm,
     Kernel::Attention,
     Kernel::AttentionBlock,
@@ -58,6 +60,7 @@ impl Kernel {
         match self {
             Kernel::Gemm => (shader!("gemm.wgsl", "gemm_common.wgsl"), "main"),
             Kernel::Gemm128 => (shader!("gemm128.wgsl", "gemm_common.wgsl"), "main"),
+            Kernel::GemmSmall => (shader!("gemm_small.wgsl", "gemm_common.wgsl"), "main"),
             Kernel::LayerNorm => (shader!("layernorm.wgsl"), "main"),
             Kernel::Attention => (shader!("attention.wgsl"), "main"),
             Kernel::AttentionBlock => (shader!("attention.wgsl"), "by_block"),

@@ -1,4 +1,5 @@
-// Shared by gemm.wgsl (64 x 64 tiles) and gemm128.wgsl (128 x 128): parameters, bindings, the
+// Shared by gemm.wgsl (64 x 64 tiles), gemm128.wgsl (128 x 128) and gemm_small.wgsl (128 x 8,
+// whose B tile is the first 16 vec4s): parameters, bindings, the
 // tile loads and the epilogue. pipelines.rs appends this to each of them (WGSL has no #include);
 // the tile constants BM, BN, BK and AS are declared by the including kernel (module-scope declarations
 // may come in any order). Both tiles move 1024 A values and 256 B vec4s per K step, four and one
@@ -174,10 +175,11 @@ fn fetch_tiles(li: u32, m0: u32, n0: u32, k0: u32) -> Fetched {
         }
         f.a[i] = v;
     }
-    // B tile: BK x BN, one vec4 (4 columns) per thread.
+    // B tile: BK x BN, one vec4 (4 columns) per thread (the first 16 of gemm_small's, all of
+    // the square tiles': BK BN / 4 = 256).
     let kg = k0 + li / (BN / 4u);
     let jj = (li % (BN / 4u)) * 4u;
-    if (kg < p.k) {
+    if (kg < p.k && li < BK * BN / 4u) {
         let base = p.w_off + kg * p.n + n0 + jj;
         for (var q = 0u; q < 4u; q++) {
             if (n0 + jj + q < p.n) { f.b[q] = w[base + q]; }
@@ -194,7 +196,7 @@ fn stash_tiles(li: u32, f: Fetched) {
         let mm = e / BK;
         as_[(e % BK) * AS + mm / 4u][mm % 4u] = f.a[i];
     }
-    bs[(li / (BN / 4u)) * (BN / 4u) + li % (BN / 4u)] = f.b;
+    if (li < BK * BN / 4u) { bs[(li / (BN / 4u)) * (BN / 4u) + li % (BN / 4u)] = f.b; }
 }
 
 // Output (r, j) from its sum over k: bias, the extra vector, accumulation, activation.

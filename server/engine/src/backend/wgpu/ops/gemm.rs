@@ -138,9 +138,10 @@ pub struct Prologue<'a> {
     pub decode: Option<([f32; 4], [f32; 4])>,
 }
 
-/// The GEMM tile for a shape: 128 x 128 (`gemm128.wgsl`) where there are enough tiles to fill
-/// a GPU, else 64 x 64 (`gemm.wgsl`); both give the same bits. The threshold is a guess not yet
-/// measured on a GPU: `EVADRIVE_WGPU_GEMM=64|128` forces one (for `bench-gpu.sh` A/B runs).
+/// The GEMM tile for a shape (its width; all three give the same bits): 8 (`gemm_small.wgsl`,
+/// 128 x 8) for outputs at most 8 wide, 128 x 128 (`gemm128.wgsl`) where there are enough tiles
+/// to fill a GPU, else 64 x 64 (`gemm.wgsl`). The threshold is a guess not yet measured on a
+/// GPU: `EVADRIVE_WGPU_GEMM=8|64|128` forces one (for `bench-gpu.sh` A/B runs).
 pub fn gemm_tile(rows: usize, n: usize) -> u32 {
     static FORCED: std::sync::OnceLock<Option<u32>> = std::sync::OnceLock::new();
     let set = FORCE_TILE.load(std::sync::atomic::Ordering::Relaxed);
@@ -151,19 +152,25 @@ pub fn gemm_tile(rows: usize, n: usize) -> u32 {
         std::env::var("EVADRIVE_WGPU_GEMM")
             .ok()
             .and_then(|v| v.parse().ok())
-            .filter(|t| *t == 64 || *t == 128)
+            .filter(|t| matches!(t, 8 | 64 | 128))
     });
-    forced.unwrap_or(if rows >= 8192 && n >= 128 { 128 } else { 64 })
+    forced.unwrap_or(if n <= 8 {
+        8
+    } else if rows >= 8192 && n >= 128 {
+        128
+    } else {
+        64
+    })
 }
 
 static FORCE_TILE: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
 
-/// Every GEMM recorded from now on (in this process) with the 64 or 128 tile kernel, or
-/// (`None`) as `gemm_tile` chooses: the end-to-end check that both tiles give the same bits
+/// Every GEMM recorded from now on (in this process) with the 8-, 64- or 128-wide tile kernel,
+/// or (`None`) as `gemm_tile` chooses: the end-to-end check that the tiles give the same bits
 /// (`tests/wgpu_tiles.rs`). Recordings already cached keep their tiles.
 pub fn force_gemm_tile(tile: Option<u32>) {
     let t = tile.unwrap_or(0);
-    assert!(matches!(t, 0 | 64 | 128), "tile 64 or 128");
+    assert!(matches!(t, 0 | 8 | 64 | 128), "tile 8, 64 or 128");
     FORCE_TILE.store(t, std::sync::atomic::Ordering::Relaxed);
 }
 
@@ -243,13 +250,14 @@ pub fn gemm_full(
     pro: Prologue<'_>,
     tile: u32,
 ) {
-    let kernel = if tile == 128 {
-        Kernel::Gemm128
-    } else {
-        Kernel::Gemm
+    // (kernel, tile rows); the tile's width is `tile`.
+    let (kernel, bm) = match tile {
+        8 => (Kernel::GemmSmall, 128),
+        128 => (Kernel::Gemm128, 128),
+        _ => (Kernel::Gemm, 64),
     };
     let tiles_n = lin.n_out.div_ceil(tile);
-    let tiles_m = (rows as u32).div_ceil(tile);
+    let tiles_m = (rows as u32).div_ceil(bm);
     let mut flags = flags;
     // (extra buffer, x_off, x_div, x_mod, pos_off, pos_mod)
     let (mut xb, mut x_off, mut x_div, mut x_mod, mut pos_off, mut pos_mod) = (None, 0, 1, 1, 0, 1);
