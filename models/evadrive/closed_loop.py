@@ -267,8 +267,9 @@ def evaluate(addr: str, scenarios, n_main: int, n_var: int, out_json: Path, log=
              resume: bool = False) -> dict:
     """Every (scenario, setting) over seeded episodes, `jobs` settings at a time (worker
     processes); the JSON is rewritten after each setting, so an interrupted run keeps what it
-    finished, and `resume` keeps the baselines a previous JSON holds with as many episodes (they
-    do not depend on the model: they may run first, beside training). The previous
+    finished, and `resume` keeps what a previous JSON holds with as many episodes of the settings
+    that do not depend on the model (the baselines, the previous default: they may run first,
+    beside training). The previous
     default model's episodes (`n_previous`, default n_main) run where `previous_addr` serves it;
     variations use the first n_var seeds; `only` names the settings to run (default: all)."""
     from multiprocessing import get_context
@@ -288,9 +289,13 @@ def evaluate(addr: str, scenarios, n_main: int, n_var: int, out_json: Path, log=
     settings = [j for j in settings if j[2] > 0 and (only is None or j[1] in only)]
     if resume and out_json.is_file():
         old = json.loads(out_json.read_text())
+        # Settings that do not depend on --model: the baselines, and the previous default when
+        # the same one served them.
+        same_previous = res["previous_model"] is not None and old.get("previous_model") == res["previous_model"]
+        keep = {n for n, (driver, _, _) in MAIN.items() if driver in ("idm", "cv") or (driver == "demo" and same_previous)}
         for scenario, names in old.get("episodes", {}).items():
             for name, eps in names.items():
-                if old.get("eval_seed0") == EVAL_SEED0 and (name not in MAIN or MAIN[name][0] in ("idm", "cv")):
+                if old.get("eval_seed0") == EVAL_SEED0 and name in keep:
                     res["episodes"].setdefault(scenario, {})[name] = eps
         have = {(s, name): len(eps) for s, names in res["episodes"].items() for name, eps in names.items()}
         settings = [j for j in settings if have.get((j[0], j[1])) != j[2]]
@@ -323,7 +328,8 @@ def main(argv=None):
     ap.add_argument("--jobs", type=int, default=1, help="settings run at once (worker processes)")
     ap.add_argument("--only", help="comma-separated settings to run (e.g. 'IDM/MOBIL,constant velocity')")
     ap.add_argument("--resume", action="store_true",
-                    help="keep the baselines' episodes (IDM/MOBIL, constant velocity) of an earlier closed_loop.json")
+                    help="keep an earlier closed_loop.json's episodes of the settings that do not depend on --model "
+                         "(IDM/MOBIL, constant velocity, and the previous default if the same one serves)")
     ap.add_argument("--scenarios", default=",".join(highway.SCENARIOS))
     ap.add_argument("--model", default=str(ROOT / "models" / "highway"),
                     help="the model folder to serve ('default': the binary's embedded model)")
