@@ -1,7 +1,7 @@
 """The highway model in one seeded command (issue 18; README §16a): highway-env training scenes
 (highway_data.py) generated and the demo model fine-tuned on them.
 
-    python -m evadrive.train_highway [--out models/highway]      # about 30 minutes on 2 cores
+    python -m evadrive.train_highway [--out models/highway]      # about 65 minutes on 2 cores (22 of them the scenes)
 
 Why a fine-tune of the demo model on highway-env scenes only, and not a model trained from
 scratch on both worlds: the demo model already holds the synthetic world (its features, its
