@@ -28,7 +28,7 @@ impl KernelLab {
     /// On an adapter of `policy` (the benchmark's, so it times the same device).
     pub fn with_policy(policy: AdapterPolicy) -> Result<KernelLab, GpuError> {
         let gpu = Gpu::new(policy)?;
-        let pipes = Pipelines::new(&gpu);
+        let pipes = Pipelines::new(&gpu, None);
         Ok(KernelLab { gpu, pipes })
     }
 

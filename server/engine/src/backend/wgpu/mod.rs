@@ -165,7 +165,7 @@ impl WgpuBackend {
         let limit = pool::max_chunk(&gpu, &dims)?;
         let chunk = chunk.map_or(limit, |c| c.clamp(1, limit));
         let w = DevWeights::upload(&gpu, model)?;
-        let pipes = Pipelines::new(&gpu);
+        let pipes = Pipelines::new(&gpu, Some(dims.dh as u32));
         Ok(WgpuBackend {
             net: Net {
                 gpu,

@@ -79,7 +79,11 @@ pub struct Pipelines {
 }
 
 impl Pipelines {
-    pub fn new(gpu: &Gpu) -> Pipelines {
+    /// `head_dim`: the model's attention head width, compiled into `by_block` as a constant
+    /// (`DH` in kernels/attention.wgsl); `None` (the kernel lab) leaves it to the parameters.
+    pub fn new(gpu: &Gpu, head_dim: Option<u32>) -> Pipelines {
+        let dh_constant: Vec<(&str, f64)> =
+            head_dim.map(|d| ("DH", d as f64)).into_iter().collect();
         let pipes = ALL
             .iter()
             .map(|&k| {
@@ -107,8 +111,12 @@ impl Pipelines {
                         entry_point: Some(entry),
                         // Every kernel writes its workgroup memory before reading it.
                         compilation_options: wgpu::PipelineCompilationOptions {
+                            constants: if k == Kernel::AttentionBlock {
+                                &dh_constant
+                            } else {
+                                &[]
+                            },
                             zero_initialize_workgroup_memory: false,
-                            ..Default::default()
                         },
                         cache: None,
                     })

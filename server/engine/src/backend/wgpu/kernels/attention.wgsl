@@ -161,6 +161,10 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
 // a multiple of map_div (rows per scene slot).
 const FT: u32 = 16u;
 const BDH: u32 = 64u;
+// The model's head width when the pipeline sets it (pipelines.rs), else 0 and the loops run to
+// p.dh: a constant bound lets the compiler unroll the loops over dimensions and keep `qv` and
+// `acc` in registers rather than local memory.
+override DH: u32 = 0u;
 var<workgroup> kt: array<f32, 1024>; // [FT][dh] keys of the tile
 var<workgroup> vt: array<f32, 1024>; // [FT][dh] values
 
@@ -168,6 +172,7 @@ var<workgroup> vt: array<f32, 1024>; // [FT][dh] values
 fn by_block(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
             @builtin(local_invocation_index) li: u32) {
     load_params(li);
+    let dh = select(p.dh, DH, DH != 0u);
     let blocks = (p.map_div + 63u) / 64u;
     let item = wid.x + wid.y * nwg.x;
     if (item >= (p.rows / p.map_div) * blocks * p.heads) { return; }
@@ -176,12 +181,12 @@ fn by_block(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
     let within = (item / p.heads % blocks) * 64u + li;
     let live = within < p.map_div;
     let row = slot * p.map_div + min(within, p.map_div - 1u);
-    let hc = j * p.dh;
+    let hc = j * dh;
     let sbase = rowmap[slot] * p.s_scene;
 
     var qv: array<f32, BDH>;
     var acc: array<f32, BDH>;
-    for (var i = 0u; i < p.dh; i++) { qv[i] = q[p.q_off + row * p.q_ld + hc + i]; }
+    for (var i = 0u; i < dh; i++) { qv[i] = q[p.q_off + row * p.q_ld + hc + i]; }
     var m = MASKED;
     var l = 0.0;
 
@@ -195,7 +200,7 @@ fn by_block(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
         for (var key = 0u; key < n; key++) {
             var t = 0.0;
             let kb = p.l_k_off + (base + key) * p.l_ld + hc;
-            for (var i = 0u; i < p.dh; i++) { t = fma(qv[i], lkv[kb + i], t); }
+            for (var i = 0u; i < dh; i++) { t = fma(qv[i], lkv[kb + i], t); }
             s[key] = t * p.scale;
             mt = max(mt, s[key]);
         }
@@ -204,7 +209,7 @@ fn by_block(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
             let e = exp(s[key] - m);
             l += e;
             let vb = p.l_v_off + (base + key) * p.l_ld + hc;
-            for (var i = 0u; i < p.dh; i++) { acc[i] = fma(e, lkv[vb + i], acc[i]); }
+            for (var i = 0u; i < dh; i++) { acc[i] = fma(e, lkv[vb + i], acc[i]); }
         }
     }
 
@@ -212,8 +217,8 @@ fn by_block(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
     for (var k0 = 0u; k0 < p.s_len; k0 += FT) {
         let nt = min(FT, p.s_len - k0);
         workgroupBarrier();
-        for (var e = li; e < nt * p.dh; e += 64u) {
-            let at = sbase + (k0 + e / p.dh) * p.s_ld + hc + e % p.dh;
+        for (var e = li; e < nt * dh; e += 64u) {
+            let at = sbase + (k0 + e / dh) * p.s_ld + hc + e % dh;
             kt[e] = skv[p.s_k_off + at];
             vt[e] = skv[p.s_v_off + at];
         }
@@ -222,23 +227,23 @@ fn by_block(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
         var mt = m;
         for (var key = 0u; key < nt; key++) {
             var t = 0.0;
-            for (var i = 0u; i < p.dh; i++) { t = fma(qv[i], kt[key * p.dh + i], t); }
+            for (var i = 0u; i < dh; i++) { t = fma(qv[i], kt[key * dh + i], t); }
             s[key] = t * p.scale;
             mt = max(mt, s[key]);
         }
         let c = exp(m - mt);
         m = mt;
         l *= c;
-        for (var i = 0u; i < p.dh; i++) { acc[i] *= c; }
+        for (var i = 0u; i < dh; i++) { acc[i] *= c; }
         for (var key = 0u; key < nt; key++) {
             let e = exp(s[key] - m);
             l += e;
-            for (var i = 0u; i < p.dh; i++) { acc[i] = fma(e, vt[key * p.dh + i], acc[i]); }
+            for (var i = 0u; i < dh; i++) { acc[i] = fma(e, vt[key * dh + i], acc[i]); }
         }
     }
 
     if (live) {
         let inv_l = 1.0 / l;
-        for (var i = 0u; i < p.dh; i++) { o[p.o_off + row * p.o_ld + hc + i] = acc[i] * inv_l; }
+        for (var i = 0u; i < dh; i++) { o[p.o_off + row * p.o_ld + hc + i] = acc[i] * inv_l; }
     }
 }
