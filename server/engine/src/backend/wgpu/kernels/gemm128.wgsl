@@ -14,9 +14,9 @@ const AS: u32 = BM / 4u + 1u;
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) li: u32, @builtin(local_invocation_id) lid: vec3<u32>) {
     load_params(li);
-    let tile = wid.x + wid.y * nwg.x;
-    let m0 = (tile / p.tiles_n) * BM;
-    let n0 = (tile % p.tiles_n) * BN;
+    let origin = tile_origin(wid, nwg);
+    let m0 = origin.x;
+    let n0 = origin.y;
     if (m0 >= p.rows) { return; }
     let tx = lid.x;
     let ty = lid.y;

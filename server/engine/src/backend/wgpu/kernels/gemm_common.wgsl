@@ -72,6 +72,12 @@ var<workgroup> ln_part: array<f32, 512>;
 var<workgroup> ln_mean: array<f32, 128>;
 var<workgroup> ln_rstd: array<f32, 128>;
 
+// The workgroup's output tile: its first row and first column.
+fn tile_origin(wid: vec3<u32>, nwg: vec3<u32>) -> vec2<u32> {
+    let tile = wid.x + wid.y * nwg.x;
+    return vec2<u32>((tile / p.tiles_n) * BM, (tile % p.tiles_n) * BN);
+}
+
 fn a_index(r: u32, kk: u32) -> u32 {
     return p.a_off + ((r / p.a_grp) * p.a_gs + r % p.a_grp) * p.a_ld + kk;
 }

@@ -34,6 +34,8 @@ pub const ATTN_SCORES: usize = 2816;
 pub const ATTN_MAX_DH: usize = 128;
 
 static FORCE_CANDIDATE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+/// `EVADRIVE_WGPU_ATTENTION=candidate`, read once (as `gemm_tile` reads its variable).
+static ENV_CANDIDATE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
 
 /// Every attention call on `main` (one workgroup per candidate), as `EVADRIVE_WGPU_ATTENTION=
 /// candidate`: process-wide, for tests; recordings are cached, so set it before the backend
@@ -85,7 +87,8 @@ pub fn attention(
         && s.poses <= BLOCK_MAX_POSES
         && s.rows % div == 0
         && !FORCE_CANDIDATE.load(std::sync::atomic::Ordering::Relaxed)
-        && std::env::var("EVADRIVE_WGPU_ATTENTION").as_deref() != Ok("candidate");
+        && !*ENV_CANDIDATE
+            .get_or_init(|| std::env::var("EVADRIVE_WGPU_ATTENTION").as_deref() == Ok("candidate"));
     let width = l_on as usize * s.poses + len;
     let qr = s.poses.min(ATTN_ROWS).min(ATTN_SCORES / width.max(1));
     assert!(
