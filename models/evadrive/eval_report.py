@@ -195,6 +195,7 @@ def report(res: dict, out: Path, command: str):
         *[f"| {int(t) + 1} | " + " | ".join(f"{c[o]:.3f}" for o in scorer.SUBSCORES) + " | "
           + " | ".join(f"{c['mean ' + o]:.3f}" for o in KEYS) + " |" for t, c in res["critic"].items()],
         "",
+        *_refinement_rows(res),
         "## History (PDMS at K = 1..4, balanced; preset EP at the default K)",
         "",
         "| version | K = 1 | K = 2 | K = 3 | K = 4 | presets (EP) |",
@@ -211,3 +212,24 @@ def report(res: dict, out: Path, command: str):
     (out / "EVAL.md").write_text("\n".join(md) + "\n")
     public = {k2: v for k2, v in res.items() if not k2.startswith("_")}
     (out / "results.json").write_text(json.dumps(public, indent=1) + "\n")
+
+
+def _refinement_rows(res) -> list:
+    """The refinement table: what a round adds over the front members it starts from."""
+    ref = res.get("refinement")
+    if not ref:
+        return []
+    ci = lambda c: f"{c[0]:+.3f} [{c[1]:+.3f}, {c[2]:+.3f}]"  # noqa: E731
+    share = ", ".join(f"K = {k}: {100 * v:.1f}%" for k, v in ref["new_answer"].items())
+    return [
+        "## What a round adds (K = %d, balanced)" % max(int(x) for x in res["by_k"]),
+        "",
+        "True score of each refined slot of round t minus that of the front member it was refined",
+        "from (its anchor), averaged per scene, with 95% intervals over scenes x seeds. The answer",
+        f"is a candidate refined in the last round, not a carried elite, in {share} of the plans.",
+        "",
+        "| round | " + " | ".join(KEYS) + " |",
+        "|" + "---|" * (1 + len(KEYS)),
+        *[f"| {t} | " + " | ".join(ci(g[key]) for key in KEYS) + " |" for t, g in ref["gain"].items()],
+        "",
+    ]

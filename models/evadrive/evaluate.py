@@ -133,6 +133,7 @@ def evaluate(model: Path, n_scenes: int, seeds, workers: int, previous: Path = N
                 oracle[k].append(best)
     critic = {t: {**{o: _auc(calib[t][o]) for o in scorer.SUBSCORES},
                   **{f"mean {key}": float(np.mean(truth_mean[t][key])) for key in KEYS}} for t in calib}
+    refinement = refinement_gains(worlds, plans, seeds, ks)
 
     base = {name: [] for name in ("constant velocity", "nearest anchor to constant velocity",
                                   "nearest anchor to the expert (oracle)", "expert")}
@@ -183,8 +184,45 @@ def evaluate(model: Path, n_scenes: int, seeds, workers: int, previous: Path = N
         # per-scene means, as paired_ci against 0
         "pdms_ci": {str(k): list(paired_ci(scores[f"K = {k}"]["PDMS"], 0.0)[1:]) for k in ks},
         "critic": critic,
+        "refinement": refinement,
         "_plans": plans, "_worlds": worlds,
     }
+
+
+def refined_slots(prev, n: int):
+    """(slots, sources): the slots of the round after `prev` that the network refined, and the
+    candidate of `prev` each started from (README §6 step 7; no elites in the paper loop)."""
+    e = 0 if prev.elites is None else len(prev.elites)
+    slots = np.arange(e, n)
+    return slots, np.asarray(prev.guidance)[(slots - e) % len(prev.guidance)]
+
+
+def refinement_gains(worlds, plans, seeds, ks) -> dict:
+    """Why more rounds do or do not pay, per round t >= 1 of the K = max balanced plans: the true
+    score of each refined slot minus that of its anchor (slot n >= E' starts from round t-1's
+    candidate g[(n - E') mod M], README §6 step 7), as paired intervals over scenes, and per K the
+    share of answers that are a candidate the last round refined rather than a carried elite."""
+    k_max = ks[-1]
+    gain = {t: {key: [] for key in KEYS} for t in range(1, k_max)}
+    for i, sc in enumerate(worlds):
+        for s in seeds:
+            rs = plans[(i, s, "balanced", k_max)].rounds
+            for t in range(1, k_max):
+                prev, cur = rs[t - 1], rs[t]
+                slots, src = refined_slots(prev, len(cur.candidates))
+                anchor = prev.candidates[src].astype(np.float64)
+                a = scorer.score(sc, anchor, sc.progress_bound)
+                b = scorer.score(sc, cur.candidates[slots].astype(np.float64), sc.progress_bound)
+                for key in KEYS:
+                    gain[t][key].append(float(np.mean(b[key] - a[key])))
+    new_answer = {}
+    for k in ks[1:]:
+        got = [plans[(i, s, "balanced", k)] for i in range(len(worlds)) for s in seeds]
+        new_answer[str(k)] = float(np.mean([p.final_index >= len(p.rounds[-2].elites) for p in got]))
+    shape = (len(worlds), len(seeds))
+    return {"gain": {str(t + 1): {key: list(paired_ci(np.reshape(v, shape), 0.0)) for key, v in g.items()}
+                     for t, g in gain.items()},
+            "new_answer": new_answer}
 
 
 def _baseline_rows(base, scores, k_default):

@@ -118,17 +118,19 @@ def solve(scene: Scene):
     return props[best].astype(np.float64), bound
 
 
-def caution(wbar) -> np.ndarray:
-    """How much a preference trades progress for time margin (README §16): 2.5 max(0, wbar_NC +
-    wbar_TTC - 2 wbar_EP); 0 for balanced and aggressive, 1 for conservative. [...]."""
+def caution(wbar, floor: float = 0.0) -> np.ndarray:
+    """How much a preference trades progress for time margin (README §16): floor + 2.5 max(0,
+    wbar_NC + wbar_TTC - 2 wbar_EP); with floor 0 (the demo world), 0 for balanced and aggressive,
+    1 for conservative. A positive floor (highway-env, README §16a) makes every preference keep
+    some margin, as a closed loop that drives on past the 4 s horizon needs. [...]."""
     wbar = np.asarray(wbar, dtype=np.float64)
-    return 2.5 * np.maximum(0.0, wbar[..., 0] + wbar[..., 3] - 2 * wbar[..., 2])
+    return floor + 2.5 * np.maximum(0.0, wbar[..., 0] + wbar[..., 3] - 2 * wbar[..., 2])
 
 
-def preferred(pdms, progress, margin, wbar) -> np.ndarray:
+def preferred(pdms, progress, margin, wbar, floor: float = 0.0) -> np.ndarray:
     """The preference-conditioned expert: per row of wbar [B, 5], the proposal (of [B, K] scores)
-    maximising PDMS + caution(wbar) * margin, more progress first on a tie -> indices [B]."""
-    u = pdms + caution(wbar)[:, None] * margin
+    maximising PDMS + caution(wbar, floor) * margin, more progress first on a tie -> indices [B]."""
+    u = pdms + caution(wbar, floor)[:, None] * margin
     u = np.round(u, 9) + 1e-12 * progress          # exact ties go to more progress
     return u.argmax(1)
 

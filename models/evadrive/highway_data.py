@@ -35,7 +35,9 @@ import numpy as np
 from . import expert, features, highway, world
 
 ORDER = ("highway", "merge", "roundabout", "intersection")
-SEED0 = {"train": 0, "val": 1_000_000}
+SEED0 = {"train": 0, "val": 1_000_000, "dagger": 2_000_000}
+DAGGER_PRESETS = ("balanced", "conservative", "balanced", "aggressive")  # by episode, as served
+DAGGER_WARNING = 1.0           # s: model-driven scenes closer than this to their crash are dropped
 EVERY = 5                      # policy steps between scenes (1 s)
 ROAD_RADIUS = 160.0            # m of lanes kept for the scorer's drivable area
 SPEED_FACTOR = (0.5, 1.4)       # half the episodes: the ego's IDM target speed, times its initial speed
@@ -73,8 +75,9 @@ def _future(track: list, times: np.ndarray, static: bool) -> np.ndarray:
     return out
 
 
-def episode(split: str, j: int) -> list:
-    """The labelled scenes of episode j of `split` (see the module docstring)."""
+def episode(split: str, j: int, model: str = None) -> list:
+    """The labelled scenes of episode j of `split` (see the module docstring); with `model` (a
+    model folder), split "dagger": the model drives (module docstring, DAgger)."""
     name = ORDER[j % len(ORDER)]
     dens = DENSITIES[name][(j // len(ORDER)) % len(DENSITIES[name])]
     env = highway.make_env(name, overrides=dens)
@@ -83,7 +86,10 @@ def episode(split: str, j: int) -> list:
     v0 = float(env.unwrapped.vehicle.speed)
     target = float(np.clip(v0 * rng.uniform(*SPEED_FACTOR), 4.0, 38.0)) if rng.random() < 0.5 else None
     noise = (rng, *NOISE) if rng.random() < 0.5 else None
-    highway.use_idm(env, highway.SCENARIOS[name][3], target_speed=target, noise=noise)
+    if model is None:
+        highway.use_idm(env, highway.SCENARIOS[name][3], target_speed=target, noise=noise)
+    else:
+        drive = _Driver(model, DAGGER_PRESETS[j % len(DAGGER_PRESETS)], int(SEED0[split] + j))
     ad = highway.Adapter(env, name)
     ad.reset()
     road_pts, road_width = ad.net[0][::4], ad.net[2][::4]
@@ -93,27 +99,35 @@ def episode(split: str, j: int) -> list:
     tracks, pending, t_crash = {}, [], np.inf
     for step in range(n_steps + n_future + 1):
         t = step * ad.dt
-        if step < n_steps and step % EVERY == 0:
+        action = np.zeros(2)
+        if (step < n_steps and step % EVERY == 0) or model is not None:
             sc = ad.scene()
             fr = ad.frame()
-            near = np.linalg.norm(road_pts - u.vehicle.position, axis=1) <= ROAD_RADIUS
-            sc.road_pts, sc.road_width = fr.points(road_pts[near]), road_width[near]
             # the model's inputs as inference encodes them: agents rolled out at constant velocity
             sc.inputs = features.encode(sc)
-            sc.lane_pts = sc.lane_heading = sc.lane_width = None
-            pending.append((t, sc, fr, list(ad.in_view)))
+            if model is not None:
+                action = drive(sc.inputs, fr, float(u.vehicle.speed), t, step)
+            if step < n_steps and step % EVERY == 0:
+                near = np.linalg.norm(road_pts - u.vehicle.position, axis=1) <= ROAD_RADIUS
+                sc.road_pts, sc.road_width = fr.points(road_pts[near]), road_width[near]
+                sc.lane_pts = sc.lane_heading = sc.lane_width = None
+                pending.append((t, sc, fr, list(ad.in_view)))
         else:
             ad.record()
         _track(u.road, t, tracks)
         if u.vehicle.crashed:
             t_crash = t
             break
-        env.step(np.zeros(2))
+        env.step(action)
         ad.advance()
     env.close()
     out = []
+    # an expert-driven scene needs 5 s of real futures; a model-driven one is kept up to
+    # DAGGER_WARNING before its crash (the states that lead into a crash are the ones to learn
+    # the way out of), the other agents' futures past the crash at their last speed (_future)
+    keep = world.TIME_GRID[-1] if model is None else DAGGER_WARNING
     for t, sc, fr, objs in pending:
-        if t + world.TIME_GRID[-1] >= t_crash:
+        if t + keep >= t_crash:
             continue
         times = t + world.TIME_GRID
         for a, (v, static) in enumerate(zip(objs, sc.agent_static)):
@@ -124,4 +138,30 @@ def episode(split: str, j: int) -> list:
     return out
 
 
-__all__ = ["episode", "SEED0", "ORDER", "DENSITIES", "EVERY"]
+class _Driver:
+    """The model driving the ego as in the closed loop (README §6 planner in float32 in this
+    process, closed_loop.Tracker following each plan), for DAgger's episodes."""
+    _models = {}
+
+    def __init__(self, model: str, preset: str, seed: int):
+        import torch
+
+        from . import export
+        from .closed_loop import Tracker
+        if model not in self._models:
+            actor, critic, cfg = export.load(model)
+            self._models[model] = (actor.float().eval(), critic.float().eval(), cfg)
+        self.actor, self.critic, self.cfg = self._models[model]
+        self.w = np.array(self.cfg.presets[preset], np.float32)
+        self.seed, self.tracker, self.torch = seed, Tracker(), torch
+
+    def __call__(self, f: dict, fr, speed: float, t: float, step: int) -> np.ndarray:
+        from .planner import Request, plan
+        q = Request(f["ego_status"], f["history"], f["image_features"], self.w,
+                    self.cfg.default_iterations, self.cfg.default_guidance, self.seed * 1000 + step)
+        traj = plan(self.actor, self.critic, [q], dtype=self.torch.float32, trace=False)[0].trajectory
+        self.tracker.set_plan(fr.to_world(np.concatenate([np.zeros((1, 3)), traj.astype(np.float64)])), t)
+        return self.tracker.action(fr, speed, t)
+
+
+__all__ = ["episode", "SEED0", "ORDER", "DENSITIES", "EVERY", "DAGGER_PRESETS"]

@@ -77,10 +77,14 @@ def _arrays(sc):
     return sc, f
 
 
-def dataset(split: str, n: int, workers: int, cache: Path, data: str = "world"):
+def dataset(split: str, n: int, workers: int, cache: Path, data: str = "world", model: Path = None):
     """(scenes, arrays) for the first n scenes of split, cached as a pickle: world.py's scenes
-    0..n-1, or (data "highway") the scenes of highway-env episodes 0, 1, ... (highway_data.py)."""
-    path = cache / (f"{split}_{n}_v2.pkl" if data == "world" else f"highway_{split}_{n}_v2.pkl")
+    0..n-1, or (data "highway") the scenes of highway-env episodes 0, 1, ... (highway_data.py),
+    driven by highway-env's IDM/MOBIL or (split "dagger") by `model`."""
+    name = f"{split}_{n}_v2.pkl" if data == "world" else f"highway_{split}_{n}_v2.pkl"
+    if model is not None:
+        name = f"highway_{split}_{Path(model).resolve().name}_{n}_v2.pkl"
+    path = cache / name
     if path.is_file():
         return pickle.loads(path.read_bytes())
     from multiprocessing import Pool
@@ -93,7 +97,8 @@ def dataset(split: str, n: int, workers: int, cache: Path, data: str = "world"):
         else:                            # episodes in order until n scenes (deterministic)
             out, j, bar = [], 0, tqdm(total=n, desc=f"highway-env scenes {split}")
             while len(out) < n:
-                for got in pool.map(_make_episode, [(split, j + i) for i in range(4 * workers)]):
+                jobs = [(split, j + i) + ((str(model),) if model is not None else ()) for i in range(4 * workers)]
+                for got in pool.map(_make_episode, jobs):
                     out.extend(got), bar.update(len(got))
                 j += 4 * workers
             out = out[:n]
@@ -185,7 +190,7 @@ def weighted_logit(r, w):
     return (torch.logit(r.clamp(1e-6, 1 - 1e-6)) * w[:, None, :]).sum(-1)
 
 
-def improvement_targets(anchors, batch, min_gain: float = 0.02):
+def improvement_targets(anchors, batch, min_gain: float = 0.02, floor: float = 0.0):
     """Per refined slot, the proposal nearest to its anchor among those whose preference utility
     (expert.preferred's PDMS + caution(w) x margin) beats the anchor's by min_gain; the anchor
     itself when none does. Rounds t >= 1 so learn a local improvement step, not a jump."""
@@ -195,7 +200,7 @@ def improvement_targets(anchors, batch, min_gain: float = 0.02):
     a_np = anchors.double().numpy()
     for b, sc in enumerate(scenes):
         sa = scorer.score(sc, a_np[b])
-        ua = sa["PDMS"] + expert.caution(wbar[b]) * scorer.margin(sc, a_np[b])
+        ua = sa["PDMS"] + expert.caution(wbar[b], floor) * scorer.margin(sc, a_np[b])
         d = traj_l1(anchors[b][:, None], props[b][None])          # [N, n_props]
         better = torch.from_numpy(pu[b][None, :] > ua[:, None] + min_gain)
         d = torch.where(better, d, torch.full_like(d, float("inf")))
@@ -220,7 +225,7 @@ def actor_loss(actor, critic, ref, cache, batch, vocab, args, gen, full: bool):
             + W["y1"] * traj_l1(actor.poses.denorm(pick(y1)), expert).mean()
         if t > 0:   # refinement: each refined slot takes a step from its anchor towards the expert
             if args.refine_target == "improve":  # the nearest proposal that is better than the anchor
-                step = improvement_targets(anchors.detach(), batch)
+                step = improvement_targets(anchors.detach(), batch, floor=args.caution_floor)
             elif args.refine_step == 1.0:         # the expert itself, bit for bit (stage 1's recipe)
                 step = expert[:, None]
             else:
@@ -230,7 +235,8 @@ def actor_loss(actor, critic, ref, cache, batch, vocab, args, gen, full: bool):
         if full:
             terms["cls"] = terms["cls"] + torch.nn.functional.cross_entropy(weighted_logit(r, wbar), n_star)
             fresh = new.to(r.dtype)
-            terms["adv"] = terms["adv"] - ((r * wbar[:, None, :]).sum(-1) * fresh).sum() / fresh.sum()
+            scale = 1.0 if t == 0 else args.adv_refined
+            terms["adv"] = terms["adv"] - scale * ((r * wbar[:, None, :]).sum(-1) * fresh).sum() / fresh.sum()
     traj0 = rounds[0][1]
     dist = (traj0[:, :, None, :, :2] - traj0[:, None, :, :, :2]).norm(dim=-1).mean(-1)   # [B, N, N]
     N = dist.shape[1]
@@ -335,6 +341,12 @@ def main(argv=None):
     ap.add_argument("--refine-weight", type=float, default=0.5)
     ap.add_argument("--refine-target", choices=("step", "improve"), default="step",
                     help="rounds t >= 1: 'step' towards the expert, or 'improve': the nearest better proposal")
+    ap.add_argument("--adv-refined", type=float, default=1.0,
+                    help="scale of the adversarial term -E[wbar . r] on the refined slots of rounds t >= 1")
+    ap.add_argument("--caution-floor", type=float, default=0.0,
+                    help="the imitation target's time-margin weight for every preference (expert.caution)")
+    ap.add_argument("--dagger", type=Path, help="with --data highway: add scenes of episodes this model drives")
+    ap.add_argument("--dagger-scenes", type=int, default=2000)
     ap.add_argument("--critic-only", action="store_true", help="train only the critic (a last APO critic cycle)")
     ap.add_argument("--min-rounds", type=int, default=1, help="smallest K drawn per batch")
     ap.add_argument("--rank-weight", type=float, default=W["rank"], help="weight of the listwise critic loss")
@@ -358,6 +370,11 @@ def main(argv=None):
     t0 = time.time()
     train_scenes, tr = dataset("train", args.train, args.workers, args.cache, args.data)
     val_scenes, va = dataset("val", args.val, args.workers, args.cache, args.data)
+    if args.dagger is not None:          # DAgger: add the states the model visits when it drives
+        d_scenes, da = dataset("dagger", args.dagger_scenes, args.workers, args.cache, "highway", args.dagger)
+        train_scenes = train_scenes + d_scenes
+        tr = {k: np.concatenate([tr[k], da[k]]) for k in tr}
+        print(f"{len(d_scenes)} scenes driven by {args.dagger} added (DAgger)")
     cv = np.mean([scorer.score(s, constant_velocity(s))["PDMS"] for s in val_scenes])
     ex = np.mean([scorer.score(s, s.expert)["PDMS"] for s in val_scenes])
     print(f"data ready in {time.time() - t0:.0f} s; val PDMS: expert {ex:.3f}, constant velocity {cv:.3f}")
@@ -420,12 +437,12 @@ def main(argv=None):
             batch["w"] = torch.from_numpy(w.astype(np.float32))
             batch["K"] = int(order_rng.integers(args.min_rounds, k_max + 1))
             pick = expert.preferred(tr["prop_score"][idx, :, 0], tr["prop_score"][idx, :, 1],
-                                    tr["prop_score"][idx, :, 2], wbar)
+                                    tr["prop_score"][idx, :, 2], wbar, args.caution_floor)
             batch["target"] = torch.from_numpy(tr["proposals"][idx, pick])
             if args.refine_target == "improve":
                 ps = tr["prop_score"][idx]
                 batch["props"] = torch.from_numpy(tr["proposals"][idx])
-                batch["prop_u"] = ps[:, :, 0] + expert.caution(wbar)[:, None] * ps[:, :, 2]
+                batch["prop_u"] = ps[:, :, 0] + expert.caution(wbar, args.caution_floor)[:, None] * ps[:, :, 2]
                 batch["scenes"] = [train_scenes[i] for i in idx]
                 batch["wbar"] = wbar
             if phase == "actor":

@@ -115,3 +115,14 @@ def test_rejects_bad_requests(model):
     q.iterations = 5
     with pytest.raises(ValueError):
         plan(actor, critic, [q])
+
+
+def test_refined_slots_name_each_slots_anchor(model):
+    """evaluate.refined_slots (the refinement table's pairing) matches the anchors the loop fed."""
+    from evadrive.evaluate import refined_slots
+    actor, critic, cfg = model
+    for q, res in zip(requests(cfg), plan(actor, critic, requests(cfg))):
+        for prev, cur in zip(res.rounds, res.rounds[1:]):
+            slots, src = refined_slots(prev, len(cur.candidates))
+            assert len(slots) == cfg.n_candidates - len(prev.elites) > 0
+            np.testing.assert_array_equal(cur.anchors[slots], prev.candidates[src])

@@ -31,7 +31,15 @@ def test_evaluation_runs_through_the_server(tmp_path):
             assert lo <= m <= hi, (name, key)
     # EP is normalised by the best safe expert proposal, so the expert itself scores near 1
     assert res["baselines"]["expert"]["EP"] >= 0.95
+    # what a round adds: paired intervals per round t >= 2, and the share of new answers per K
+    assert sorted(res["refinement"]["gain"]) == ["2", "3", "4"]
+    for t, g in res["refinement"]["gain"].items():
+        for key, (m, lo, hi) in g.items():
+            assert lo <= m <= hi and -1.0 <= m <= 1.0, (t, key)
+    assert sorted(res["refinement"]["new_answer"]) == ["2", "3", "4"]
+    assert all(0.0 <= v <= 1.0 for v in res["refinement"]["new_answer"].values())
     md = (out / "EVAL.md").read_text()
+    assert "## What a round adds" in md
     assert "| K = 4 |" in md and "| aggressive |" in md and "constant velocity" in md
     assert "| K = 2 - K = 1 |" in md and "| aggressive - conservative |" in md
     for png in ("bev.png", "k_tradeoff.png"):
