@@ -184,6 +184,21 @@ def traj_l1(a, b):
     return (d[..., 0] + d[..., 1] + W["heading"] * d[..., 2]).mean(-1)
 
 
+def shape_l1(a, b):
+    """Mean L1 of the motion's shape, from the ego's pose (0, 0, 0): second differences of x, y
+    (accelerations) and first differences of heading (yaw rates, x 5) -> [...]. Comfort is a
+    threshold on exactly these, so a refinement that lands near its target with a jerky error
+    loses C (models/eval: a round's refinements moved towards the expert and still scored worse)."""
+    import torch
+
+    def diffs(x):
+        x = torch.cat([torch.zeros_like(x[..., :1, :]), x], -2)
+        d1 = x[..., 1:, :] - x[..., :-1, :]
+        return d1[..., 1:, :2] - d1[..., :-1, :2], d1[..., 2]
+    (aa, ha), (ab, hb) = diffs(a), diffs(b)
+    return (aa - ab).abs().sum(-1).mean(-1) + W["heading"] * (ha - hb).abs().mean(-1)
+
+
 def weighted_logit(r, w):
     """sum_i w_i logit(r_i): the critic's preference score before the sigmoid."""
     import torch
@@ -231,7 +246,8 @@ def actor_loss(actor, critic, ref, cache, batch, vocab, args, gen, full: bool):
             else:
                 step = anchors.detach() + args.refine_step * (expert[:, None] - anchors.detach())
             fresh = new.to(traj.dtype)
-            terms["imit"] = terms["imit"] + args.refine_weight * (traj_l1(traj, step) * fresh).sum() / fresh.sum()
+            miss = traj_l1(traj, step) + args.refine_smooth * shape_l1(traj, step)
+            terms["imit"] = terms["imit"] + args.refine_weight * (miss * fresh).sum() / fresh.sum()
         if full:
             terms["cls"] = terms["cls"] + torch.nn.functional.cross_entropy(weighted_logit(r, wbar), n_star)
             fresh = new.to(r.dtype)
@@ -339,6 +355,8 @@ def main(argv=None):
     ap.add_argument("--refine-step", type=float, default=1.0,
                     help="rounds t >= 1 pull each refined slot to its anchor moved this far towards the expert")
     ap.add_argument("--refine-weight", type=float, default=0.5)
+    ap.add_argument("--refine-smooth", type=float, default=0.0,
+                    help="weight of the refined slots' shape term (shape_l1: accelerations, yaw rates)")
     ap.add_argument("--refine-target", choices=("step", "improve"), default="step",
                     help="rounds t >= 1: 'step' towards the expert, or 'improve': the nearest better proposal")
     ap.add_argument("--adv-refined", type=float, default=1.0,

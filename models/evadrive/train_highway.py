@@ -1,7 +1,10 @@
 """The highway model in one seeded command (issue 18; README §16a): highway-env training scenes
-(highway_data.py) generated and the demo model fine-tuned on them.
+(highway_data.py) generated and the demo model fine-tuned on them (stage 1); then DAgger's
+aggregation step (stage 2: scenes of episodes the stage-1 model drives itself, labelled by the
+expert, added to the training scenes, and a fine-tune on both) and the refinements' shape term
+for one epoch (stage 3, as the demo model's, README §17).
 
-    python -m evadrive.train_highway [--out models/highway]      # about 65 minutes on 2 cores (22 of them the scenes)
+    python -m evadrive.train_highway [--out models/highway]      # about 2 hours on 2 cores
 
 Why a fine-tune of the demo model on highway-env scenes only, and not a model trained from
 scratch on both worlds: the demo model already holds the synthetic world (its features, its
@@ -14,6 +17,9 @@ folder with `--model`.
 from __future__ import annotations
 
 import argparse
+import os
+import shutil
+import tempfile
 import time
 from pathlib import Path
 
@@ -24,16 +30,29 @@ RECIPE = ["--config", "highway", "--data", "highway", "--train", "6000", "--val"
           "--steps", "150", "--batch", "32", "--threads", "1", "--workers", "2",
           "--epochs", "20", "--cycle", "5", "--lr", "1e-3", "--seed", "2", "--refit-vocabulary",
           "--refine-step", "0.5", "--refine-weight", "1.0"]
+COMMON = ["--config", "highway", "--data", "highway", "--train", "6000", "--val", "200",
+          "--steps", "150", "--batch", "32", "--threads", "1", "--workers", "2", "--lr", "5e-4",
+          "--seed", "3", "--refine-step", "0.5", "--caution-floor", "0.25", "--dagger-scenes", "1500"]
+STAGE2 = ["--epochs", "10", "--cycle", "5", "--refine-weight", "1.0"]
+STAGE3 = ["--epochs", "10", "--stop-after", "1", "--refine-weight", "3.0", "--refine-smooth", "2.0"]
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "highway")
-    ap.add_argument("--init", type=Path, default=ROOT / "demo")
+    ap.add_argument("--init", type=Path, default=ROOT / "demo-v2", help="the model stage 1 fine-tunes")
     ap.add_argument("--log-dir", type=Path, default=ROOT / "train")
     a = ap.parse_args(argv)
     t0 = time.time()
-    train.main(RECIPE + ["--init", str(a.init), "--out", str(a.out), "--log-dir", str(a.log_dir)])
+    with tempfile.TemporaryDirectory() as tmp:
+        # the DAgger scenes' cache is named after the driving model's folder: one per run
+        s1, s2 = Path(tmp) / f"highway-stage1-{os.getpid()}", Path(tmp) / "stage2"
+        train.main(RECIPE + ["--init", str(a.init), "--out", str(s1), "--log-dir", str(a.log_dir)])
+        train.main(COMMON + STAGE2 + ["--init", str(s1), "--dagger", str(s1), "--out", str(s2),
+                                      "--log-dir", tmp])
+        shutil.copy(Path(tmp) / "highway_log.csv", a.log_dir / "highway_dagger_log.csv")
+        train.main(COMMON + STAGE3 + ["--init", str(s2), "--dagger", str(s1), "--out", str(a.out),
+                                      "--log-dir", tmp])
     print(f"train_highway: {time.time() - t0:.0f} s")
 
 
