@@ -39,6 +39,8 @@ def _ci_table(comparisons: dict) -> str:
 HISTORY = [  # earlier versions of this report (README §17), for comparison
     ("v1 model, paper loop (stop 10), 100 scenes x 2 seeds", "0.788", "0.768", "0.718", "0.739",
      "conservative 0.900 / aggressive 0.914"),
+    ("v2 model (demo-v2), elitist loop (stop 23), 1000 scenes x 3 seeds", "0.806", "0.805", "0.805", "0.805",
+     "conservative 0.790 / aggressive 0.940"),
 ]
 
 

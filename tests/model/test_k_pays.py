@@ -5,7 +5,10 @@ fixed subset of held-out scenes and a fixed seed (models/eval/README.md, "CI gua
 - K = 2 is not worse than K = 1 beyond a small tolerance (the paper loop lost 0.02-0.06 PDMS
   per extra round). K = 2 does not yet *beat* K = 1 measurably (models/eval/EVAL.md), so the
   issue's "K = 2 beats K = 1" guard cannot be set from a positive margin yet.
-Thresholds are half of the margins measured on exactly this subset (printed by `pytest -s`)."""
+Thresholds are half of the margins measured on exactly this subset with the committed demo model
+(v3, README §17; printed by `pytest -s`). The v3 model's smoother first round narrowed the
+elitist loop's lead over the paper loop (+0.0096 here, +0.023 [+0.014, +0.032] on 1000 x 3 in
+models/eval/EVAL.md, against +0.084 and +0.062 for v2)."""
 import json
 import shutil
 
@@ -16,9 +19,9 @@ from harness import ROOT, Server
 SCENES = 200          # test-split worlds 0..199
 SEED = 11
 # measured on this subset with the committed demo model: see the module docstring
-ELITIST_MINUS_PAPER_PDMS = 0.5 * 0.0837
-AGGRESSIVE_MINUS_CONSERVATIVE_EP = 0.5 * 0.1340
-CONSERVATIVE_MINUS_AGGRESSIVE_NC = 0.5 * 0.0725
+ELITIST_MINUS_PAPER_PDMS = 0.5 * 0.0096
+AGGRESSIVE_MINUS_CONSERVATIVE_EP = 0.5 * 0.1394
+CONSERVATIVE_MINUS_AGGRESSIVE_NC = 0.5 * 0.0575
 K2_MINUS_K1_TOLERANCE = -0.01
 
 
