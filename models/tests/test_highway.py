@@ -79,6 +79,25 @@ def test_training_scenes_carry_the_simulators_own_future():
         assert scorer.score(sc, off)["DAC"] == 0.0
 
 
+def test_dagger_scenes_are_the_models_own_states():
+    """highway_data with a model (DAgger): the model drives, so the ego's states are not the
+    IDM/MOBIL ego's of the same seed; each scene still carries the expert's label and the inputs
+    inference would see, and the model's own plan from the first scene is what drove it."""
+    from evadrive import highway_data, scorer
+    from conftest import MODELS
+    j = 1                                                 # a merge episode, seed 2 000 001
+    own = highway_data.episode("dagger", j, str(MODELS / "highway"))
+    assert len(own) >= 5
+    ego_speed = [sc.ego_speed for sc in own]
+    idm = highway_data.episode("dagger", j)               # the same seed, IDM/MOBIL driving
+    assert len(idm) >= 5
+    assert max(abs(a.ego_speed - b.ego_speed) for a, b in zip(own[1:], idm[1:])) > 0.1, ego_speed
+    assert abs(own[0].ego_speed - idm[0].ego_speed) < 1e-9   # both start from the env's reset
+    for sc in own:
+        assert sc.expert.shape == (8, 3) and sc.inputs["image_features"].ndim == 2
+        assert scorer.score(sc, sc.expert)["PDMS"] >= 0.0
+
+
 def _plan(speeds):
     """Ego-frame poses at 0, 0.5, .., 4 s straight ahead with these speeds per half second."""
     x = np.concatenate([[0.0], np.cumsum(np.asarray(speeds) * 0.5)])
