@@ -4,6 +4,9 @@ highway model (`python -m evadrive.train_highway`).
 Public API:
 - `episode(split, j) -> [SimScene]`: the scenes of episode j of split "train" or "val", each
   with its expert plan (`scene.expert`, `expert.solve`) and EP normaliser (`scene.progress_bound`).
+- `episode(split, j, model)`: the same with `model` (a model folder) driving the ego instead
+  (split "dagger"): DAgger's aggregation step, the states a trained model visits, labelled by
+  the same expert; scenes are kept up to `DAGGER_WARNING` before a crash.
 - `SEED0`: the splits' first episode seeds (all below the closed-loop evaluation's 5 000 000).
 
 Episode j runs scenario `ORDER[j % 4]` with seed `SEED0[split] + j` and one of the scenario's
@@ -153,13 +156,13 @@ class _Driver:
             self._models[model] = (actor.float().eval(), critic.float().eval(), cfg)
         self.actor, self.critic, self.cfg = self._models[model]
         self.w = np.array(self.cfg.presets[preset], np.float32)
-        self.seed, self.tracker, self.torch = seed, Tracker(), torch
+        self.seed, self.tracker, self.dtype = seed, Tracker(), torch.float32
 
     def __call__(self, f: dict, fr, speed: float, t: float, step: int) -> np.ndarray:
         from .planner import Request, plan
         q = Request(f["ego_status"], f["history"], f["image_features"], self.w,
                     self.cfg.default_iterations, self.cfg.default_guidance, self.seed * 1000 + step)
-        traj = plan(self.actor, self.critic, [q], dtype=self.torch.float32, trace=False)[0].trajectory
+        traj = plan(self.actor, self.critic, [q], dtype=self.dtype, trace=False)[0].trajectory
         self.tracker.set_plan(fr.to_world(np.concatenate([np.zeros((1, 3)), traj.astype(np.float64)])), t)
         return self.tracker.action(fr, speed, t)
 
