@@ -114,6 +114,7 @@ def evaluate(model: Path, n_scenes: int, seeds, workers: int, previous: Path = N
     fronts = {k: [] for k in ks}
     calib = {t: {o: [] for o in scorer.SUBSCORES} for t in range(ks[-1])}
     truth_mean = {t: {key: [] for key in KEYS} for t in range(ks[-1])}
+    truth = {}                           # (scene, seed) -> true scores of each round at K = max
     for i, sc in enumerate(worlds):
         for s in seeds:
             for k in ks:
@@ -126,6 +127,7 @@ def evaluate(model: Path, n_scenes: int, seeds, workers: int, previous: Path = N
                     if best is None or true["PDMS"][j] > best["PDMS"]:
                         best = {key: float(true[key][j]) for key in KEYS}
                     if k == ks[-1]:
+                        truth.setdefault((i, s), []).append(true)
                         for o, name in enumerate(scorer.SUBSCORES):
                             calib[t][name].append((r.candidate_rewards[:, o], true[name] >= 1.0 - 1e-9))
                         for key in KEYS:
@@ -133,7 +135,7 @@ def evaluate(model: Path, n_scenes: int, seeds, workers: int, previous: Path = N
                 oracle[k].append(best)
     critic = {t: {**{o: _auc(calib[t][o]) for o in scorer.SUBSCORES},
                   **{f"mean {key}": float(np.mean(truth_mean[t][key])) for key in KEYS}} for t in calib}
-    refinement = refinement_gains(worlds, plans, seeds, ks)
+    refinement = refinement_gains(worlds, plans, seeds, ks, truth)
 
     base = {name: [] for name in ("constant velocity", "nearest anchor to constant velocity",
                                   "nearest anchor to the expert (oracle)", "expert")}
@@ -197,24 +199,23 @@ def refined_slots(prev, n: int):
     return slots, np.asarray(prev.guidance)[(slots - e) % len(prev.guidance)]
 
 
-def refinement_gains(worlds, plans, seeds, ks) -> dict:
+def refinement_gains(worlds, plans, seeds, ks, truth) -> dict:
     """Why more rounds do or do not pay, per round t >= 1 of the K = max balanced plans: the true
     score of each refined slot minus that of its anchor (slot n >= E' starts from round t-1's
     candidate g[(n - E') mod M], README §6 step 7), as paired intervals over scenes, and per K the
-    share of answers that are a candidate the last round refined rather than a carried elite."""
+    share of answers that are a candidate the last round refined rather than a carried elite.
+    `truth[(scene, seed)]`: the true scores of every round's candidates of the K = max plan."""
     k_max = ks[-1]
     gain = {t: {key: [] for key in KEYS} for t in range(1, k_max)}
-    for i, sc in enumerate(worlds):
+    for i in range(len(worlds)):
         for s in seeds:
             rs = plans[(i, s, "balanced", k_max)].rounds
             for t in range(1, k_max):
                 prev, cur = rs[t - 1], rs[t]
                 slots, src = refined_slots(prev, len(cur.candidates))
-                anchor = prev.candidates[src].astype(np.float64)
-                a = scorer.score(sc, anchor, sc.progress_bound)
-                b = scorer.score(sc, cur.candidates[slots].astype(np.float64), sc.progress_bound)
+                a, b = truth[(i, s)][t - 1], truth[(i, s)][t]
                 for key in KEYS:
-                    gain[t][key].append(float(np.mean(b[key] - a[key])))
+                    gain[t][key].append(float(np.mean(b[key][slots] - a[key][src])))
     new_answer = {}
     for k in ks[1:]:
         got = [plans[(i, s, "balanced", k)] for i in range(len(worlds)) for s in seeds]

@@ -81,10 +81,8 @@ def dataset(split: str, n: int, workers: int, cache: Path, data: str = "world", 
     """(scenes, arrays) for the first n scenes of split, cached as a pickle: world.py's scenes
     0..n-1, or (data "highway") the scenes of highway-env episodes 0, 1, ... (highway_data.py),
     driven by highway-env's IDM/MOBIL or (split "dagger") by `model`."""
-    name = f"{split}_{n}_v2.pkl" if data == "world" else f"highway_{split}_{n}_v2.pkl"
-    if model is not None:
-        name = f"highway_{split}_{Path(model).resolve().name}_{n}_v2.pkl"
-    path = cache / name
+    driver = "" if model is None else f"{Path(model).resolve().name}_"   # DAgger: one cache per model
+    path = cache / (f"{split}_{n}_v2.pkl" if data == "world" else f"highway_{split}_{driver}{n}_v2.pkl")
     if path.is_file():
         return pickle.loads(path.read_bytes())
     from multiprocessing import Pool
