@@ -50,7 +50,8 @@ fn r(dispatches: usize, passes: usize, copies: usize) -> OpCounts {
 /// the elitist splice, and of the paper configuration (2 and 2). Per round: anchor init 1
 /// (both layers), the stage-I keys and values of A0 1 (in the paper configuration with layer
 /// 0's queries: d = 256 is a multiple of the tile width; tiny's d = 32 is not), per stage-I
-/// layer 5 (queries, attention, output, FFN up, down), the pose head 1 (with stage II's Z),
+/// layer 5 (queries, attention, output, FFN up, down: the down product's split-K slices are
+/// summed by the next GEMM), the pose head 1 (with stage II's Z),
 /// MHCA_S 3, per decoder layer 5, output head 2, critic 2, Pareto 1. Issue #20 asks for 30
 /// or fewer; before it, 42 (tiny) and 49 (paper).
 const TINY: usize = 26;
@@ -91,18 +92,18 @@ fn bytes_dispatches_and_passes_per_call() {
 
     // tiny is elitist: rounds t >= 1 add the splice dispatch. Issue #20 item 4: layer norms in
     // the next GEMM's prologue, the pointwise steps in GEMM prologues and epilogues, the
-    // stage-I keys and values of A0 stacked, no copy inside a round (one pass), the round's
-    // three history copies after its Pareto step; round 0 goes on in the encoding's pass (a
-    // pass is counted where it starts). Before: 42 and 45 dispatches in 4 passes with 6
-    // copies a round.
+    // stage-I keys and values of A0 stacked, the FFN's split-K slices added by the next GEMM
+    // (no dispatch of their own), and no copy: each round's network writes its rows of the
+    // histories, so every round goes on in the encoding's one pass (a pass is counted where it
+    // starts). Before: 42 and 45 dispatches in 4 passes with 6 copies a round.
     assert_eq!(st2.encode_ops, r(8, 1, 0), "scene encoding");
     assert_eq!(
         st2.round_ops,
         vec![
-            r(TINY, 0, 3),
-            r(TINY + 1, 1, 3),
-            r(TINY + 1, 1, 3),
-            r(TINY + 1, 1, 3)
+            r(TINY, 0, 0),
+            r(TINY + 1, 0, 0),
+            r(TINY + 1, 0, 0),
+            r(TINY + 1, 0, 0)
         ],
         "dispatches, passes and copies per round"
     );
@@ -160,7 +161,7 @@ fn paper_dispatches_per_round() {
     assert_eq!(st.encode_ops, r(8, 1, 0), "scene encoding");
     assert_eq!(
         st.round_ops,
-        vec![r(PAPER, 0, 3), r(PAPER, 1, 3), r(PAPER, 1, 3)],
+        vec![r(PAPER, 0, 0), r(PAPER, 0, 0), r(PAPER, 0, 0)],
         "dispatches, passes and copies per round (before: 49 in 4 passes, 6 copies)"
     );
 }

@@ -146,7 +146,7 @@ fn gemm_prologues() {
     let Some(lab) = lab() else { return };
     let mut rng = Rng(0xa11);
     // (rows, k, n, ln_cols): a split must be a multiple of both tiles' width (128).
-    let shapes = [
+    let shapes: [(usize, usize, usize, usize); 6] = [
         (1, 1, 1, 0),
         (3, 5, 7, 0),
         (65, 33, 63, 0),
@@ -154,10 +154,16 @@ fn gemm_prologues() {
         (70, 64, 300, 128),
         (8200, 19, 130, 128),
     ];
-    for &(rows, k, n, ln_cols) in &shapes {
+    // Unaligned A (scalar loads), then A's offset, stride and k multiples of 4 where k is
+    // (vec4 loads; B's where n is too).
+    for (&(rows, k, n, ln_cols), aligned) in shapes.iter().flat_map(|s| [(s, false), (s, true)]) {
         for pool in [None, Some(3)] {
             let src_rows = rows * pool.unwrap_or(1);
-            let (a_ld, a_off) = (k + 3, 2);
+            let (a_ld, a_off) = if aligned {
+                (k.next_multiple_of(4) + 4, 4)
+            } else {
+                (k + 3, 2)
+            };
             // An offset and scale per row so the statistics matter.
             let mut a = rng.vec(a_off + src_rows * a_ld);
             for (i, v) in a.iter_mut().enumerate() {
@@ -177,7 +183,8 @@ fn gemm_prologues() {
                 lab.gemm_prologue(tile, rows, op, &w, &b, RELU, ln, ln_cols, pool)
             };
             let (got, written) = run(64);
-            let ctx = format!("gemm {rows}x{k}x{n} ln_cols {ln_cols} pool {pool:?}");
+            let ctx =
+                format!("gemm {rows}x{k}x{n} ln_cols {ln_cols} pool {pool:?} aligned {aligned}");
             assert!(
                 run(128) == (got.clone(), written.clone()),
                 "{ctx}: 64 vs 128 tiles"
@@ -228,6 +235,73 @@ fn gemm_prologues() {
                 close(&written, &normed, 1e-5, &format!("{ctx}: written A"));
             }
         }
+    }
+}
+
+/// The FFN's split-K (`ops::split_k`): `x = resid + a W^T + b` in slices, then the next
+/// GEMM's layer norm and product from the slices with `x` written back whole, against float64,
+/// on slice counts 1 to 4 (uneven last slices included) and every tile, bit for bit.
+#[test]
+fn gemm_split_k() {
+    let Some(lab) = lab() else { return };
+    let mut rng = Rng(0x5b1);
+    // (rows, k, n, n2)
+    let shapes = [
+        (1, 16, 4, 3),
+        (3, 40, 8, 5),
+        (70, 200, 64, 130),
+        (9, 1024, 36, 20),
+        (130, 70, 33, 8),
+    ];
+    for &(rows, k, n, n2) in &shapes {
+        let a = rng.vec(rows * k);
+        let (w, b) = (rng.vec(n * k), rng.vec(n));
+        let resid: Vec<f32> = rng.vec(rows * n).iter().map(|v| 3.0 * v + 1.0).collect();
+        let (w2, b2) = (rng.vec(n2 * n), rng.vec(n2));
+        let (g, beta) = (rng.vec(n), rng.vec(n));
+        let run = |tile| {
+            lab.gemm_split(
+                tile,
+                rows,
+                &a,
+                (&w, &b),
+                &resid,
+                (&w2, &b2),
+                (&g, &beta, 1e-5),
+            )
+        };
+        let (y, x) = run(64);
+        let ctx = format!("split {rows}x{k}x{n}x{n2}");
+        assert!(run(128) == (y.clone(), x.clone()), "{ctx}: 64 vs 128 tiles");
+        assert!(run(8) == (y.clone(), x.clone()), "{ctx}: 64 vs 8 tiles");
+        let mut xw = vec![0.0f64; rows * n];
+        for r in 0..rows {
+            for j in 0..n {
+                let mut v = b[j] as f64 + resid[r * n + j] as f64;
+                for kk in 0..k {
+                    v += a[r * k + kk] as f64 * w[j * k + kk] as f64;
+                }
+                xw[r * n + j] = v;
+            }
+        }
+        close(&x, &xw, 1e-5, &format!("{ctx}: x"));
+        let mut yw = vec![0.0f64; rows * n2];
+        for r in 0..rows {
+            let row = &xw[r * n..(r + 1) * n];
+            let mean = row.iter().sum::<f64>() / n as f64;
+            let var = row.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64;
+            let normed: Vec<f64> = (0..n)
+                .map(|j| (row[j] - mean) / (var + 1e-5).sqrt() * g[j] as f64 + beta[j] as f64)
+                .collect();
+            for i in 0..n2 {
+                let mut v = b2[i] as f64;
+                for j in 0..n {
+                    v += normed[j] * w2[i * n + j] as f64;
+                }
+                yw[r * n2 + i] = v.max(0.0);
+            }
+        }
+        close(&y, &yw, 1e-4, &format!("{ctx}: y"));
     }
 }
 

@@ -2,14 +2,15 @@
 //! the tiny configuration's whole device loop with every GEMM forced to one tile, then each
 //! other, and as the loop chooses them (narrow heads on the 8-wide tile), with
 //! every prologue and epilogue the loop uses (layer norms, write-through, the pose head's Z,
-//! anchor init's folded first layer, the max-pool, the decode). Its own test binary: the tile
-//! override is process-wide.
+//! anchor init's folded first layer, the max-pool, the decode, the FFN's split-K slices); and
+//! the vec4 loads of A and B give the bits of scalar loads. Its own test binary: the tile and
+//! load overrides are process-wide.
 #![cfg(feature = "wgpu")]
 
 mod common;
 
 use evadrive_engine::backend::wgpu::context::AdapterPolicy;
-use evadrive_engine::backend::wgpu::ops::force_gemm_tile;
+use evadrive_engine::backend::wgpu::ops::{force_gemm_tile, force_scalar_loads};
 use evadrive_engine::backend::wgpu::{PlanOptions, WgpuBackend};
 use evadrive_engine::loop_params::LoopParams;
 use evadrive_engine::{Model, SceneRequest};
@@ -48,4 +49,8 @@ fn tile_kernels_agree_end_to_end() {
         chosen == small,
         "the chosen tiles vs the 64 tile differ end to end"
     );
+    force_scalar_loads(true);
+    let scalar = plan(None);
+    force_scalar_loads(false);
+    assert!(scalar == chosen, "scalar vs vec4 loads differ end to end");
 }

@@ -8,8 +8,15 @@ use super::pipelines::OpRecorder;
 use super::pool::Set;
 use super::Net;
 
-/// Rewards of `jobs` jobs into `set.rewards` from `A_hat` in `set.normed`.
-pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize) {
+/// Rewards of `jobs` jobs into `rewards` (a buffer and the float of the first job) from `A_hat`
+/// in `set.normed`.
+pub fn record(
+    rec: &mut OpRecorder,
+    net: &Net,
+    set: &Set,
+    jobs: usize,
+    rewards: (&wgpu::Buffer, usize),
+) {
     let (d, w) = (&net.dims, &net.w);
     let cands = jobs * d.n;
     gemm_pro(
@@ -38,7 +45,7 @@ pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize) {
         w.critic2,
         cands,
         Mat::at(&set.critic_hidden, 0, d.dc),
-        Mat::at(&set.rewards, 0, crate::manifest::O),
+        Mat::at(rewards.0, rewards.1, crate::manifest::O),
         SIGMOID,
     );
 }

@@ -1,7 +1,7 @@
 //! The whole multi-round loop (paper or elitist) on the device: per chunk of scenes, encoding,
 //! then K rounds of network, elitist splice (rounds `t >= 1`) and Pareto step, each round's
-//! (spliced) tensors copied into history buffers on the device, from which the next round's
-//! splice reads its elites. Diffusion noise (float64 Box-Muller) and Gumbel noise come from the
+//! tensors written by the network straight into its rows of history buffers on the device
+//! (where the splice puts the elites and the next round's splice reads them). Diffusion noise (float64 Box-Muller) and Gumbel noise come from the
 //! contract's Philox generator on the host, like the conditioning vectors `c_t` and the
 //! critic's `pref_embed(wbar)`.
 //!
@@ -14,7 +14,7 @@
 
 use super::pipelines::OpRecorder;
 use super::pool::{self, Lease, Pool};
-use super::{pareto, record_round, scene, CallStats, Net, PlanOptions};
+use super::{pareto, record_round, scene, CallStats, Net, PlanOptions, RoundOut};
 use crate::error::DeviceFault;
 use crate::loop_params::LoopParams;
 use crate::manifest::O;
@@ -282,27 +282,33 @@ fn plan_sorted(
             let m0 = rec.mark();
             scene::encode(&mut rec, net, &set, s);
             let encode_ops = rec.counts(m0..rec.mark());
-            let (rb, cb) = ((s * span * 4) as u64, (s * n * O * 4) as u64);
             let mut round_ops = Vec::new();
             for (t, &a) in active.iter().enumerate() {
                 // The first `a` scenes (K > t) run this round; round t's history keeps stride `s`.
-                let (t64, ra, ca) = (t as u64, (a * span * 4) as u64, (a * n * O * 4) as u64);
                 // Round t's anchors are in its rows of the anchor history (the upload put
-                // round 0's there, round t-1's Pareto step the others); the history copies
-                // come after the Pareto step (which reads but does not change them), so the
-                // round is one compute pass.
+                // round 0's there, round t-1's Pareto step the others), and its Y1, T_pred
+                // and r go straight to its rows of the other histories, where the splice, the
+                // Pareto step and the readback find them: no copy, so every round of the
+                // chunk runs in the scene encoding's one compute pass.
                 let mt = rec.mark();
                 let anchors = (&set.hist_anchors, t * s * span);
-                record_round(&mut rec, net, &set, a, t * s * span, t * s * d.d, anchors);
+                let out = RoundOut::history(&set, d, t, s);
+                record_round(
+                    &mut rec,
+                    net,
+                    &set,
+                    a,
+                    t * s * span,
+                    t * s * d.d,
+                    anchors,
+                    out,
+                );
                 if d.elitist() && t > 0 {
                     pareto::splice(&mut rec, net, &set, a, s, t);
                 }
                 for _ in 0..=opts.pareto_repeat {
                     pareto::record(&mut rec, net, &set, a, s, t);
                 }
-                rec.copy(&set.y1, 0, &set.hist_y1, t64 * rb, ra);
-                rec.copy(&set.cand, 0, &set.hist_cand, t64 * rb, ra);
-                rec.copy(&set.rewards, 0, &set.hist_rewards, t64 * cb, ca);
                 round_ops.push(rec.counts(mt..rec.mark()));
             }
             let mut g = rec.build(&net.gpu, &net.pipes);

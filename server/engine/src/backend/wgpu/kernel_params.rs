@@ -50,6 +50,12 @@ pub struct GemmParams {
     pub e3_x: u32,
     /// LN only in the column tiles before `ln_cols` (0: all).
     pub ln_cols: u32,
+    /// Split-K: `k`'s per slice (0: unsplit) and the floats between the slices of C; the
+    /// slices of A to add and the floats between them.
+    pub k_split: u32,
+    pub c_zs: u32,
+    pub a_nz: u32,
+    pub a_zs: u32,
     pub _p1: u32,
     /// DECODE / EMBED3: pose offset and scale; ZOUT: `(c_a, c_s)`.
     pub f0: [f32; 4],
@@ -139,6 +145,11 @@ pub struct ParetoParams {
     pub tau_w: f32,
     /// Where the next anchors go in `anchors` (round `t + 1`'s first float).
     pub anchors_off: u32,
+    /// The round's first float of the rewards and the candidates (their history rows).
+    pub r_off: u32,
+    pub c_off: u32,
+    pub _p0: u32,
+    pub _p1: u32,
 }
 
 /// `kernels/splice.wgsl`.
@@ -155,6 +166,11 @@ pub struct SpliceParams {
     /// `(t-1) * stride`, the first Pareto output row of round `t-1`.
     pub pout_row: u32,
     pub _p0: u32,
+    /// Round `t`'s first float in the pose histories (`dst_off_r`: the rewards').
+    pub dst_off: u32,
+    pub dst_off_r: u32,
+    pub _p1: u32,
+    pub _p2: u32,
 }
 
 impl KernelParams for GemmParams {}
@@ -211,11 +227,11 @@ mod tests {
             _ => unreachable!(),
         };
         // Rust fields (an array of 4 floats is one WGSL vec4).
-        check::<GemmParams>("gemm_common", k("gemm_common"), 34);
+        check::<GemmParams>("gemm_common", k("gemm_common"), 38);
         check::<AttentionParams>("attention", k("attention"), 24);
         check::<LayerNormParams>("layernorm", k("layernorm"), 8);
         check::<PointwiseParams>("pointwise", k("pointwise"), 10);
-        check::<ParetoParams>("pareto", k("pareto"), 12);
-        check::<SpliceParams>("splice", k("splice"), 8);
+        check::<ParetoParams>("pareto", k("pareto"), 16);
+        check::<SpliceParams>("splice", k("splice"), 12);
     }
 }

@@ -35,7 +35,8 @@ impl KernelLab {
     pub fn buffer<T: bytemuck::Pod>(&self, data: &[T]) -> wgpu::Buffer {
         let bytes: &[u8] = bytemuck::cast_slice(data);
         let mut v = bytes.to_vec();
-        v.resize(v.len().max(4), 0);
+        // Whole vec4s, as the pool's buffers (the GEMM binds A and W as vec4 arrays).
+        v.resize(v.len().max(16).next_multiple_of(16), 0);
         self.gpu
             .device
             .create_buffer_init(&wgpu::util::BufferInitDescriptor {
@@ -47,9 +48,9 @@ impl KernelLab {
             })
     }
 
-    fn run(&self, rec: OpRecorder, out: &wgpu::Buffer) -> Vec<f32> {
-        let size = out.size();
-        f32s(&self.read(rec, &[(out, 0, size)])[0])
+    /// The first `floats` floats of `out` after `rec` (buffers are padded to whole vec4s).
+    fn run(&self, rec: OpRecorder, out: &wgpu::Buffer, floats: usize) -> Vec<f32> {
+        f32s(&self.read(rec, &[(out, 0, (floats * 4) as u64)])[0])
     }
 
     /// `submit_and_read`; a device fault fails the test or benchmark that uses the lab.
@@ -108,7 +109,7 @@ impl KernelLab {
             ops::Prologue::default(),
             tile,
         );
-        self.run(rec, &cb)
+        self.run(rec, &cb, c.data.len())
     }
 
     /// `gemm` (no extra vector) with an A prologue: the layer norm (gamma, beta, eps) of each
@@ -173,7 +174,99 @@ impl KernelLab {
             },
             tile,
         );
-        let got = self.read(rec, &[(&cb, 0, cb.size()), (&out, 0, out.size())]);
+        let (cl, ol) = ((rows * n * 4) as u64, (rows * k * 4) as u64);
+        let got = self.read(rec, &[(&cb, 0, cl), (&out, 0, ol)]);
+        (f32s(&got[0]), f32s(&got[1]))
+    }
+
+    /// Split-K as the FFN's second product runs it: `x = resid + a W^T + b` (`a [rows, k]`,
+    /// `W [n, k]`) written as `ops::split_k(k)` slices, then `y = relu(norm(x) W2^T + b2)`
+    /// (`W2 [n2, n]`, the layer norm's gamma, beta and eps) from the slices, with `x` written
+    /// back whole on the way. Returns `(y, x)`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn gemm_split(
+        &self,
+        tile: u32,
+        rows: usize,
+        a: &[f32],
+        (w, b): (&[f32], &[f32]),
+        resid: &[f32],
+        (w2, b2): (&[f32], &[f32]),
+        (g, beta, eps): (&[f32], &[f32], f32),
+    ) -> (Vec<f32>, Vec<f32>) {
+        let (n, k) = (b.len(), w.len() / b.len());
+        let n2 = b2.len();
+        let mut blob: Vec<f32> = Vec::new();
+        let mut push = |v: &[f32]| {
+            blob.resize(blob.len().next_multiple_of(4), 0.0);
+            let at = blob.len() as u32;
+            blob.extend_from_slice(v);
+            at
+        };
+        let t = |m: &[f32], rows_out: usize, cols: usize| -> Vec<f32> {
+            (0..rows_out * cols)
+                .map(|x| m[(x % rows_out) * cols + x / rows_out])
+                .collect()
+        };
+        let lin1 = Lin {
+            w: push(&t(w, n, k)),
+            b: push(b),
+            n_in: k as u32,
+            n_out: n as u32,
+        };
+        let lin2 = Lin {
+            w: push(&t(w2, n2, n)),
+            b: push(b2),
+            n_in: n as u32,
+            n_out: n2 as u32,
+        };
+        let ln = Ln {
+            g: push(g),
+            b: push(beta),
+        };
+        let wb = self.buffer(&blob);
+        let (ab, rb) = (self.buffer(a), self.buffer(resid));
+        let part = self.buffer(&vec![0.0f32; rows * n * ops::SPLIT_K as usize]);
+        let (yb, xb) = (
+            self.buffer(&vec![0.0f32; rows * n2]),
+            self.buffer(&vec![0.0f32; rows * n]),
+        );
+        let map = self.buffer(&[0u32]);
+        let (_, nz) = ops::split_k(k as u32);
+        let slices = Mat::at(&part, 0, n).slices(nz, rows * n);
+        let mut rec = OpRecorder::default();
+        let resid = Extra::Resid { buf: &rb, off: 0 };
+        let none = ops::Prologue::default();
+        let a = Mat::at(&ab, 0, k);
+        ops::gemm_full(
+            &mut rec, &wb, &map, lin1, rows, a, slices, 0, resid, none, tile,
+        );
+        let pro = ops::Prologue {
+            ln: Some((ln, eps)),
+            write_raw: Some(Mat::at(&xb, 0, n)),
+            ..Default::default()
+        };
+        let y = Mat::at(&yb, 0, n2);
+        ops::gemm_full(
+            &mut rec,
+            &wb,
+            &map,
+            lin2,
+            rows,
+            slices,
+            y,
+            ops::RELU,
+            Extra::None,
+            pro,
+            tile,
+        );
+        let got = self.read(
+            rec,
+            &[
+                (&yb, 0, (rows * n2 * 4) as u64),
+                (&xb, 0, (rows * n * 4) as u64),
+            ],
+        );
         (f32s(&got[0]), f32s(&got[1]))
     }
 
@@ -185,7 +278,7 @@ impl KernelLab {
         let mut rec = OpRecorder::default();
         let ln = Ln { g: 0, b: d as u32 };
         ops::layer_norm(&mut rec, &wb, ln, x.len() / d, d, eps, (&xb, 0), (&yb, 0));
-        self.run(rec, &yb)
+        self.run(rec, &yb, x.len())
     }
 
     /// Attention with `q [rows, heads dh]`, local `[k; v]` rows `[rows, 2 d]` (own `poses`
@@ -228,7 +321,7 @@ impl KernelLab {
             }),
             Mat::at(&ob, 0, d),
         );
-        self.run(rec, &ob)
+        self.run(rec, &ob, shape.rows * d)
     }
 
     /// `v[c, j] = max_p a[c, p, j]`.
@@ -248,7 +341,7 @@ impl KernelLab {
             [0.0; 4],
             [0.0; 4],
         );
-        self.run(rec, &yb)
+        self.run(rec, &yb, n)
     }
 
     /// The Pareto kernel on rewards `[scenes, n, 5]` for the last round of K = 1 (no guidance):
@@ -281,6 +374,10 @@ impl KernelLab {
             elitist: 0,
             tau_w: 1.0,
             anchors_off: 0,
+            r_off: 0,
+            c_off: 0,
+            _p0: 0,
+            _p1: 0,
         };
         let mut rec = OpRecorder::default();
         rec.dispatch(
@@ -289,7 +386,7 @@ impl KernelLab {
             &[&rb, &dummy, &dummy, &ib, &anchors, &pout],
             scenes as u32,
         );
-        let out = u32s(&self.read(rec, &[(&pout, 0, pout.size())])[0]);
+        let out = u32s(&self.read(rec, &[(&pout, 0, (scenes * ol * 4) as u64)])[0]);
         out.chunks_exact(ol)
             .map(|o| {
                 let crowd = o[n..2 * n].iter().map(|&b| f32::from_bits(b)).collect();

@@ -356,7 +356,16 @@ impl Backend for WgpuBackend {
             write(&net.gpu, &set.eps, &noise);
             write(&net.gpu, &set.ctab, &ctab);
             let mut rec = OpRecorder::default();
-            record_round(&mut rec, net, &set, n, 0, 0, (&set.anchors, 0));
+            record_round(
+                &mut rec,
+                net,
+                &set,
+                n,
+                0,
+                0,
+                (&set.anchors, 0),
+                RoundOut::scratch(&set),
+            );
             let len = (n * d.n * d.p * 3 * 4) as u64;
             let out = submit_and_read(
                 &net.gpu,
@@ -381,8 +390,43 @@ impl Backend for WgpuBackend {
     }
 }
 
+/// Where a round writes `Y1`, `T_pred` (`P x 3` floats a candidate) and `r` (`O` a candidate):
+/// a buffer and the float of its first job in each. The host loop reads a round's results from
+/// the set's scratch buffers; the device loop has the network write round `t`'s rows of the
+/// history buffers directly (the Pareto step and the next round's splice read them there), so
+/// no copy ends a round's pass.
+#[derive(Clone, Copy)]
+pub struct RoundOut<'a> {
+    pub y1: (&'a wgpu::Buffer, usize),
+    pub cand: (&'a wgpu::Buffer, usize),
+    pub rewards: (&'a wgpu::Buffer, usize),
+}
+
+impl<'a> RoundOut<'a> {
+    /// The set's scratch buffers, from their start.
+    pub fn scratch(set: &'a pool::Set) -> Self {
+        RoundOut {
+            y1: (&set.y1, 0),
+            cand: (&set.cand, 0),
+            rewards: (&set.rewards, 0),
+        }
+    }
+
+    /// Round `t`'s rows of the histories, `stride` scenes per round.
+    pub fn history(set: &'a pool::Set, dims: &Dims, t: usize, stride: usize) -> Self {
+        let cands = t * stride * dims.n;
+        RoundOut {
+            y1: (&set.hist_y1, cands * dims.p * 3),
+            cand: (&set.hist_cand, cands * dims.p * 3),
+            rewards: (&set.hist_rewards, cands * O),
+        }
+    }
+}
+
 /// Actor and critic of one round for `jobs` jobs whose anchors, noise, scene map and
-/// conditioning are in `set` (noise from float `eps_off`, `c_t` from float `ct_off`).
+/// conditioning are in `set` (noise from float `eps_off`, `c_t` from float `ct_off`), its
+/// results to `out`.
+#[allow(clippy::too_many_arguments)]
 fn record_round(
     rec: &mut OpRecorder,
     net: &Net,
@@ -391,9 +435,10 @@ fn record_round(
     eps_off: usize,
     ct_off: usize,
     anchors: (&wgpu::Buffer, usize),
+    out: RoundOut<'_>,
 ) {
     anchor_init::record(rec, net, set, jobs, ct_off, anchors);
-    stage1::record(rec, net, set, jobs, eps_off);
-    stage2::record(rec, net, set, jobs);
-    critic::record(rec, net, set, jobs);
+    stage1::record(rec, net, set, jobs, eps_off, out.y1);
+    stage2::record(rec, net, set, jobs, out.cand);
+    critic::record(rec, net, set, jobs, out.rewards);
 }

@@ -8,9 +8,9 @@ use super::Net;
 use crate::manifest::O;
 
 /// Ranks, front, crowding, guidance, elites, next anchors and (last round) the final pick of
-/// round `t` for the first `jobs` scenes; results land in `set.pout` (`stride` scenes per
-/// round), the next anchors in round `t + 1`'s rows of `set.hist_anchors` (where that round's
-/// anchor init reads them).
+/// round `t` for the first `jobs` scenes, from round `t`'s rows of the reward and candidate
+/// histories (`stride` scenes per round); results land in `set.pout`, the next anchors in
+/// round `t + 1`'s rows of `set.hist_anchors` (where that round's anchor init reads them).
 pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize, stride: usize, t: usize) {
     let d = &net.dims;
     let params = ParetoParams {
@@ -26,13 +26,17 @@ pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize, stride: u
         elitist: d.elitist() as u32,
         tau_w: d.tau_preference as f32,
         anchors_off: ((t + 1) * stride * d.n * d.p * 3) as u32,
+        r_off: (t * stride * d.n * O) as u32,
+        c_off: (t * stride * d.n * d.p * 3) as u32,
+        _p0: 0,
+        _p1: 0,
     };
     rec.dispatch(
         Kernel::Pareto,
         params.words(),
         &[
-            &set.rewards,
-            &set.cand,
+            &set.hist_rewards,
+            &set.hist_cand,
             &set.gumbel,
             &set.info,
             &set.hist_anchors,
@@ -43,8 +47,9 @@ pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize, stride: u
 }
 
 /// Round `t >= 1` of the elitist loop: slots `n < E'` of the first `jobs` scenes take round
-/// `t-1`'s elite rows of `Y1`, `T_pred` and `r` from the history buffers (`stride` scenes per
-/// round), before they are recorded as round `t`'s; one dispatch for the three.
+/// `t-1`'s elite rows of `Y1`, `T_pred` and `r`, in place in the history buffers (`stride`
+/// scenes per round; round `t`'s rows are where the network wrote them); one dispatch for the
+/// three.
 pub fn splice(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize, stride: usize, t: usize) {
     let d = &net.dims;
     let span = d.p * 3;
@@ -57,20 +62,16 @@ pub fn splice(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize, stride: u
         src_off_r: ((t - 1) * stride * d.n * O) as u32,
         pout_row: ((t - 1) * stride) as u32,
         _p0: 0,
+        dst_off: (t * stride * d.n * span) as u32,
+        dst_off_r: (t * stride * d.n * O) as u32,
+        _p1: 0,
+        _p2: 0,
     };
     let floats = (jobs * d.n * (2 * span + O)) as u32;
     rec.dispatch(
         Kernel::Splice,
         params.words(),
-        &[
-            &set.hist_y1,
-            &set.hist_cand,
-            &set.hist_rewards,
-            &set.pout,
-            &set.y1,
-            &set.cand,
-            &set.rewards,
-        ],
+        &[&set.hist_y1, &set.hist_cand, &set.hist_rewards, &set.pout],
         floats.div_ceil(256),
     );
 }

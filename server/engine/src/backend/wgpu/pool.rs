@@ -2,6 +2,7 @@
 //! and gives it back when its results are read (or its encoded scenes are dropped).
 
 use super::context::{Gpu, GpuError};
+use super::ops::SPLIT_K;
 use super::pipelines::Graph;
 use super::Dims;
 use crate::error::DeviceFault;
@@ -67,6 +68,9 @@ pub struct Set {
     pub kva: wgpu::Buffer,
     /// The FFN's hidden layer.
     pub ffn_hidden: wgpu::Buffer,
+    /// The split-K slices of the FFN's second product (`ops::SPLIT_K` of them at most), which
+    /// the next GEMM adds as it loads them.
+    pub ffn_part: wgpu::Buffer,
     pub y1: wgpu::Buffer,
     pub cand: wgpu::Buffer,
     /// The critic's hidden layer.
@@ -119,6 +123,7 @@ pub fn per_scene(d: &Dims) -> Vec<(&'static str, usize)> {
             rows * (1 + 2 * d.n1) * d.d,
         ),
         ("FFN hidden", rows * d.ffn.max(d.d)),
+        ("FFN split-K slices", rows * SPLIT_K as usize * d.d),
         ("Gumbel noise", d.k_max * d.n * d.n),
         ("round history and noise", d.k_max * rows * 3),
         ("Pareto outputs", d.k_max * out_len(d.n)),
@@ -154,7 +159,8 @@ impl Set {
         let buf = |floats: usize| {
             gpu.device.create_buffer(&wgpu::BufferDescriptor {
                 label: None,
-                size: (floats.max(1) * 4) as u64,
+                // Whole vec4s: the GEMM binds its A as an array of them.
+                size: (floats.max(1).next_multiple_of(4) * 4) as u64,
                 usage: wgpu::BufferUsages::STORAGE
                     | wgpu::BufferUsages::COPY_SRC
                     | wgpu::BufferUsages::COPY_DST,
@@ -185,6 +191,7 @@ impl Set {
             qkv: buf(rows * 3 * d.d),
             kva: buf(rows * (1 + 2 * d.n1) * d.d),
             ffn_hidden: buf(rows * d.ffn.max(d.d)),
+            ffn_part: buf(rows * SPLIT_K as usize * d.d),
             y1: buf(rows * 3),
             cand: buf(rows * 3),
             critic_hidden: buf(cap * d.n * d.dc),

@@ -7,8 +7,8 @@
 //! layer's keys and values of `A0` and layer 0's queries come from one stacked product.
 
 use super::ops::{
-    attention, gemm_pro, gemm_tile, linear, scene_kv, AttnShape, Extra, Kv, Mat, Prologue, ZOut,
-    ACCUMULATE, RELU,
+    attention, gemm_pro, gemm_tile, linear, scene_kv, split_k, AttnShape, Extra, Kv, Mat, Prologue,
+    ZOut, ACCUMULATE, RELU,
 };
 use super::pipelines::OpRecorder;
 use super::pool::Set;
@@ -16,7 +16,18 @@ use super::scene::stage1_kv_off;
 use super::weights::{Layer, Lin, Ln};
 use super::Net;
 
-/// `c = epilogue(norm(a) W + b)`, `norm(a)` also into `write` where given.
+/// How a normalising GEMM writes its A out (by the first column tile's workgroups).
+#[derive(Clone, Copy)]
+pub enum WriteA<'a> {
+    No,
+    /// `norm(a)`.
+    Normed(Mat<'a>),
+    /// `a` itself: where the residual stream `a`, a split-K product's slices, becomes one
+    /// tensor again for the layer's later residual updates.
+    Raw(Mat<'a>),
+}
+
+/// `c = epilogue(norm(a) W + b)`, with `write`.
 #[allow(clippy::too_many_arguments)]
 pub fn normed(
     rec: &mut OpRecorder,
@@ -27,8 +38,13 @@ pub fn normed(
     a: Mat<'_>,
     c: Mat<'_>,
     flags: u32,
-    write: Option<Mat<'_>>,
+    write: WriteA<'_>,
 ) {
+    let (write, write_raw) = match write {
+        WriteA::No => (None, None),
+        WriteA::Normed(m) => (Some(m), None),
+        WriteA::Raw(m) => (None, Some(m)),
+    };
     gemm_pro(
         rec,
         &net.w.buf,
@@ -42,22 +58,28 @@ pub fn normed(
         Prologue {
             ln: Some((ln, net.dims.eps)),
             write,
+            write_raw,
             ..Default::default()
         },
     );
 }
 
 /// A layer's residual updates after its attention (output in `set.attn_out`): `x = from + o W_o + b`
-/// (`from` is `x` itself, or `A0` in stage I's first layer), then `x += FFN(norm2(x))`.
-pub fn finish_layer(
+/// (`from` is `x` itself, or `A0` in stage I's first layer), then `x + FFN(norm2(x))`, returned
+/// as the split-K slices of the FFN's second product in `set.ffn_part` (the first slice holds
+/// `x` and the bias): the next GEMM adds them as it loads its A, and writes the sum back to
+/// `x` where later layers need it (`WriteA::Raw`). The split keeps a small batch's product
+/// over the FFN width (1024 in the paper configuration) spread over `SPLIT_K` times the
+/// workgroups; it is used at every batch size, so the bits stay batch-invariant.
+pub fn finish_layer<'a>(
     rec: &mut OpRecorder,
     net: &Net,
-    set: &Set,
+    set: &'a Set,
     layer: &Layer,
     rows: usize,
     x: &wgpu::Buffer,
     from: &wgpu::Buffer,
-) {
+) -> Mat<'a> {
     let d = &net.dims;
     let (o, xm) = (Mat::at(&set.attn_out, 0, d.d), Mat::at(x, 0, d.d));
     if from == x {
@@ -77,14 +99,36 @@ pub fn finish_layer(
         xm,
         hidden,
         RELU,
-        None,
+        WriteA::No,
     );
-    linear(rec, net, set, layer.down, rows, hidden, xm, ACCUMULATE);
+    let (_, nz) = split_k(layer.down.n_in);
+    let part = Mat::at(&set.ffn_part, 0, d.d).slices(nz, rows * d.d);
+    let resid = Extra::Resid { buf: x, off: 0 };
+    super::ops::gemm(
+        rec,
+        &net.w.buf,
+        &set.rowmap,
+        layer.down,
+        rows,
+        hidden,
+        part,
+        0,
+        resid,
+    );
+    part
 }
 
-/// Stage I of `jobs` jobs from `A0` in `set.a0`; `X` ends in `set.stage1_x`, `Y1` in `set.y1`, and
+/// Stage I of `jobs` jobs from `A0` in `set.a0`; `X` ends in `set.stage1_x`, `Y1` in `y1` (a
+/// buffer and the float of the first job), and
 /// stage II's `Z` (from `A_AR`, `Y1` and the noise at float `eps_off` of `set.eps`) in `set.stage2_z`.
-pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize, eps_off: usize) {
+pub fn record(
+    rec: &mut OpRecorder,
+    net: &Net,
+    set: &Set,
+    jobs: usize,
+    eps_off: usize,
+    y1: (&wgpu::Buffer, usize),
+) {
     let (d, w) = (&net.dims, &net.w);
     let rows = jobs * d.n * d.p;
     let shape = AttnShape {
@@ -131,6 +175,8 @@ pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize, eps_off: 
             0,
         );
     }
+    // X as its next reader loads it: A0, then each layer's split-K slices.
+    let mut x = Mat::at(&set.a0, 0, d.d);
     for (i, layer) in w.stage1.iter().enumerate() {
         let input = if i == 0 { &set.a0 } else { &set.stage1_x };
         let q = if i == 0 {
@@ -139,16 +185,22 @@ pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize, eps_off: 
             Mat::at(&set.qkv, 0, d.d)
         };
         if i > 0 || !stacked {
+            // Layer i > 0 also writes X back whole (the layer's residual updates add to it).
+            let write = if i > 0 {
+                WriteA::Raw(Mat::at(&set.stage1_x, 0, d.d))
+            } else {
+                WriteA::No
+            };
             normed(
                 rec,
                 net,
                 set,
                 (layer.norm1, layer.attn.q),
                 rows,
-                Mat::at(input, 0, d.d),
+                x,
                 q,
                 0,
-                None,
+                write,
             );
         }
         let off = stage1_kv_off(net, set, i);
@@ -169,13 +221,8 @@ pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize, eps_off: 
             Some(scene_kv(net, set, off, d.mh + d.l)),
             Mat::at(&set.attn_out, 0, d.d),
         );
-        finish_layer(rec, net, set, layer, rows, &set.stage1_x, input);
+        x = finish_layer(rec, net, set, layer, rows, &set.stage1_x, input);
     }
-    let x = if w.stage1.is_empty() {
-        &set.a0
-    } else {
-        &set.stage1_x
-    };
     // Y1 = pose_head(norm(X)); its epilogue starts stage II: Z = A_AR + pose_embed(x_t) + ...
     gemm_pro(
         rec,
@@ -183,8 +230,8 @@ pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize, eps_off: 
         &set.rowmap,
         w.pose_head,
         rows,
-        Mat::at(x, 0, d.d),
-        Mat::at(&set.y1, 0, 3),
+        x,
+        Mat::at(y1.0, y1.1, 3),
         0,
         Extra::None,
         Prologue {

@@ -12,12 +12,18 @@ use super::ops::{
 use super::pipelines::OpRecorder;
 use super::pool::Set;
 use super::scene::cross_kv_off;
-use super::stage1::{finish_layer, normed};
+use super::stage1::{finish_layer, normed, WriteA};
 use super::Net;
 
 /// Stage II of `jobs` jobs from `Z` in `set.stage2_z` (stage I's pose head wrote it): `A_hat` ends in
-/// `set.normed`, `T_pred` in `set.cand`.
-pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize) {
+/// `set.normed`, `T_pred` in `cand` (a buffer and the float of the first job).
+pub fn record(
+    rec: &mut OpRecorder,
+    net: &Net,
+    set: &Set,
+    jobs: usize,
+    cand: (&wgpu::Buffer, usize),
+) {
     let (d, w, wb) = (&net.dims, &net.w, &net.w.buf);
     let rows = jobs * d.n * d.p;
     let shape = AttnShape {
@@ -36,7 +42,7 @@ pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize) {
         Mat::at(&set.stage2_z, 0, d.d),
         Mat::at(&set.qkv, 0, d.d),
         0,
-        None,
+        WriteA::No,
     );
     let off = cross_kv_off(net, set);
     attention(
@@ -54,17 +60,21 @@ pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize) {
     );
     linear(rec, net, set, w.cross.o, rows, o, zm, ACCUMULATE);
 
-    for layer in &w.decoder {
+    // Z as its next reader loads it: whole after MHCA_S, then each layer's split-K slices,
+    // which the next layer's first GEMM writes back whole.
+    let mut z = zm;
+    for (i, layer) in w.decoder.iter().enumerate() {
+        let write = if i > 0 { WriteA::Raw(zm) } else { WriteA::No };
         normed(
             rec,
             net,
             set,
             (layer.norm1, layer.attn.qkv),
             rows,
-            zm,
+            z,
             Mat::at(&set.qkv, 0, 3 * d.d),
             0,
-            None,
+            write,
         );
         attention(
             rec,
@@ -83,7 +93,7 @@ pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize) {
             None,
             Mat::at(&set.attn_out, 0, d.d),
         );
-        finish_layer(rec, net, set, layer, rows, &set.stage2_z, &set.stage2_z);
+        z = finish_layer(rec, net, set, layer, rows, &set.stage2_z, &set.stage2_z);
     }
     // A_hat = norm(Z) into set.normed on the way (the critic pools it).
     normed(
@@ -92,10 +102,10 @@ pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize) {
         set,
         (w.s2_norm, w.head0),
         rows,
-        zm,
+        z,
         Mat::at(&set.attn_out, 0, d.d),
         RELU,
-        Some(Mat::at(&set.normed, 0, d.d)),
+        WriteA::Normed(Mat::at(&set.normed, 0, d.d)),
     );
     gemm_pro(
         rec,
@@ -104,7 +114,7 @@ pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize) {
         w.head2,
         rows,
         Mat::at(&set.attn_out, 0, d.d),
-        Mat::at(&set.cand, 0, 3),
+        Mat::at(cand.0, cand.1, 3),
         0,
         Extra::None,
         Prologue {

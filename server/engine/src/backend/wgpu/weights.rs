@@ -81,7 +81,10 @@ struct Blob {
 }
 
 impl Blob {
+    /// `v` from a float offset that is a multiple of 4 (so a GEMM's vec4 loads of W^T rows
+    /// are aligned), the buffer a whole number of vec4s.
     fn push(&mut self, v: &[f32]) -> u32 {
+        self.data.resize(self.data.len().next_multiple_of(4), 0.0);
         let at = self.data.len() as u32;
         self.data.extend_from_slice(v);
         at
@@ -261,6 +264,7 @@ impl DevWeights {
                 mapped_at_creation: false,
             }),
         };
+        bl.data.resize(bl.data.len().next_multiple_of(4), 0.0);
         let bytes = (bl.data.len() * 4) as u64;
         if bytes > gpu.max_binding() {
             return Err(GpuError(format!(

@@ -1,7 +1,8 @@
 // C[r, j] = epilogue(sum_k A[r, k] W^T[k, j] + bias[j]) for a row-major A with grouped rows.
 // 64x64 output tile per workgroup, 16 x 16 threads with a 4 x 4 register block each,
-// K in steps of 16 through workgroup memory. Every output sums k = 0..K-1 in order, so a row's
-// bits never depend on how many rows the call has (batch invariance).
+// K in steps of 16 through workgroup memory. Every output sums k = 0..K-1 in order (split-K: each
+// slice's k in order, the slices added in order by the reader), so a row's bits never depend
+// on how many rows the call has (batch invariance).
 
 // Parameters, bindings, fetch_tiles, stash_tiles and store: gemm_common.wgsl, appended by pipelines.rs.
 
@@ -17,16 +18,18 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let origin = tile_origin(wid, nwg);
     let m0 = origin.x;
     let n0 = origin.y;
+    let kb = origin.z;
+    let ke = origin.w;
     if (m0 >= p.rows) { return; }
     let tx = lid.x;
     let ty = lid.y;
     if (ln_on(n0)) { ln_stats(li, m0); }
     var acc: array<vec4<f32>, 4>;
-    var f = fetch_tiles(li, m0, n0, 0u);
-    for (var k0 = 0u; k0 < p.k; k0 += BK) {
+    var f = fetch_tiles(li, m0, n0, kb, ke);
+    for (var k0 = kb; k0 < ke; k0 += BK) {
         stash_tiles(li, f);
         workgroupBarrier();
-        if (k0 + BK < p.k) { f = fetch_tiles(li, m0, n0, k0 + BK); }
+        if (k0 + BK < ke) { f = fetch_tiles(li, m0, n0, k0 + BK, ke); }
         for (var kk = 0u; kk < BK; kk++) {
             let av = as_[kk * AS + ty];
             let bv = bs[kk * 16u + tx];
@@ -43,7 +46,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         for (var q = 0u; q < 4u; q++) {
             let j = n0 + tx * 4u + q;
             if (j >= p.n) { break; }
-            store(r, j, acc[i][q]);
+            store_slice(r, j, acc[i][q], kb);
         }
     }
     if ((p.flags & ZOUT) != 0u) { zout(li, m0); }

@@ -17,16 +17,18 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let origin = tile_origin(wid, nwg);
     let m0 = origin.x;
     let n0 = origin.y;
+    let kb = origin.z;
+    let ke = origin.w;
     if (m0 >= p.rows) { return; }
     let tx = lid.x;
     let ty = lid.y;
     if (ln_on(n0)) { ln_stats(li, m0); }
     var acc: array<vec4<f32>, 16>; // [row i][column quad h]: acc[i * 2 + h]
-    var f = fetch_tiles(li, m0, n0, 0u);
-    for (var k0 = 0u; k0 < p.k; k0 += BK) {
+    var f = fetch_tiles(li, m0, n0, kb, ke);
+    for (var k0 = kb; k0 < ke; k0 += BK) {
         stash_tiles(li, f);
         workgroupBarrier();
-        if (k0 + BK < p.k) { f = fetch_tiles(li, m0, n0, k0 + BK); }
+        if (k0 + BK < ke) { f = fetch_tiles(li, m0, n0, k0 + BK, ke); }
         for (var kk = 0u; kk < BK; kk++) {
             let a0 = as_[kk * AS + ty];
             let a1 = as_[kk * AS + 16u + ty];
@@ -47,7 +49,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         for (var q = 0u; q < 8u; q++) {
             let j = n0 + select(64u + tx * 4u + q - 4u, tx * 4u + q, q < 4u);
             if (j >= p.n) { continue; }
-            store(r, j, acc[i * 2u + q / 4u][q % 4u]);
+            store_slice(r, j, acc[i * 2u + q / 4u][q % 4u], kb);
         }
     }
     if ((p.flags & ZOUT) != 0u) { zout(li, m0); }

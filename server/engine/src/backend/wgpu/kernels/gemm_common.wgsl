@@ -19,15 +19,21 @@ struct Params {
     e_off: u32, e3_w: u32, e3_b: u32, e3_x: u32,
     // LN only in the column tiles before ln_cols (0: all), a multiple of both tiles' width:
     // products of a row's normalised and raw A stacked in one dispatch.
-    ln_cols: u32, _p1: u32,
+    ln_cols: u32,
+    // Split-K (see k_range): each workgroup sums one slice of k_split k's; slice z > 0 stores
+    // its raw sum z c_zs floats after C, slice 0 the whole epilogue. The reader of such a
+    // product sums its a_nz slices, a_zs floats apart (a_at).
+    k_split: u32, c_zs: u32, a_nz: u32, a_zs: u32, _p1: u32,
     // DECODE / EMBED3: pose offset and scale; ZOUT: (c_a, c_s).
     f0: vec4<f32>, f1: vec4<f32>,
 }
 
 // Binding 0 (`pu`), `p` and `load_params`: prelude.wgsl, prepended by pipelines.rs.
-@group(0) @binding(1) var<storage, read> a: array<f32>;
+// A and the weights are bound as vec4s for the whole-vec4 loads of A4 and B4; af and wf read
+// one float (the host sizes every buffer to a whole number of vec4s).
+@group(0) @binding(1) var<storage, read> a: array<vec4<f32>>;
 // W^T [k, n] at w_off and bias [n] at b_off (the weights buffer).
-@group(0) @binding(2) var<storage, read> w: array<f32>;
+@group(0) @binding(2) var<storage, read> w: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read> extra: array<f32>;
 @group(0) @binding(4) var<storage, read> rowmap: array<u32>;
 @group(0) @binding(5) var<storage, read_write> c: array<f32>;
@@ -55,6 +61,15 @@ const POOL: u32 = 4096u;
 // A[r, kk] = relu(sum_c norm(a[r, c]) w[e3_w + c k + kk] + w[e3_b + kk] + extra[e3_x + rowmap[r / x_div] k + kk]):
 // anchor init's first layer (K = 3) computed as the second one loads it.
 const EMBED3: u32 = 8192u;
+// The raw A (the sum of its split-K slices, before any layer norm) written to aout too, by the
+// workgroups of the first column tile: where a split product's reader materialises it.
+const WRAW: u32 = 32768u;
+// Loads (same values, same arithmetic, so the same bits): A4, each thread's 4 A values of a
+// K step are 4 consecutive k of one row, one vec4 load (A's offset, row stride and k multiples
+// of 4; no POOL or EMBED3); B4, each thread's 4 B columns one vec4 load (w_off and n multiples
+// of 4).
+const A4: u32 = 65536u;
+const B4: u32 = 131072u;
 // After the store (N <= BN: the workgroup holds its rows' whole outputs C, the stage-I pose
 // head): Z = LN(A) + (f0.x C + f0.y extra[e_off + r 3 + c]) W_e + b_e + w[pos_off + (r % pos_mod) k + j]
 // into aout, W_e^T [3, k] at e3_w, b_e at e3_b (stage II's noising step, pose embedding and
@@ -72,10 +87,39 @@ var<workgroup> ln_part: array<f32, 512>;
 var<workgroup> ln_mean: array<f32, 128>;
 var<workgroup> ln_rstd: array<f32, 128>;
 
-// The workgroup's output tile: its first row and first column.
-fn tile_origin(wid: vec3<u32>, nwg: vec3<u32>) -> vec2<u32> {
-    let tile = wid.x + wid.y * nwg.x;
-    return vec2<u32>((tile / p.tiles_n) * BM, (tile % p.tiles_n) * BN);
+// The workgroup's output tile (its first row and first column) and its range [kb, ke) of k.
+// Split-K (k_split > 0, a multiple of both tiles' BK): consecutive workgroups take the
+// ceil(k / k_split) slices of one tile, so a small batch fills more of the GPU; each slice
+// sums its k's in order, and the reader adds the slices in order (a_at), whatever the batch,
+// so the bits stay batch-invariant and equal between the tiles.
+fn tile_origin(wid: vec3<u32>, nwg: vec3<u32>) -> vec4<u32> {
+    var tile = wid.x + wid.y * nwg.x;
+    var kb = 0u;
+    var ke = p.k;
+    if (p.k_split != 0u) {
+        let nz = (p.k + p.k_split - 1u) / p.k_split;
+        kb = (tile % nz) * p.k_split;
+        ke = min(kb + p.k_split, p.k);
+        tile = tile / nz;
+    }
+    return vec4<u32>((tile / p.tiles_n) * BM, (tile % p.tiles_n) * BN, kb, ke);
+}
+
+fn af(i: u32) -> f32 { return a[i >> 2u][i & 3u]; }
+fn wf(i: u32) -> f32 { return w[i >> 2u][i & 3u]; }
+
+// Float i of A: the sum of its a_nz split-K slices in slice order (the float itself unsplit).
+fn a_at(i: u32) -> f32 {
+    var v = af(i);
+    for (var z = 1u; z < p.a_nz; z++) { v += af(i + z * p.a_zs); }
+    return v;
+}
+
+// Floats i..i+3 of A (i a multiple of 4) as a_at: the same additions, a vec4 at a time.
+fn a_at4(i: u32) -> vec4<f32> {
+    var v = a[i >> 2u];
+    for (var z = 1u; z < p.a_nz; z++) { v += a[(i + z * p.a_zs) >> 2u]; }
+    return v;
 }
 
 fn a_index(r: u32, kk: u32) -> u32 {
@@ -100,7 +144,7 @@ fn row_sums(li: u32, m0: u32, centred: bool) {
             if (centred) { mean = ln_mean[mm]; }
             let base = a_index(r, 0u);
             for (var kk = e % 4u; kk < p.k; kk += 4u) {
-                let x = a[base + kk];
+                let x = a_at(base + kk);
                 if (centred) { let d = x - mean; s += d * d; } else { s += x; }
             }
         }
@@ -140,21 +184,26 @@ fn ln_on(n0: u32) -> bool {
 fn a_value(r: u32, kg: u32, mm: u32, n0: u32) -> f32 {
     let f = p.flags;
     if ((f & POOL) != 0u) {
-        var m = a[a_index(r * p.pool, kg)];
-        for (var q = 1u; q < p.pool; q++) { m = max(m, a[a_index(r * p.pool + q, kg)]); }
+        var m = a_at(a_index(r * p.pool, kg));
+        for (var q = 1u; q < p.pool; q++) { m = max(m, a_at(a_index(r * p.pool + q, kg))); }
         return m;
     }
     if ((f & EMBED3) != 0u) {
         var s = 0.0;
         for (var q = 0u; q < 3u; q++) {
-            s = fma(norm_pose(a[a_index(r, q)], q), w[p.e3_w + q * p.k + kg], s);
+            s = fma(norm_pose(a_at(a_index(r, q)), q), wf(p.e3_w + q * p.k + kg), s);
         }
-        var v = s + w[p.e3_b + kg];
+        var v = s + wf(p.e3_b + kg);
         v += extra[p.e3_x + rowmap[r / p.x_div] * p.k + kg];
         return max(v, 0.0);
     }
-    var v = a[a_index(r, kg)];
-    if (ln_on(n0)) { v = (v - ln_mean[mm]) * ln_rstd[mm] * w[p.ln_g + kg] + w[p.ln_b + kg]; }
+    return ln_apply(a_at(a_index(r, kg)), kg, mm, n0);
+}
+
+// The LN prologue on a raw A value (unchanged where the tile does not normalise).
+fn ln_apply(x: f32, kg: u32, mm: u32, n0: u32) -> f32 {
+    var v = x;
+    if (ln_on(n0)) { v = (v - ln_mean[mm]) * ln_rstd[mm] * wf(p.ln_g + kg) + wf(p.ln_b + kg); }
     return v;
 }
 
@@ -166,8 +215,23 @@ struct Fetched {
     b: vec4<f32>, // B's 4 columns at (li / (BN / 4), li % (BN / 4))
 }
 
-fn fetch_tiles(li: u32, m0: u32, n0: u32, k0: u32) -> Fetched {
+fn fetch_tiles(li: u32, m0: u32, n0: u32, k0: u32, ke: u32) -> Fetched {
     var f: Fetched;
+    if ((p.flags & A4) != 0u) {
+        // A tile: row li / (BK / 4), k's kq..kq+3, one vec4 (ke and k multiples of 4).
+        let mm = li / (BK / 4u);
+        let kq = (li % (BK / 4u)) * 4u;
+        let r = m0 + mm;
+        let kg = k0 + kq;
+        if (r < p.rows && kg < ke) {
+            let raw = a_at4(a_index(r, kg));
+            for (var q = 0u; q < 4u; q++) { f.a[q] = ln_apply(raw[q], kg + q, mm, n0); }
+            if (n0 == 0u && (p.flags & (WT | WRAW)) != 0u) {
+                let out = select(f.a, raw, (p.flags & WRAW) != 0u);
+                for (var q = 0u; q < 4u; q++) { aout[p.wt_off + r * p.wt_ld + kg + q] = out[q]; }
+            }
+        }
+    } else {
     // A tile: 1024 values, 4 per thread, read along k (coalesced).
     for (var i = 0u; i < 4u; i++) {
         let e = li + i * 256u;
@@ -175,20 +239,26 @@ fn fetch_tiles(li: u32, m0: u32, n0: u32, k0: u32) -> Fetched {
         let r = m0 + mm;
         let kg = k0 + e % BK;
         var v = 0.0;
-        if (r < p.rows && kg < p.k) {
+        if (r < p.rows && kg < ke) {
             v = a_value(r, kg, mm, n0);
             if ((p.flags & WT) != 0u && n0 == 0u) { aout[p.wt_off + r * p.wt_ld + kg] = v; }
+            if ((p.flags & WRAW) != 0u && n0 == 0u) { aout[p.wt_off + r * p.wt_ld + kg] = a_at(a_index(r, kg)); }
         }
         f.a[i] = v;
+    }
     }
     // B tile: BK x BN, one vec4 (4 columns) per thread (the first 16 of gemm_small's, all of
     // the square tiles': BK BN / 4 = 256).
     let kg = k0 + li / (BN / 4u);
     let jj = (li % (BN / 4u)) * 4u;
-    if (kg < p.k && li < BK * BN / 4u) {
+    if (kg < ke && li < BK * BN / 4u) {
         let base = p.w_off + kg * p.n + n0 + jj;
-        for (var q = 0u; q < 4u; q++) {
-            if (n0 + jj + q < p.n) { f.b[q] = w[base + q]; }
+        if ((p.flags & B4) != 0u) {
+            if (n0 + jj < p.n) { f.b = w[base >> 2u]; }
+        } else {
+            for (var q = 0u; q < 4u; q++) {
+                if (n0 + jj + q < p.n) { f.b[q] = wf(base + q); }
+            }
         }
     }
     return f;
@@ -197,10 +267,16 @@ fn fetch_tiles(li: u32, m0: u32, n0: u32, k0: u32) -> Fetched {
 // The fetched values into workgroup memory, A stored k-major (the caller puts the barriers
 // around it).
 fn stash_tiles(li: u32, f: Fetched) {
+    if ((p.flags & A4) != 0u) {
+        let mm = li / (BK / 4u);
+        let kq = (li % (BK / 4u)) * 4u;
+        for (var q = 0u; q < 4u; q++) { as_[(kq + q) * AS + mm / 4u][mm % 4u] = f.a[q]; }
+    } else {
     for (var i = 0u; i < 4u; i++) {
         let e = li + i * 256u;
         let mm = e / BK;
         as_[(e % BK) * AS + mm / 4u][mm % 4u] = f.a[i];
+    }
     }
     if (li < BK * BN / 4u) { bs[(li / (BN / 4u)) * (BN / 4u) + li % (BN / 4u)] = f.b; }
 }
@@ -208,8 +284,8 @@ fn stash_tiles(li: u32, f: Fetched) {
 // Output (r, j) from its sum over k: bias, the extra vector, accumulation, activation.
 fn store(r: u32, j: u32, sum: f32) {
     let mode = (p.flags >> 4u) & 3u;
-    var v = sum + w[p.b_off + j];
-    if ((p.flags & POSW) != 0u) { v += w[p.pos_off + (r % p.pos_mod) * p.n + j]; }
+    var v = sum + wf(p.b_off + j);
+    if ((p.flags & POSW) != 0u) { v += wf(p.pos_off + (r % p.pos_mod) * p.n + j); }
     if (mode == 1u) {
         v += extra[p.x_off + ((r / p.x_div) % p.x_mod) * p.n + j];
     } else if (mode == 2u) {
@@ -231,6 +307,16 @@ fn store(r: u32, j: u32, sum: f32) {
     c[ci] = v;
 }
 
+// Output (r, j) of the slice that starts at kb: slice 0 (and an unsplit product) through the
+// epilogue, any other slice its raw sum, (kb / k_split) c_zs floats after C.
+fn store_slice(r: u32, j: u32, sum: f32, kb: u32) {
+    if (kb == 0u) {
+        store(r, j, sum);
+    } else {
+        c[c_index(r, j) + (kb / p.k_split) * p.c_zs] = sum;
+    }
+}
+
 // ZOUT's epilogue over the tile's rows: every thread of the workgroup calls it after its stores.
 fn zout(li: u32, m0: u32) {
     storageBarrier();
@@ -243,11 +329,11 @@ fn zout(li: u32, m0: u32) {
         var s = 0.0;
         for (var q = 0u; q < 3u; q++) {
             let xt = p.f0.x * c[c_index(r, q)] + p.f0.y * extra[p.e_off + r * 3u + q];
-            s = fma(xt, w[p.e3_w + q * d + j], s);
+            s = fma(xt, wf(p.e3_w + q * d + j), s);
         }
-        var v = s + w[p.e3_b + j];
-        v += w[p.pos_off + (r % p.pos_mod) * d + j];
-        v += (a[a_index(r, j)] - ln_mean[mm]) * ln_rstd[mm] * w[p.ln_g + j] + w[p.ln_b + j];
+        var v = s + wf(p.e3_b + j);
+        v += wf(p.pos_off + (r % p.pos_mod) * d + j);
+        v += (a_at(a_index(r, j)) - ln_mean[mm]) * ln_rstd[mm] * wf(p.ln_g + j) + wf(p.ln_b + j);
         aout[p.wt_off + r * p.wt_ld + j] = v;
     }
 }

@@ -19,16 +19,18 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let origin = tile_origin(wid, nwg);
     let m0 = origin.x;
     let n0 = origin.y;
+    let kb = origin.z;
+    let ke = origin.w;
     if (m0 >= p.rows) { return; }
     if (ln_on(n0)) { ln_stats(li, m0); }
     let mm = li / 2u;
     let quad = li % 2u;
     var acc = vec4<f32>(0.0);
-    var f = fetch_tiles(li, m0, n0, 0u);
-    for (var k0 = 0u; k0 < p.k; k0 += BK) {
+    var f = fetch_tiles(li, m0, n0, kb, ke);
+    for (var k0 = kb; k0 < ke; k0 += BK) {
         stash_tiles(li, f);
         workgroupBarrier();
-        if (k0 + BK < p.k) { f = fetch_tiles(li, m0, n0, k0 + BK); }
+        if (k0 + BK < ke) { f = fetch_tiles(li, m0, n0, k0 + BK, ke); }
         for (var kk = 0u; kk < BK; kk++) {
             let av = as_[kk * AS + mm / 4u][mm % 4u];
             acc = fma(vec4<f32>(av), bs[kk * 2u + quad], acc);
@@ -39,7 +41,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     if (r < p.rows) {
         for (var q = 0u; q < 4u; q++) {
             let j = n0 + quad * 4u + q;
-            if (j < p.n) { store(r, j, acc[q]); }
+            if (j < p.n) { store_slice(r, j, acc[q], kb); }
         }
     }
     if ((p.flags & ZOUT) != 0u) { zout(li, m0); }

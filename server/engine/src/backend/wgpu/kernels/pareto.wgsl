@@ -13,6 +13,9 @@ struct Params {
     // n_elite: E (0 in the paper loop); elitist: 1 for the elitist loop; tau_w: tau_preference.
     // anchors_off: where the next anchors go in `anchors` (round t + 1's first float).
     n_elite: u32, elitist: u32, tau_w: f32, anchors_off: u32,
+    // r_off, c_off: the round's first float of `rewards` and `cand` (its rows of the histories,
+    // where the critic and the output head wrote them).
+    r_off: u32, c_off: u32, _p0: u32, _p1: u32,
 }
 
 // Binding 0 (`pu`), `p` and `load_params`: prelude.wgsl, prepended by pipelines.rs.
@@ -94,7 +97,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let n = p.n;
     let out = (p.round * p.stride + j) * (4u * n + 2u);
 
-    for (var i = li; i < n * O; i += 64u) { r[i] = rewards[j * n * O + i]; }
+    for (var i = li; i < n * O; i += 64u) { r[i] = rewards[p.r_off + j * n * O + i]; }
     for (var i = li; i < n; i += 64u) { rank[i] = 0u; }
     workgroupBarrier();
 
@@ -244,7 +247,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             } else {
                 c = guide[(slot - n_el) % m_scene];
             }
-            anchors[p.anchors_off + j * n * len + e] = cand[(j * n + c) * len + e % len];
+            anchors[p.anchors_off + j * n * len + e] = cand[p.c_off + (j * n + c) * len + e % len];
         }
     } else if (li == 0u) {
         pout[out + 3u * n + 1u] = 0u;

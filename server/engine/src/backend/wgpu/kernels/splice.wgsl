@@ -1,7 +1,7 @@
 // The elitist splice of round t >= 1 (models/README.md §6 step 2): slot n < E'_{t-1} of
-// job j takes row e_n of round t-1's stage-I poses, candidates and rewards from the history
-// buffers, replacing the network's output for that slot; E' and e come from round t-1's Pareto
-// outputs. One dispatch for the three tensors, one invocation per output float: the first
+// job j takes row e_n of round t-1's stage-I poses, candidates and rewards, replacing the
+// network's output for that slot; E' and e come from round t-1's Pareto outputs. Both rounds'
+// rows are in the history buffers (the network writes round t's there), disjoint ranges. One dispatch for the three tensors, one invocation per output float: the first
 // jobs N span floats are Y1's, the next as many T_pred's, then jobs N O rewards.
 
 struct Params {
@@ -9,16 +9,15 @@ struct Params {
     // src_off: round t-1's first float in the pose histories (src_off_r: rewards');
     // pout_row: (t-1) * stride, the first Pareto output row of round t-1.
     src_off: u32, src_off_r: u32, pout_row: u32, _p0: u32,
+    // dst_off: round t's first float in the pose histories (dst_off_r: the rewards').
+    dst_off: u32, dst_off_r: u32, _p1: u32, _p2: u32,
 }
 
 // Binding 0 (`pu`), `p` and `load_params`: prelude.wgsl, prepended by pipelines.rs.
-@group(0) @binding(1) var<storage, read> hist_y1: array<f32>;
-@group(0) @binding(2) var<storage, read> hist_cand: array<f32>;
-@group(0) @binding(3) var<storage, read> hist_rewards: array<f32>;
+@group(0) @binding(1) var<storage, read_write> y1: array<f32>;
+@group(0) @binding(2) var<storage, read_write> cand: array<f32>;
+@group(0) @binding(3) var<storage, read_write> rewards: array<f32>;
 @group(0) @binding(4) var<storage, read> pout: array<u32>;
-@group(0) @binding(5) var<storage, read_write> y1: array<f32>;
-@group(0) @binding(6) var<storage, read_write> cand: array<f32>;
-@group(0) @binding(7) var<storage, read_write> rewards: array<f32>;
 
 @compute @workgroup_size(256, 1, 1)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -40,10 +39,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let e = pout[o + 3u * p.n + 2u + slot];
     let at = (j * p.n + e) * width + i % width;
     if (tensor == 0u) {
-        y1[i] = hist_y1[p.src_off + at];
+        y1[p.dst_off + i] = y1[p.src_off + at];
     } else if (tensor == 1u) {
-        cand[i] = hist_cand[p.src_off + at];
+        cand[p.dst_off + i] = cand[p.src_off + at];
     } else {
-        rewards[i] = hist_rewards[p.src_off_r + at];
+        rewards[p.dst_off_r + i] = rewards[p.src_off_r + at];
     }
 }

@@ -18,6 +18,19 @@ const DECODE: u32 = 2048;
 const POOL: u32 = 4096;
 const EMBED3: u32 = 8192;
 const ZOUT: u32 = 16384;
+const WRAW: u32 = 32768;
+const A4: u32 = 65536;
+const B4: u32 = 131072;
+
+/// Split-K: the slices a product over `k` is cut into, `SPLIT_K` or fewer: each slice a
+/// multiple of both tiles' K step (16), so the tiles stay bit-identical.
+pub const SPLIT_K: u32 = 4;
+
+/// `(k per slice, slices)` of a split product over `k`.
+pub fn split_k(k: u32) -> (u32, u32) {
+    let per = k.div_ceil(SPLIT_K).next_multiple_of(16);
+    (per, k.div_ceil(per))
+}
 
 /// The stage-I pose head's epilogue (`ZOUT` in `kernels/gemm_common.wgsl`): from the head's
 /// outputs `Y1` (N = 3, one column tile) and its normalised input `A_AR`, stage II's
@@ -39,6 +52,8 @@ pub struct ZOut<'a> {
 const FLAT: u32 = u32::MAX;
 
 /// A row-major operand: logical row `r` lives at row `(r / grp) gs + r % grp` from `off`.
+/// A split-K product (`nz > 1` slices, `zs` floats apart) is the sum of its slices: as C, a
+/// GEMM writes one slice per workgroup; as A, the prologue adds them.
 #[derive(Clone, Copy)]
 pub struct Mat<'a> {
     pub buf: &'a Buffer,
@@ -46,6 +61,8 @@ pub struct Mat<'a> {
     pub ld: u32,
     pub grp: u32,
     pub gs: u32,
+    pub nz: u32,
+    pub zs: u32,
 }
 
 impl<'a> Mat<'a> {
@@ -56,6 +73,16 @@ impl<'a> Mat<'a> {
             ld: ld as u32,
             grp: FLAT,
             gs: 0,
+            nz: 1,
+            zs: 0,
+        }
+    }
+    /// `nz` split-K slices, `zs` floats apart.
+    pub fn slices(self, nz: u32, zs: usize) -> Mat<'a> {
+        Mat {
+            nz,
+            zs: zs as u32,
+            ..self
         }
     }
     /// Groups of `grp` logical rows, `gs` physical rows apart.
@@ -124,6 +151,8 @@ pub struct Prologue<'a> {
     pub ln_cols: u32,
     /// The normalised A also written here (by the first column tile's workgroups).
     pub write: Option<Mat<'a>>,
+    /// The raw A (a split-K product's sum) written here, as `write` (not with it).
+    pub write_raw: Option<Mat<'a>>,
     /// Each A row the max over `pool` consecutive rows of `a` (the critic's max-pool).
     pub pool: Option<usize>,
     /// Pose offset and scale for `embed3`'s normalisation of A's 3 columns.
@@ -164,6 +193,15 @@ pub fn gemm_tile(rows: usize, n: usize) -> u32 {
 }
 
 static FORCE_TILE: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+
+static SCALAR_LOADS: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Every GEMM recorded from now on (in this process) with scalar A and B loads (`true`) or
+/// with vec4 loads where aligned (`false`, the default): the end-to-end check that the loads
+/// change no bit (`tests/wgpu_tiles.rs`).
+pub fn force_scalar_loads(on: bool) {
+    SCALAR_LOADS.store(on, std::sync::atomic::Ordering::Relaxed);
+}
 
 /// Every GEMM recorded from now on (in this process) with the 8-, 64- or 128-wide tile kernel,
 /// or (`None`) as `gemm_tile` chooses: the end-to-end check that the tiles give the same bits
@@ -314,6 +352,32 @@ pub fn gemm_full(
         flags |= WT;
         (wt_buf, wt_off, wt_ld) = (m.buf, m.off, m.ld);
     }
+    if let Some(m) = pro.write_raw {
+        assert!(
+            pro.write.is_none() && pro.zout.is_none() && m.grp == FLAT && m.nz == 1,
+            "write-out of a flat raw A"
+        );
+        flags |= WRAW;
+        (wt_buf, wt_off, wt_ld) = (m.buf, m.off, m.ld);
+    }
+    // Split-K: C in slices (the plain epilogue or a residual only: the slices are added
+    // later, by the reader); A the sum of its slices.
+    let (mut k_split, mut groups) = (0, tiles_m * tiles_n);
+    if c.nz > 1 {
+        let (per, nz) = split_k(lin.n_in);
+        assert!(
+            nz == c.nz
+                && flags & !RESID == 0
+                && c.grp == FLAT
+                && pro.ln.is_none()
+                && pro.pool.is_none()
+                && pro.embed3.is_none()
+                && pro.zout.is_none()
+                && pro.decode.is_none(),
+            "a split-K product: split_k's slices, a plain or residual epilogue, no prologue"
+        );
+        (k_split, groups) = (per, groups * nz);
+    }
     if let Some(q) = pro.pool {
         flags |= POOL;
         pool = q as u32;
@@ -350,6 +414,22 @@ pub fn gemm_full(
         (f0[0], f0[1]) = (zo.c_a, zo.c_s);
         (wt_buf, wt_off, wt_ld) = (zo.z.buf, zo.z.off, zo.z.ld);
     }
+    // Whole-vec4 loads where every float a thread loads together is 16-byte aligned in a
+    // buffer of whole vec4s (the kernels bind A and W as vec4 arrays).
+    let a4 = |x: u32| x % 4 == 0 && !SCALAR_LOADS.load(std::sync::atomic::Ordering::Relaxed);
+    if pro.pool.is_none()
+        && pro.embed3.is_none()
+        && a4(a.off)
+        && a4(a.ld)
+        && a4(lin.n_in)
+        && a4(a.zs)
+        && a.buf.size() % 16 == 0
+    {
+        flags |= A4;
+    }
+    if a4(lin.w) && a4(lin.n_out) && weights.size() % 16 == 0 {
+        flags |= B4;
+    }
     let xb = xb.unwrap_or(weights);
     let params = GemmParams {
         rows: rows as u32,
@@ -383,6 +463,10 @@ pub fn gemm_full(
         e3_b,
         e3_x,
         ln_cols: pro.ln_cols,
+        k_split,
+        c_zs: c.zs,
+        a_nz: a.nz,
+        a_zs: a.zs,
         _p1: 0,
         f0,
         f1,
@@ -391,6 +475,6 @@ pub fn gemm_full(
         kernel,
         params.words(),
         &[a.buf, weights, xb, rowmap, c.buf, wt_buf],
-        tiles_m * tiles_n,
+        groups,
     );
 }

@@ -12,8 +12,8 @@ pub use attention::{
 };
 pub use elementwise::{layer_norm, pointwise};
 pub use gemm::{
-    force_gemm_tile, gemm, gemm_full, gemm_pro, gemm_tile, Extra, Mat, Prologue, ZOut, ACCUMULATE,
-    RELU, SIGMOID,
+    force_gemm_tile, force_scalar_loads, gemm, gemm_full, gemm_pro, gemm_tile, split_k, Extra, Mat,
+    Prologue, ZOut, ACCUMULATE, RELU, SIGMOID, SPLIT_K,
 };
 
 use super::pipelines::{Kernel, OpRecorder};
