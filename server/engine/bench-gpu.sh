@@ -6,7 +6,7 @@
 # "bench-gpu.sh lavapipe" markers): the adapter, `uptime`, the timing table, then the host side
 # per call with the dispatches, passes and copies per round (gpu-bench --host-compute), and on a
 # GPU the A/B runs of the kernel switches (attention by candidate, the 64 GEMM tile everywhere,
-# naga's loop bounding on) at K = 2, batch 1 and 256.
+# naga's loop bounding on, the FFN's product unsplit, scalar GEMM loads) at K = 2, batch 1 and 256.
 # Under 5 minutes on a GPU once built (lavapipe on a loaded 2-core VM: up to ~8): every
 # gpu-bench run has a timeout (a hung device is an error, not a hang). CPU=1 adds the CPU backend's time; BIN=PATH uses a prebuilt gpu-bench (no cargo);
 # EVADRIVE_WGPU_GEMM=64|128 forces one GEMM tile kernel (A/B the size threshold in ops::gemm_tile).
@@ -32,9 +32,10 @@ else
   timeout 60 "$bin" --model models/paper --host-compute --batches 1,32,256 --iterations 2 \
     --min-time 1 --markdown "$tmp/host.md"
   # Issue #20's A/B switches on the same build: each kernel choice against the default.
-  for v in EVADRIVE_WGPU_ATTENTION=candidate EVADRIVE_WGPU_GEMM=64 EVADRIVE_WGPU_LOOP_BOUNDING=1; do
+  for v in EVADRIVE_WGPU_ATTENTION=candidate EVADRIVE_WGPU_GEMM=64 EVADRIVE_WGPU_LOOP_BOUNDING=1 \
+      EVADRIVE_WGPU_SPLIT_K=1 EVADRIVE_WGPU_SCALAR_LOADS=1; do
     printf "A/B, K = 2, with \`%s\` (the table above is the default):\n\n" "$v" >> "$tmp/ab.md"
-    env "$v" timeout 40 "$bin" --model models/paper --batches 1,256 --iterations 2 --min-time 1 \
+    env "$v" timeout 30 "$bin" --model models/paper --batches 1,256 --iterations 2 --min-time 1 \
       --markdown "$tmp/ab1.md" && cat "$tmp/ab1.md" >> "$tmp/ab.md" || echo "(failed or timed out)" >> "$tmp/ab.md"
     echo >> "$tmp/ab.md"
   done

@@ -22,13 +22,23 @@ const WRAW: u32 = 32768;
 const A4: u32 = 65536;
 const B4: u32 = 131072;
 
-/// Split-K: the slices a product over `k` is cut into, `SPLIT_K` or fewer: each slice a
-/// multiple of both tiles' K step (16), so the tiles stay bit-identical.
+/// Split-K: the most slices a product is cut into (buffers are sized for it).
 pub const SPLIT_K: u32 = 4;
 
-/// `(k per slice, slices)` of a split product over `k`.
+/// `(k per slice, slices)` of a split product over `k`: `SPLIT_K` or fewer slices, each a
+/// multiple of both tiles' K step (16), so the tiles stay bit-identical. The count is fixed
+/// per process, never per batch (batch invariance); `EVADRIVE_WGPU_SPLIT_K=1..4` sets it for
+/// `bench-gpu.sh`'s A/B runs (1: unsplit, other bits).
 pub fn split_k(k: u32) -> (u32, u32) {
-    let per = k.div_ceil(SPLIT_K).next_multiple_of(16);
+    static WANT: std::sync::OnceLock<u32> = std::sync::OnceLock::new();
+    let want = *WANT.get_or_init(|| {
+        std::env::var("EVADRIVE_WGPU_SPLIT_K")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .filter(|s| (1..=SPLIT_K).contains(s))
+            .unwrap_or(SPLIT_K)
+    });
+    let per = k.div_ceil(want).next_multiple_of(16);
     (per, k.div_ceil(per))
 }
 
@@ -198,9 +208,16 @@ static SCALAR_LOADS: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBo
 
 /// Every GEMM recorded from now on (in this process) with scalar A and B loads (`true`) or
 /// with vec4 loads where aligned (`false`, the default): the end-to-end check that the loads
-/// change no bit (`tests/wgpu_tiles.rs`).
+/// change no bit (`tests/wgpu_tiles.rs`). `EVADRIVE_WGPU_SCALAR_LOADS=1` sets it for a whole
+/// run (`bench-gpu.sh`'s A/B).
 pub fn force_scalar_loads(on: bool) {
     SCALAR_LOADS.store(on, std::sync::atomic::Ordering::Relaxed);
+}
+
+fn scalar_loads() -> bool {
+    static ENV: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    SCALAR_LOADS.load(std::sync::atomic::Ordering::Relaxed)
+        || *ENV.get_or_init(|| std::env::var("EVADRIVE_WGPU_SCALAR_LOADS").as_deref() == Ok("1"))
 }
 
 /// Every GEMM recorded from now on (in this process) with the 8-, 64- or 128-wide tile kernel,
@@ -416,7 +433,7 @@ pub fn gemm_full(
     }
     // Whole-vec4 loads where every float a thread loads together is 16-byte aligned in a
     // buffer of whole vec4s (the kernels bind A and W as vec4 arrays).
-    let a4 = |x: u32| x % 4 == 0 && !SCALAR_LOADS.load(std::sync::atomic::Ordering::Relaxed);
+    let a4 = |x: u32| x % 4 == 0 && !scalar_loads();
     if pro.pool.is_none()
         && pro.embed3.is_none()
         && a4(a.off)
