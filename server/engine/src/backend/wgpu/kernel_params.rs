@@ -11,6 +11,10 @@ pub trait KernelParams: Pod {
     }
 }
 
+/// Split-K (`GemmParams::k_split`): the most slices a product is cut into; the split
+/// product's buffer (`pool::Set::ffn_part`) is sized for it, `ops::split_k` picks the count.
+pub const SPLIT_K: u32 = 4;
+
 /// `kernels/gemm_common.wgsl` (`gemm.wgsl`, `gemm128.wgsl`): the flags are `ops::gemm`'s.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]

@@ -226,7 +226,10 @@ impl KernelLab {
         };
         let wb = self.buffer(&blob);
         let (ab, rb) = (self.buffer(a), self.buffer(resid));
-        let part = self.buffer(&vec![0.0f32; rows * n * ops::SPLIT_K as usize]);
+        let part = self.buffer(&vec![
+            0.0f32;
+            rows * n * super::kernel_params::SPLIT_K as usize
+        ]);
         let (yb, xb) = (
             self.buffer(&vec![0.0f32; rows * n2]),
             self.buffer(&vec![0.0f32; rows * n]),

@@ -2,7 +2,7 @@
 //! and gives it back when its results are read (or its encoded scenes are dropped).
 
 use super::context::{Gpu, GpuError};
-use super::ops::SPLIT_K;
+use super::kernel_params::SPLIT_K;
 use super::pipelines::Graph;
 use super::Dims;
 use crate::error::DeviceFault;
@@ -68,7 +68,7 @@ pub struct Set {
     pub kva: wgpu::Buffer,
     /// The FFN's hidden layer.
     pub ffn_hidden: wgpu::Buffer,
-    /// The split-K slices of the FFN's second product (`ops::SPLIT_K` of them at most), which
+    /// The split-K slices of the FFN's second product (`kernel_params::SPLIT_K` of them at most), which
     /// the next GEMM adds as it loads them.
     pub ffn_part: wgpu::Buffer,
     pub y1: wgpu::Buffer,

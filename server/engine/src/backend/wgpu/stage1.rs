@@ -69,7 +69,7 @@ pub fn normed(
 /// as the split-K slices of the FFN's second product in `set.ffn_part` (the first slice holds
 /// `x` and the bias): the next GEMM adds them as it loads its A, and writes the sum back to
 /// `x` where later layers need it (`WriteA::Raw`). The split keeps a small batch's product
-/// over the FFN width (1024 in the paper configuration) spread over `SPLIT_K` times the
+/// over the FFN width (1024 in the paper configuration) spread over `kernel_params::SPLIT_K` times the
 /// workgroups; it is used at every batch size, so the bits stay batch-invariant.
 pub fn finish_layer<'a>(
     rec: &mut OpRecorder,

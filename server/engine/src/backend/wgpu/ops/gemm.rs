@@ -1,7 +1,7 @@
 //! The GEMM dispatch (`kernels/gemm_common.wgsl`, tiles in `gemm.wgsl` and `gemm128.wgsl`):
 //! its operands, the epilogue flags, what the prologue does to A, and the tile choice.
 
-use super::super::kernel_params::{GemmParams, KernelParams};
+use super::super::kernel_params::{GemmParams, KernelParams, SPLIT_K};
 use super::super::pipelines::{Kernel, OpRecorder};
 use super::super::weights::{Lin, Ln};
 use wgpu::Buffer;
@@ -21,9 +21,6 @@ const ZOUT: u32 = 16384;
 const WRAW: u32 = 32768;
 const A4: u32 = 65536;
 const B4: u32 = 131072;
-
-/// Split-K: the most slices a product is cut into (buffers are sized for it).
-pub const SPLIT_K: u32 = 4;
 
 /// `(k per slice, slices)` of a split product over `k`: `SPLIT_K` or fewer slices, each a
 /// multiple of both tiles' K step (16), so the tiles stay bit-identical. The count is fixed

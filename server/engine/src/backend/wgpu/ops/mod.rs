@@ -13,7 +13,7 @@ pub use attention::{
 pub use elementwise::{layer_norm, pointwise};
 pub use gemm::{
     force_gemm_tile, force_scalar_loads, gemm, gemm_full, gemm_pro, gemm_tile, split_k, Extra, Mat,
-    Prologue, ZOut, ACCUMULATE, RELU, SIGMOID, SPLIT_K,
+    Prologue, ZOut, ACCUMULATE, RELU, SIGMOID,
 };
 
 use super::pipelines::{Kernel, OpRecorder};
