@@ -277,8 +277,11 @@ def evaluate(addr: str, scenarios, n_main: int, n_var: int, out_json: Path, log=
     from evadrive_client import Planner
     addrs = {"model": addr, **({"demo": previous_addr} if previous_addr else {})}
     info = Planner(addr, timeout=30.0).info()
-    res = {"model": info.name, "backend": info.backend, "eval_seed0": EVAL_SEED0,
-           "previous_model": Planner(previous_addr, timeout=30.0).info().name if previous_addr else None,
+    prev = Planner(previous_addr, timeout=30.0).info() if previous_addr else None
+    res = {"model": info.name, "model_version": info.model_version, "backend": info.backend,
+           "eval_seed0": EVAL_SEED0,
+           "previous_model": prev.name if prev else None,
+           "previous_model_version": prev.model_version if prev else None,
            "step_period_ms": 1e3 * PERIOD, "policy_hz": highway.POLICY_HZ, "sim_hz": highway.SIM_HZ,
            "machine": machine(), "jobs": jobs,
            "settings": {"main": list(MAIN), "variations": list(VARIATIONS), "previous": PREVIOUS}, "load_avg": [os.getloadavg()[0], None], "episodes": {}}
@@ -289,10 +292,7 @@ def evaluate(addr: str, scenarios, n_main: int, n_var: int, out_json: Path, log=
     settings = [j for j in settings if j[2] > 0 and (only is None or j[1] in only)]
     if resume and out_json.is_file():
         old = json.loads(out_json.read_text())
-        # Settings that do not depend on --model: the baselines, and the previous default when
-        # the same one served them.
-        same_previous = res["previous_model"] is not None and old.get("previous_model") == res["previous_model"]
-        keep = {n for n, (driver, _, _) in MAIN.items() if driver in ("idm", "cv") or (driver == "demo" and same_previous)}
+        keep = resumable(old, res)
         for scenario, names in old.get("episodes", {}).items():
             for name, eps in names.items():
                 if old.get("eval_seed0") == EVAL_SEED0 and name in keep:
@@ -316,6 +316,16 @@ def machine() -> str:
     except (OSError, StopIteration):
         pass
     return f"{cpu}, {os.cpu_count()} cores, {platform.system()} (shared with other jobs)"
+
+
+def resumable(old: dict, res: dict) -> set:
+    """The main settings whose episodes an earlier run (`old`, its closed_loop.json) may lend this
+    one (`res`): those that do not depend on --model, i.e. the baselines, and the previous default
+    when the same weights served it (every demo model is named "demo": its version tells)."""
+    same_previous = res["previous_model"] is not None and all(
+        old.get(k) == res[k] for k in ("previous_model", "previous_model_version"))
+    return {n for n, (driver, _, _) in MAIN.items()
+            if driver in ("idm", "cv") or (driver == "demo" and same_previous)}
 
 
 def main(argv=None):

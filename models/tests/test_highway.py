@@ -142,3 +142,18 @@ def test_report_is_written_from_the_json_alone(tmp_path):
     text = (tmp_path / "CLOSED_LOOP.md").read_text()
     assert "| model K = 2, balanced - IDM/MOBIL | 4 | +0.000 [+0.000, +0.000]" in text
     assert "collisions 0% vs IDM/MOBIL 0% (met" in text and "constant velocity 50% (met" in text
+
+
+def test_resume_keeps_the_previous_default_only_for_the_same_weights():
+    # Every demo model is named "demo"; only its version tells v2's episodes from v3's.
+    prev = [n for n, (driver, _, _) in closed_loop.MAIN.items() if driver == "demo"]
+    base = [n for n, (driver, _, _) in closed_loop.MAIN.items() if driver in ("idm", "cv")]
+    assert prev and base
+    old = {"previous_model": "demo", "previous_model_version": "sha256-aaaa"}
+    same = dict(old)
+    other = {"previous_model": "demo", "previous_model_version": "sha256-bbbb"}
+    unversioned = {"previous_model": "demo"}
+    assert closed_loop.resumable(old, same) == set(base) | set(prev)
+    assert closed_loop.resumable(old, other) == set(base)
+    assert closed_loop.resumable(unversioned, other) == set(base)
+    assert closed_loop.resumable(old, {"previous_model": None, "previous_model_version": None}) == set(base)
