@@ -118,8 +118,9 @@ pub fn finish_layer<'a>(
     part
 }
 
-/// Stage I of `jobs` jobs from `A0` in `set.a0`; `X` ends in `set.stage1_x`, `Y1` in `y1` (a
-/// buffer and the float of the first job), and
+/// Stage I of `jobs` jobs from `A0` in `set.a0`; the last layer's `X` exists only as its
+/// split-K slices in `set.ffn_part`, which the pose head adds (`set.stage1_x` keeps the value
+/// before the last FFN); `Y1` goes to `y1` (a buffer and the float of the first job), and
 /// stage II's `Z` (from `A_AR`, `Y1` and the noise at float `eps_off` of `set.eps`) in `set.stage2_z`.
 pub fn record(
     rec: &mut OpRecorder,

@@ -16,7 +16,9 @@ use super::stage1::{finish_layer, normed, WriteA};
 use super::Net;
 
 /// Stage II of `jobs` jobs from `Z` in `set.stage2_z` (stage I's pose head wrote it): `A_hat` ends in
-/// `set.normed`, `T_pred` in `cand` (a buffer and the float of the first job).
+/// `set.normed`, `T_pred` in `cand` (a buffer and the float of the first job). After a decoder
+/// layer `Z` is its FFN's split-K slices, which the next GEMM adds (`set.stage2_z` keeps the
+/// value before the last FFN).
 pub fn record(
     rec: &mut OpRecorder,
     net: &Net,

@@ -20,7 +20,7 @@ struct Params {
     // LN only in the column tiles before ln_cols (0: all), a multiple of both tiles' width:
     // products of a row's normalised and raw A stacked in one dispatch.
     ln_cols: u32,
-    // Split-K (see k_range): each workgroup sums one slice of k_split k's; slice z > 0 stores
+    // Split-K (see tile_origin): each workgroup sums one slice of k_split k's; slice z > 0 stores
     // its raw sum z c_zs floats after C, slice 0 the whole epilogue. The reader of such a
     // product sums its a_nz slices, a_zs floats apart (a_at).
     k_split: u32, c_zs: u32, a_nz: u32, a_zs: u32, _p1: u32,

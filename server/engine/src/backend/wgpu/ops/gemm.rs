@@ -387,7 +387,9 @@ pub fn gemm_full(
                 && pro.pool.is_none()
                 && pro.embed3.is_none()
                 && pro.zout.is_none()
-                && pro.decode.is_none(),
+                && pro.decode.is_none()
+                && pro.write.is_none()
+                && pro.write_raw.is_none(),
             "a split-K product: split_k's slices, a plain or residual epilogue, no prologue"
         );
         (k_split, groups) = (per, groups * nz);
@@ -428,8 +430,13 @@ pub fn gemm_full(
         (f0[0], f0[1]) = (zo.c_a, zo.c_s);
         (wt_buf, wt_off, wt_ld) = (zo.z.buf, zo.z.off, zo.z.ld);
     }
-    // Whole-vec4 loads where every float a thread loads together is 16-byte aligned in a
-    // buffer of whole vec4s (the kernels bind A and W as vec4 arrays).
+    // The kernels bind A and W as vec4 arrays, so a buffer's floats past its last whole vec4
+    // would be out of reach (the pool, the weights and the kernel lab pad every buffer).
+    assert!(
+        a.buf.size() % 16 == 0 && weights.size() % 16 == 0,
+        "a GEMM's A and weights buffers are whole vec4s"
+    );
+    // Whole-vec4 loads where every float a thread loads together is 16-byte aligned.
     let a4 = |x: u32| x % 4 == 0 && !scalar_loads();
     if pro.pool.is_none()
         && pro.embed3.is_none()
@@ -437,11 +444,10 @@ pub fn gemm_full(
         && a4(a.ld)
         && a4(lin.n_in)
         && a4(a.zs)
-        && a.buf.size() % 16 == 0
     {
         flags |= A4;
     }
-    if a4(lin.w) && a4(lin.n_out) && weights.size() % 16 == 0 {
+    if a4(lin.w) && a4(lin.n_out) {
         flags |= B4;
     }
     let xb = xb.unwrap_or(weights);
