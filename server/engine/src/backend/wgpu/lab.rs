@@ -74,7 +74,7 @@ impl KernelLab {
         extra: Option<(&[f32], usize, usize)>,
     ) -> Vec<f32> {
         let (n, k) = (bias.len(), w.len() / bias.len());
-        let mut blob: Vec<f32> = (0..k * n).map(|x| w[(x % n) * k + x / n]).collect();
+        let mut blob = transposed(w, n, k);
         blob.extend_from_slice(bias);
         let wb = self.buffer(&blob);
         let lin = Lin {
@@ -129,7 +129,7 @@ impl KernelLab {
         pool: Option<usize>,
     ) -> (Vec<f32>, Vec<f32>) {
         let (n, k) = (bias.len(), w.len() / bias.len());
-        let mut blob: Vec<f32> = (0..k * n).map(|x| w[(x % n) * k + x / n]).collect();
+        let mut blob = transposed(w, n, k);
         blob.extend_from_slice(bias);
         let ln = ln.map(|(g, b, eps)| {
             let at = blob.len() as u32;
@@ -203,19 +203,14 @@ impl KernelLab {
             blob.extend_from_slice(v);
             at
         };
-        let t = |m: &[f32], rows_out: usize, cols: usize| -> Vec<f32> {
-            (0..rows_out * cols)
-                .map(|x| m[(x % rows_out) * cols + x / rows_out])
-                .collect()
-        };
         let lin1 = Lin {
-            w: push(&t(w, n, k)),
+            w: push(&transposed(w, n, k)),
             b: push(b),
             n_in: k as u32,
             n_out: n as u32,
         };
         let lin2 = Lin {
-            w: push(&t(w2, n2, n)),
+            w: push(&transposed(w2, n2, n)),
             b: push(b2),
             n_in: n as u32,
             n_out: n2 as u32,
@@ -436,4 +431,9 @@ impl KernelLab {
         }
         best
     }
+}
+
+/// `W^T [k, n]` of a PyTorch `W [n, k]`, as the GEMM kernels read their weights.
+fn transposed(w: &[f32], n: usize, k: usize) -> Vec<f32> {
+    (0..k * n).map(|x| w[(x % n) * k + x / n]).collect()
 }

@@ -180,24 +180,21 @@ fn ln_on(n0: u32) -> bool {
     return (p.flags & LN) != 0u && (p.ln_cols == 0u || n0 < p.ln_cols);
 }
 
-// A[r, kg] through the prologue; mm is r's row in the tile, n0 the tile's first column.
-fn a_value(r: u32, kg: u32, mm: u32, n0: u32) -> f32 {
-    let f = p.flags;
-    if ((f & POOL) != 0u) {
+// A[r, kg] of the prologues that build A from other values (POOL, EMBED3); the others are
+// ln_apply of the raw A.
+fn a_derived(r: u32, kg: u32) -> f32 {
+    if ((p.flags & POOL) != 0u) {
         var m = a_at(a_index(r * p.pool, kg));
         for (var q = 1u; q < p.pool; q++) { m = max(m, a_at(a_index(r * p.pool + q, kg))); }
         return m;
     }
-    if ((f & EMBED3) != 0u) {
-        var s = 0.0;
-        for (var q = 0u; q < 3u; q++) {
-            s = fma(norm_pose(a_at(a_index(r, q)), q), wf(p.e3_w + q * p.k + kg), s);
-        }
-        var v = s + wf(p.e3_b + kg);
-        v += extra[p.e3_x + rowmap[r / p.x_div] * p.k + kg];
-        return max(v, 0.0);
+    var s = 0.0;
+    for (var q = 0u; q < 3u; q++) {
+        s = fma(norm_pose(a_at(a_index(r, q)), q), wf(p.e3_w + q * p.k + kg), s);
     }
-    return ln_apply(a_at(a_index(r, kg)), kg, mm, n0);
+    var v = s + wf(p.e3_b + kg);
+    v += extra[p.e3_x + rowmap[r / p.x_div] * p.k + kg];
+    return max(v, 0.0);
 }
 
 // The LN prologue on a raw A value (unchanged where the tile does not normalise).
@@ -232,20 +229,27 @@ fn fetch_tiles(li: u32, m0: u32, n0: u32, k0: u32, ke: u32) -> Fetched {
             }
         }
     } else {
-    // A tile: 1024 values, 4 per thread, read along k (coalesced).
-    for (var i = 0u; i < 4u; i++) {
-        let e = li + i * 256u;
-        let mm = e / BK;
-        let r = m0 + mm;
-        let kg = k0 + e % BK;
-        var v = 0.0;
-        if (r < p.rows && kg < ke) {
-            v = a_value(r, kg, mm, n0);
-            if ((p.flags & WT) != 0u && n0 == 0u) { aout[p.wt_off + r * p.wt_ld + kg] = v; }
-            if ((p.flags & WRAW) != 0u && n0 == 0u) { aout[p.wt_off + r * p.wt_ld + kg] = a_at(a_index(r, kg)); }
+        // A tile: 1024 values, 4 per thread, read along k (coalesced).
+        for (var i = 0u; i < 4u; i++) {
+            let e = li + i * 256u;
+            let mm = e / BK;
+            let r = m0 + mm;
+            let kg = k0 + e % BK;
+            var v = 0.0;
+            if (r < p.rows && kg < ke) {
+                var raw = 0.0;
+                if ((p.flags & (POOL | EMBED3)) != 0u) {
+                    v = a_derived(r, kg);
+                } else {
+                    raw = a_at(a_index(r, kg));
+                    v = ln_apply(raw, kg, mm, n0);
+                }
+                if (n0 == 0u && (p.flags & (WT | WRAW)) != 0u) {
+                    aout[p.wt_off + r * p.wt_ld + kg] = select(v, raw, (p.flags & WRAW) != 0u);
+                }
+            }
+            f.a[i] = v;
         }
-        f.a[i] = v;
-    }
     }
     // B tile: BK x BN, one vec4 (4 columns) per thread (the first 16 of gemm_small's, all of
     // the square tiles': BK BN / 4 = 256).
@@ -272,11 +276,11 @@ fn stash_tiles(li: u32, f: Fetched) {
         let kq = (li % (BK / 4u)) * 4u;
         for (var q = 0u; q < 4u; q++) { as_[(kq + q) * AS + mm / 4u][mm % 4u] = f.a[q]; }
     } else {
-    for (var i = 0u; i < 4u; i++) {
-        let e = li + i * 256u;
-        let mm = e / BK;
-        as_[(e % BK) * AS + mm / 4u][mm % 4u] = f.a[i];
-    }
+        for (var i = 0u; i < 4u; i++) {
+            let e = li + i * 256u;
+            let mm = e / BK;
+            as_[(e % BK) * AS + mm / 4u][mm % 4u] = f.a[i];
+        }
     }
     if (li < BK * BN / 4u) { bs[(li / (BN / 4u)) * (BN / 4u) + li % (BN / 4u)] = f.b; }
 }
