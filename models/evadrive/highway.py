@@ -54,6 +54,14 @@ SCENARIOS = {
 LANE_STEP = 0.25          # m between lane samples: exact enough for the 0.5 m centre-line test
 VIEW_RADIUS = 90.0        # m around the ego kept for the raster (x in [-8, 56), |y| <= 16)
 ROUTE_AHEAD = 130.0       # m of route ahead of the ego
+INTENT_S = 1.0            # s ahead of the constant-velocity position that picks the lane
+LANE_TAU = 1.0            # s, the decay of a vehicle's offset from its lane's centre
+
+
+# the others' roll-out in the inputs: "lane" (`lane_rollout`) or "cv" (constant velocity, what
+# the highway models up to v4 were trained on); EVADRIVE_HIGHWAY_PREDICTION selects
+def prediction() -> str:
+    return os.environ.get("EVADRIVE_HIGHWAY_PREDICTION", "cv")
 
 
 def make_env(name: str, render: bool = False, overrides: dict = None):
@@ -291,7 +299,7 @@ class Adapter:
         return np.array([(v2 - v1) / self.dt, v2 * yaw_rate])
 
     def _agents(self, fr: Frame):
-        """Other vehicles and obstacles in view, rolled out at constant velocity; `self.in_view`
+        """Other vehicles and obstacles in view, rolled out by `lane_rollout`; `self.in_view`
         keeps the objects in the same order (highway_data replaces the roll-out by their future)."""
         e, poses, sizes, static, kinds = self.ego, [], [], [], []
         others = [v for v in self.road.vehicles if v is not e] + \
@@ -299,9 +307,13 @@ class Adapter:
         self.in_view = [v for v in others if np.linalg.norm(v.position - e.position) <= VIEW_RADIUS]
         for v in self.in_view:
             moving = v in self.road.vehicles and v.speed != 0.0
-            vel = v.speed * np.array([np.cos(v.heading), np.sin(v.heading)]) if moving else np.zeros(2)
-            xy = v.position[None] + TIME_GRID[:, None] * vel[None]
-            poses.append(fr.poses(np.concatenate([xy, np.full((len(TIME_GRID), 1), v.heading)], -1)))
+            if moving and prediction() == "lane":
+                xyh = lane_rollout(self.road.network, v.position, v.heading, v.speed, TIME_GRID)
+            else:
+                vel = v.speed * np.array([np.cos(v.heading), np.sin(v.heading)]) if moving else np.zeros(2)
+                xy = v.position[None] + TIME_GRID[:, None] * vel[None]
+                xyh = np.concatenate([xy, np.full((len(TIME_GRID), 1), v.heading)], -1)
+            poses.append(fr.poses(xyh))
             sizes.append((v.LENGTH, v.WIDTH)), static.append(not moving)
             kinds.append(type(v).__name__)
         n = len(poses)
@@ -330,6 +342,44 @@ class Adapter:
 
     def advance(self):
         self.t += self.dt
+
+
+def lane_rollout(network, position, heading, speed: float, times: np.ndarray) -> np.ndarray:
+    """[T, 3] highway-env-frame poses of a vehicle at `times` (s, times[0] = 0 is its pose now):
+    its speed kept along the lane it heads for, its offset from that lane's centre decaying with
+    time constant LANE_TAU, on to the following lane (`network.next_lane`) past a lane's end.
+
+    The lane it heads for is, of its closest lane and that lane's neighbours, the one whose
+    centre is nearest its constant-velocity position INTENT_S ahead. Why not constant velocity
+    itself: highway-env's MOBIL drivers abort lane changes, and a car steering back into its lane
+    rolled out along its heading leaves the road within 2 s, so the lane behind it looks free
+    until it is too late to brake (every rear-end collision of the first highway model)."""
+    position = np.asarray(position, dtype=np.float64)
+    ahead = position + INTENT_S * speed * np.array([np.cos(heading), np.sin(heading)])
+    closest = network.get_closest_lane_index(position, heading)
+    index = min([closest] + network.side_lanes(closest),
+                key=lambda li: abs(network.get_lane(li).local_coordinates(ahead)[1]))
+    lane = network.get_lane(index)
+    s0, lat0 = lane.local_coordinates(position)
+    out = np.empty((len(times), 3))
+    out[0] = (position[0], position[1], heading)
+    travelled, base = 0.0, s0          # arc length on the current lane = base + travelled
+    for i, t in enumerate(times[1:], 1):
+        travelled = speed * t
+        for _ in range(8):             # past the lane's end, on to the next one
+            if base + travelled <= lane.length or not np.isfinite(lane.length):
+                break
+            nxt = network.next_lane(index, position=lane.position(base + travelled, 0.0))
+            if nxt == index:
+                break
+            base -= lane.length
+            index, lane = nxt, network.get_lane(nxt)
+        s = base + travelled
+        lat = lat0 * np.exp(-t / LANE_TAU)
+        xy = lane.position(s, lat)
+        h = lane.heading_at(s) - np.arctan2(lat / LANE_TAU, max(speed, 1e-3))
+        out[i] = (xy[0], xy[1], h)
+    return out
 
 
 def use_idm(env, destination, target_speed: float = None, noise: tuple = None):

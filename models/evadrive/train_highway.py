@@ -35,6 +35,11 @@ COMMON = ["--config", "highway", "--data", "highway", "--train", "6000", "--val"
           "--seed", "3", "--refine-step", "0.5", "--caution-floor", "0.25", "--dagger-scenes", "1500"]
 STAGE2 = ["--epochs", "10", "--cycle", "5", "--refine-weight", "1.0"]
 STAGE3 = ["--epochs", "10", "--stop-after", "1", "--refine-weight", "3.0", "--refine-smooth", "2.0"]
+# v5: the inputs roll the others out along their lanes (highway.PREDICTION "lane"); the training
+# scenes are made again with it, and DAgger's scenes are those v4 drives with it (its rear-end
+# crashes: README §16a), 2 000 of them; then the shape term again for one epoch
+STAGE4 = ["--epochs", "6", "--cycle", "3", "--refine-weight", "1.0", "--seed", "4", "--dagger-scenes", "2000"]
+STAGE5 = STAGE3 + ["--seed", "4", "--dagger-scenes", "2000"]
 
 
 def main(argv=None):
@@ -42,16 +47,29 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=ROOT / "highway")
     ap.add_argument("--init", type=Path, default=ROOT / "demo-v2", help="the model stage 1 fine-tunes")
     ap.add_argument("--log-dir", type=Path, default=ROOT / "train")
+    ap.add_argument("--from-v4", type=Path,
+                    help="skip stages 1-3 and start stage 4 from this v4 model (the committed models/highway-v4)")
     a = ap.parse_args(argv)
     t0 = time.time()
     with tempfile.TemporaryDirectory() as tmp:
         # the DAgger scenes' cache is named after the driving model's folder: one per run
-        s1, s2 = Path(tmp) / f"highway-stage1-{os.getpid()}", Path(tmp) / "stage2"
-        train.main(RECIPE + ["--init", str(a.init), "--out", str(s1), "--log-dir", str(a.log_dir)])
-        train.main(COMMON + STAGE2 + ["--init", str(s1), "--dagger", str(s1), "--out", str(s2),
-                                      "--log-dir", tmp])
-        shutil.copy(Path(tmp) / "highway_log.csv", a.log_dir / "highway_dagger_log.csv")
-        train.main(COMMON + STAGE3 + ["--init", str(s2), "--dagger", str(s1), "--out", str(a.out),
+        v4 = Path(tmp) / f"highway-v4-{os.getpid()}"
+        if a.from_v4 is None:
+            s1, s2 = Path(tmp) / f"highway-stage1-{os.getpid()}", Path(tmp) / "stage2"
+            os.environ["EVADRIVE_HIGHWAY_PREDICTION"] = "cv"     # v3 and v4 saw constant velocity
+            train.main(RECIPE + ["--init", str(a.init), "--out", str(s1), "--log-dir", str(a.log_dir)])
+            train.main(COMMON + STAGE2 + ["--init", str(s1), "--dagger", str(s1), "--out", str(s2),
+                                          "--log-dir", tmp])
+            shutil.copy(Path(tmp) / "highway_log.csv", a.log_dir / "highway_dagger_log.csv")
+            train.main(COMMON + STAGE3 + ["--init", str(s2), "--dagger", str(s1), "--out", str(v4),
+                                          "--log-dir", tmp])
+        else:
+            shutil.copytree(a.from_v4, v4)
+        os.environ["EVADRIVE_HIGHWAY_PREDICTION"] = "lane"
+        s4 = Path(tmp) / "stage4"
+        train.main(COMMON + STAGE4 + ["--init", str(v4), "--dagger", str(v4), "--out", str(s4), "--log-dir", tmp])
+        shutil.copy(Path(tmp) / "highway_log.csv", a.log_dir / "highway_lane_log.csv")
+        train.main(COMMON + STAGE5 + ["--init", str(s4), "--dagger", str(v4), "--out", str(a.out),
                                       "--log-dir", tmp])
     print(f"train_highway: {time.time() - t0:.0f} s")
 
