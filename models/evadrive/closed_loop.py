@@ -279,7 +279,7 @@ def evaluate(addr: str, scenarios, n_main: int, n_var: int, out_json: Path, log=
     info = Planner(addr, timeout=30.0).info()
     prev = Planner(previous_addr, timeout=30.0).info() if previous_addr else None
     res = {"model": info.name, "model_version": info.model_version, "backend": info.backend,
-           "eval_seed0": EVAL_SEED0,
+           "eval_seed0": EVAL_SEED0, "prediction": highway.prediction(),
            "previous_model": prev.name if prev else None,
            "previous_model_version": prev.model_version if prev else None,
            "step_period_ms": 1e3 * PERIOD, "policy_hz": highway.POLICY_HZ, "sim_hz": highway.SIM_HZ,
@@ -321,9 +321,11 @@ def machine() -> str:
 def resumable(old: dict, res: dict) -> set:
     """The main settings whose episodes an earlier run (`old`, its closed_loop.json) may lend this
     one (`res`): those that do not depend on --model, i.e. the baselines, and the previous default
-    when the same weights served it (every demo model is named "demo": its version tells)."""
+    when the same weights served it (every demo model is named "demo": its version tells) on the
+    same inputs (the others' roll-out, highway.prediction; runs before it was recorded: "cv")."""
     same_previous = res["previous_model"] is not None and all(
-        old.get(k) == res[k] for k in ("previous_model", "previous_model_version"))
+        old.get(k) == res[k] for k in ("previous_model", "previous_model_version")) and \
+        old.get("prediction", "cv") == res.get("prediction", "cv")
     return {n for n, (driver, _, _) in MAIN.items()
             if driver in ("idm", "cv") or (driver == "demo" and same_previous)}
 

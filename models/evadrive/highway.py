@@ -26,8 +26,10 @@ What the scene holds (the fields `features.bev` reads; README §16's channels):
   scenario's destination (roundabout `nxs`, intersection the env's `destination`), or, without a
   destination (highway, merge), the same lane id on the following roads; the command is
   left/right when the route turns by more than 0.5 rad within 50 m, else forward (as world.py);
-- other vehicles and obstacles on world.TIME_GRID: a constant-velocity roll-out of each
-  (inference; training data would take the simulator's own future instead), obstacles static;
+- other vehicles and obstacles on world.TIME_GRID: each vehicle rolled out along the lane it
+  heads for (`lane_rollout`; `prediction()` "cv" keeps the constant-velocity roll-out the
+  highway models up to v4 saw), obstacles static; training data takes the simulator's own
+  future for the scorer's labels, and this roll-out for the inputs, as inference;
 - ego speed, acceleration (finite differences over policy steps; lateral = v * yaw rate) and
   the 4-pose 2 Hz history, interpolated from the poses the adapter kept at earlier steps and
   extrapolated backwards at constant speed before the episode's first step.

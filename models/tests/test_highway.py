@@ -157,3 +157,54 @@ def test_resume_keeps_the_previous_default_only_for_the_same_weights():
     assert closed_loop.resumable(old, other) == set(base)
     assert closed_loop.resumable(unversioned, other) == set(base)
     assert closed_loop.resumable(old, {"previous_model": None, "previous_model_version": None}) == set(base)
+    # the same weights on other inputs (the others' roll-out) drive differently
+    assert closed_loop.resumable(old, {**same, "prediction": "lane"}) == set(base)
+    assert closed_loop.resumable({**old, "prediction": "lane"}, {**same, "prediction": "lane"}) == set(base) | set(prev)
+
+
+def _straight_env():
+    env = highway.make_env("highway")
+    env.reset(seed=closed_loop.EVAL_SEED0)
+    return env.unwrapped.road.network, env.unwrapped.road.network.get_lane(("0", "1", 1))
+
+
+def test_lane_rollout_keeps_a_lane_follower_on_its_constant_velocity_line():
+    net, lane = _straight_env()
+    p, h, v = lane.position(100.0, 0.0), lane.heading_at(100.0), 22.0
+    out = highway.lane_rollout(net, p, h, v, highway.TIME_GRID)
+    cv = p[None] + highway.TIME_GRID[:, None] * v * np.array([np.cos(h), np.sin(h)])
+    assert np.allclose(out[:, :2], cv, atol=1e-6) and np.allclose(out[:, 2], h)
+
+
+def test_lane_rollout_brings_an_aborted_lane_change_back_into_its_lane():
+    """A car 1.5 m off its lane's centre steering back (MOBIL's abort) stays in that lane; a
+    constant-velocity roll-out carries it across the lane's far edge within 2 s."""
+    net, lane = _straight_env()
+    back = 0.1                                             # rad towards the lane's centre
+    p, h, v = lane.position(100.0, -1.5), lane.heading_at(100.0) + back, 18.0
+    out = highway.lane_rollout(net, p, h, v, highway.TIME_GRID)
+    assert np.allclose(out[0], [p[0], p[1], h])
+    lat = np.array([lane.local_coordinates(q)[1] for q in out[:, :2]])
+    assert np.all(np.abs(lat[1:]) < 1.5) and abs(lat[-1]) < 0.05 and np.all(np.diff(lat) > 0)
+    i2 = int(np.argmin(np.abs(highway.TIME_GRID - 2.0)))
+    cv_lat = -1.5 + v * np.sin(back) * highway.TIME_GRID[i2]
+    assert cv_lat > lane.width_at(0.0) / 2
+
+
+def test_lane_rollout_takes_the_lane_a_car_heads_for_and_follows_the_ring():
+    net, lane = _straight_env()
+    # heading firmly into the next lane: predicted there (a lane change it has begun)
+    p, h = lane.position(100.0, 1.0), lane.heading_at(100.0) + 0.25
+    out = highway.lane_rollout(net, p, h, 20.0, highway.TIME_GRID)
+    side = net.get_lane(("0", "1", 2))
+    assert abs(side.local_coordinates(out[-1, :2])[1]) < 0.1
+    # on the roundabout's ring the roll-out stays on some lane of the ring (constant velocity
+    # leaves the circle tangentially)
+    env = highway.make_env("roundabout")
+    env.reset(seed=closed_loop.EVAL_SEED0)
+    net = env.unwrapped.road.network
+    ring = net.get_lane(("se", "ex", 0))
+    q = ring.position(5.0, 0.0)
+    out = highway.lane_rollout(net, q, ring.heading_at(5.0), 8.0, highway.TIME_GRID)
+    dist = [min(net.get_lane(net.get_closest_lane_index(x)).distance(x), 9.9) for x in out[:, :2]]
+    assert max(dist) < 0.6

@@ -8,7 +8,8 @@
 # GPU the A/B runs of the kernel switches (attention by candidate, the 64 GEMM tile everywhere,
 # naga's loop bounding on, the FFN's product unsplit, scalar GEMM loads) at K = 2, batch 1 and 256.
 # Under 5 minutes on a GPU once built (lavapipe on a loaded 2-core VM: up to ~8): every
-# gpu-bench run has a timeout (a hung device is an error, not a hang). CPU=1 adds the CPU backend's time; BIN=PATH uses a prebuilt gpu-bench (no cargo);
+# gpu-bench run has a timeout (a hung device is an error, not a hang); on a GPU they sum to 290 s
+# (150 + 40 + 5 x 20), so even a run that hangs everywhere ends inside 5 minutes. CPU=1 adds the CPU backend's time; BIN=PATH uses a prebuilt gpu-bench (no cargo);
 # EVADRIVE_WGPU_GEMM=64|128 forces one GEMM tile kernel (A/B the size threshold in ops::gemm_tile).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -27,15 +28,15 @@ if [ "${1:-}" = "--lavapipe" ]; then
     --min-time 1 --markdown "$tmp/host.md"
 else
   section=gpu
-  timeout 220 "$bin" --model models/paper --batches 1,8,32,64,128,256 --iterations 1,2,3,4 \
+  timeout 150 "$bin" --model models/paper --batches 1,8,32,64,128,256 --iterations 1,2,3,4 \
     --min-time 1 "${cpu[@]}" --markdown "$tmp/table.md"
-  timeout 60 "$bin" --model models/paper --host-compute --batches 1,32,256 --iterations 2 \
+  timeout 40 "$bin" --model models/paper --host-compute --batches 1,32,256 --iterations 2 \
     --min-time 1 --markdown "$tmp/host.md"
   # Issue #20's A/B switches on the same build: each kernel choice against the default.
   for v in EVADRIVE_WGPU_ATTENTION=candidate EVADRIVE_WGPU_GEMM=64 EVADRIVE_WGPU_LOOP_BOUNDING=1 \
       EVADRIVE_WGPU_SPLIT_K=1 EVADRIVE_WGPU_SCALAR_LOADS=1; do
     printf "A/B, K = 2, with \`%s\` (the table above is the default):\n\n" "$v" >> "$tmp/ab.md"
-    env "$v" timeout 30 "$bin" --model models/paper --batches 1,256 --iterations 2 --min-time 1 \
+    env "$v" timeout 20 "$bin" --model models/paper --batches 1,256 --iterations 2 --min-time 1 \
       --markdown "$tmp/ab1.md" && cat "$tmp/ab1.md" >> "$tmp/ab.md" || echo "(failed or timed out)" >> "$tmp/ab.md"
     echo >> "$tmp/ab.md"
   done
