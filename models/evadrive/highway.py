@@ -63,7 +63,7 @@ LANE_TAU = 1.0            # s, the decay of a vehicle's offset from its lane's c
 # the others' roll-out in the inputs: "lane" (`lane_rollout`) or "cv" (constant velocity, what
 # the highway models up to v4 were trained on); EVADRIVE_HIGHWAY_PREDICTION selects
 def prediction() -> str:
-    return os.environ.get("EVADRIVE_HIGHWAY_PREDICTION", "cv")
+    return os.environ.get("EVADRIVE_HIGHWAY_PREDICTION", "lane")
 
 
 def make_env(name: str, render: bool = False, overrides: dict = None):

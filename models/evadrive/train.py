@@ -280,7 +280,10 @@ def critic_loss(actor, critic, scenes, cache, batch, vocab, args, gen):
     scores = [scorer.score(sc, traj[b]) for b, sc in enumerate(scenes)]
     target = torch.from_numpy(np.stack([np.stack([s[k] for k in SUB], -1) for s in scores])).float()
     r = critic(a_hat.detach(), wbar)
-    bce = torch.nn.functional.binary_cross_entropy(r, target)
+    # the safety terms' failures (NC, TTC = 0) are rare: --safety-weight weighs them up
+    weight = torch.ones_like(target)
+    weight[..., [0, 3]] += (args.safety_weight - 1.0) * (target[..., [0, 3]] < 0.5).float()
+    bce = torch.nn.functional.binary_cross_entropy(r, target, weight=weight)
     u_true = (target * wbar[:, None]).sum(-1) / LIST_T
     u_pred = (r * wbar[:, None]).sum(-1) / LIST_T
     rank = -(torch.softmax(u_true, -1) * torch.log_softmax(u_pred, -1)).sum(-1).mean()
@@ -365,6 +368,8 @@ def main(argv=None):
                     help="the imitation target's time-margin weight for every preference (expert.caution)")
     ap.add_argument("--dagger", type=Path, help="with --data highway: add scenes of episodes this model drives")
     ap.add_argument("--dagger-scenes", type=int, default=2000)
+    ap.add_argument("--safety-weight", type=float, default=1.0,
+                    help="critic BCE weight of an NC or TTC failure (1: unweighted)")
     ap.add_argument("--critic-only", action="store_true", help="train only the critic (a last APO critic cycle)")
     ap.add_argument("--min-rounds", type=int, default=1, help="smallest K drawn per batch")
     ap.add_argument("--rank-weight", type=float, default=W["rank"], help="weight of the listwise critic loss")

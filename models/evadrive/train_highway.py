@@ -4,7 +4,11 @@ aggregation step (stage 2: scenes of episodes the stage-1 model drives itself, l
 expert, added to the training scenes, and a fine-tune on both) and the refinements' shape term
 for one epoch (stage 3, as the demo model's, README §17).
 
-    python -m evadrive.train_highway [--out models/highway]      # about 2 hours on 2 cores
+    python -m evadrive.train_highway [--out models/highway]      # about 2 h 50 min on 2 cores
+    python -m evadrive.train_highway --from-v4 models/highway-v4  # stages 4-6 only: about 38 min
+
+Stages 1-3 give v4 (constant-velocity inputs); stages 4-6 give v5, the served model, on the
+lane roll-out's inputs (highway.lane_rollout, README §16a).
 
 Why a fine-tune of the demo model on highway-env scenes only, and not a model trained from
 scratch on both worlds: the demo model already holds the synthetic world (its features, its
@@ -40,6 +44,8 @@ STAGE3 = ["--epochs", "10", "--stop-after", "1", "--refine-weight", "3.0", "--re
 # crashes: README §16a), 2 000 of them; then the shape term again for one epoch
 STAGE4 = ["--epochs", "6", "--cycle", "3", "--refine-weight", "1.0", "--seed", "4", "--dagger-scenes", "2000"]
 STAGE5 = STAGE3 + ["--seed", "4", "--dagger-scenes", "2000"]
+# and a last critic cycle whose BCE weighs the rare NC and TTC failures 4x (`--safety-weight`)
+STAGE6 = ["--critic-only", "--epochs", "3", "--safety-weight", "4", "--seed", "5", "--dagger-scenes", "2000"]
 
 
 def main(argv=None):
@@ -69,8 +75,11 @@ def main(argv=None):
         s4 = Path(tmp) / "stage4"
         train.main(COMMON + STAGE4 + ["--init", str(v4), "--dagger", str(v4), "--out", str(s4), "--log-dir", tmp])
         shutil.copy(Path(tmp) / "highway_log.csv", a.log_dir / "highway_lane_log.csv")
-        train.main(COMMON + STAGE5 + ["--init", str(s4), "--dagger", str(v4), "--out", str(a.out),
+        s5 = Path(tmp) / "stage5"
+        train.main(COMMON + STAGE5 + ["--init", str(s4), "--dagger", str(v4), "--out", str(s5), "--log-dir", tmp])
+        train.main(COMMON + STAGE6 + ["--init", str(s5), "--dagger", str(v4), "--out", str(a.out),
                                       "--log-dir", tmp])
+        shutil.copy(Path(tmp) / "highway_log.csv", a.log_dir / "highway_safety_log.csv")
     print(f"train_highway: {time.time() - t0:.0f} s")
 
 
