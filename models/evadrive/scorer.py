@@ -106,8 +106,9 @@ def _in_front(ego_xyh: np.ndarray, obj_xy: np.ndarray) -> np.ndarray:
     return ((obj_xy[..., 0] - ego_xyh[..., 0]) * np.cos(h) + (obj_xy[..., 1] - ego_xyh[..., 1]) * np.sin(h)) > 0
 
 
-def collisions(scene: Scene, traj: np.ndarray):
-    """(NC [N], TTC [N])."""
+def collisions(scene: Scene, traj: np.ndarray, headway: bool = False):
+    """(NC [N], TTC [N]); `headway`: TTC also fails where the projection meets an object ahead
+    where it is now (a time headway under 1 s; `score`)."""
     N = traj.shape[0]
     A = len(scene.agents)
     if A == 0:
@@ -132,15 +133,20 @@ def collisions(scene: Scene, traj: np.ndarray):
     ttc_bad = np.zeros(N, dtype=bool)
     for dt in TTC_HORIZON:
         ttc_bad |= (_projected_hits(scene, traj, vel, t, dt) & ~hit & front & moving[..., None]).any((1, 2))
+        if headway:
+            ttc_bad |= (_projected_hits(scene, traj, vel, t, dt, dt_object=0.0) & ~hit & front
+                        & moving[..., None]).any((1, 2))
     return nc, np.where(ttc_bad, 0.0, 1.0)
 
 
-def _projected_hits(scene: Scene, traj, vel, t, dt) -> np.ndarray:
-    """[N, 8, A]: the ego box moved on at constant velocity for dt meets agent a at time t + dt."""
+def _projected_hits(scene: Scene, traj, vel, t, dt, dt_object=None) -> np.ndarray:
+    """[N, 8, A]: the ego box moved on at constant velocity for dt meets agent a at time
+    t + dt_object (default t + dt)."""
     proj = traj.copy()
     proj[..., :2] += vel * dt
     pbox = box_corners(proj, EGO_LENGTH, EGO_WIDTH)
-    fbox = box_corners(scene.agents_at(t + dt), scene.agent_size[:, 0, None], scene.agent_size[:, 1, None])
+    at = t + (dt if dt_object is None else dt_object)
+    fbox = box_corners(scene.agents_at(at), scene.agent_size[:, 0, None], scene.agent_size[:, 1, None])
     return boxes_overlap(pbox[:, :, None], np.moveaxis(fbox, 0, 1)[None])
 
 
@@ -174,7 +180,10 @@ def progress(scene: Scene, traj: np.ndarray) -> np.ndarray:
     return s
 
 
-def score(scene: Scene, trajectories: np.ndarray, progress_bound: float | None = None) -> dict:
+def score(scene: Scene, trajectories: np.ndarray, progress_bound: float | None = None,
+          headway: bool = False) -> dict:
+    """`headway` (a training label of the highway model, README §16a; not NAVSIM's): TTC also
+    fails where the ego, projected on by 0.25..1 s, reaches an object ahead where it is now."""
     traj = np.asarray(trajectories, dtype=np.float64)
     single = traj.ndim == 2
     if single:
@@ -182,7 +191,7 @@ def score(scene: Scene, trajectories: np.ndarray, progress_bound: float | None =
     if traj.shape[1:] != (8, 3):
         raise ValueError(f"trajectories must be [N, 8, 3], got {list(traj.shape)}")
     bound = scene.progress_bound if progress_bound is None else progress_bound
-    nc, ttc = collisions(scene, traj)
+    nc, ttc = collisions(scene, traj, headway)
     dac = drivable(scene, traj)
     prog = progress(scene, traj)
     ep = np.clip(prog / bound, 0.0, 1.0) if bound > EP_MIN_BOUND else np.ones(len(traj))

@@ -277,7 +277,7 @@ def critic_loss(actor, critic, scenes, cache, batch, vocab, args, gen):
     wbar = cache.wbar
     a_hat = torch.cat([x[2] for x in rounds], 1)                       # [B, rounds N, P, d]
     traj = torch.cat([x[1] for x in rounds], 1).double().numpy()
-    scores = [scorer.score(sc, traj[b]) for b, sc in enumerate(scenes)]
+    scores = [scorer.score(sc, traj[b], headway=args.headway_ttc) for b, sc in enumerate(scenes)]
     target = torch.from_numpy(np.stack([np.stack([s[k] for k in SUB], -1) for s in scores])).float()
     r = critic(a_hat.detach(), wbar)
     # the safety terms' failures (NC, TTC = 0) are rare: --safety-weight weighs them up
@@ -370,6 +370,8 @@ def main(argv=None):
     ap.add_argument("--dagger-scenes", type=int, default=2000)
     ap.add_argument("--safety-weight", type=float, default=1.0,
                     help="critic BCE weight of an NC or TTC failure (1: unweighted)")
+    ap.add_argument("--headway-ttc", action="store_true",
+                    help="the critic's TTC label also fails on a time headway under 1 s (scorer.score headway)")
     ap.add_argument("--critic-only", action="store_true", help="train only the critic (a last APO critic cycle)")
     ap.add_argument("--min-rounds", type=int, default=1, help="smallest K drawn per batch")
     ap.add_argument("--rank-weight", type=float, default=W["rank"], help="weight of the listwise critic loss")

@@ -4,11 +4,11 @@ aggregation step (stage 2: scenes of episodes the stage-1 model drives itself, l
 expert, added to the training scenes, and a fine-tune on both) and the refinements' shape term
 for one epoch (stage 3, as the demo model's, README §17).
 
-    python -m evadrive.train_highway [--out models/highway]      # about 2 h 50 min on 2 cores
-    python -m evadrive.train_highway --from-v4 models/highway-v4  # stages 4-6 only: about 38 min
+    python -m evadrive.train_highway [--out models/highway]      # about 3 h on 2 cores
+    python -m evadrive.train_highway --from-v4 models/highway-v4  # stages 4-7 only: about 48 min
 
-Stages 1-3 give v4 (constant-velocity inputs); stages 4-6 give v5, the served model, on the
-lane roll-out's inputs (highway.lane_rollout, README §16a).
+Stages 1-3 give v4 (constant-velocity inputs); stages 4-6 give v5 and stage 7 v6, the served
+model, on the lane roll-out's inputs (highway.lane_rollout, README §16a).
 
 Why a fine-tune of the demo model on highway-env scenes only, and not a model trained from
 scratch on both worlds: the demo model already holds the synthetic world (its features, its
@@ -46,6 +46,9 @@ STAGE4 = ["--epochs", "6", "--cycle", "3", "--refine-weight", "1.0", "--seed", "
 STAGE5 = STAGE3 + ["--seed", "4", "--dagger-scenes", "2000"]
 # and a last critic cycle whose BCE weighs the rare NC and TTC failures 4x (`--safety-weight`)
 STAGE6 = ["--critic-only", "--epochs", "3", "--safety-weight", "4", "--seed", "5", "--dagger-scenes", "2000"]
+# v6: one more critic cycle whose TTC label also fails on a time headway under 1 s (--headway-ttc)
+STAGE7 = ["--critic-only", "--epochs", "3", "--safety-weight", "4", "--headway-ttc", "--seed", "6",
+          "--dagger-scenes", "2000"]
 
 
 def main(argv=None):
@@ -75,11 +78,13 @@ def main(argv=None):
         s4 = Path(tmp) / "stage4"
         train.main(COMMON + STAGE4 + ["--init", str(v4), "--dagger", str(v4), "--out", str(s4), "--log-dir", tmp])
         shutil.copy(Path(tmp) / "highway_log.csv", a.log_dir / "highway_lane_log.csv")
-        s5 = Path(tmp) / "stage5"
+        s5, s6 = Path(tmp) / "stage5", Path(tmp) / "stage6"
         train.main(COMMON + STAGE5 + ["--init", str(s4), "--dagger", str(v4), "--out", str(s5), "--log-dir", tmp])
-        train.main(COMMON + STAGE6 + ["--init", str(s5), "--dagger", str(v4), "--out", str(a.out),
-                                      "--log-dir", tmp])
+        train.main(COMMON + STAGE6 + ["--init", str(s5), "--dagger", str(v4), "--out", str(s6), "--log-dir", tmp])
         shutil.copy(Path(tmp) / "highway_log.csv", a.log_dir / "highway_safety_log.csv")
+        train.main(COMMON + STAGE7 + ["--init", str(s6), "--dagger", str(v4), "--out", str(a.out),
+                                      "--log-dir", tmp])
+        shutil.copy(Path(tmp) / "highway_log.csv", a.log_dir / "highway_headway_log.csv")
     print(f"train_highway: {time.time() - t0:.0f} s")
 
 

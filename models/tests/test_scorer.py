@@ -91,6 +91,20 @@ def test_ttc():
     assert stopped["TTC"] == 1.0                            # a stopped ego has no TTC violation
 
 
+def test_ttc_headway_label():
+    """The highway model's stricter TTC label (score(headway=True), README §16a): a car ahead at
+    the ego's own speed, 0.7 s away, passes NAVSIM's TTC (both move on) but not the headway
+    test; 1.3 s away it passes both, and a car behind counts for neither."""
+    for gap_s, want in ((0.7, 0.0), (1.3, 1.0)):
+        x = 10.0 * gap_s + 4.6 / 2 + 4.9 / 2           # centre distance for that bumper gap at 10 m/s
+        sc = straight_scene(agents=[(x, 0.0, 0.0, 10.0, 4.6, 1.9, False)])
+        assert scorer.score(sc, cruise())["TTC"] == 1.0
+        assert scorer.score(sc, cruise(), headway=True)["TTC"] == want
+        assert scorer.score(sc, cruise(), headway=True)["NC"] == 1.0
+    behind = straight_scene(agents=[(-8.0, 0.0, 0.0, 10.0, 4.6, 1.9, False)])
+    assert scorer.score(behind, cruise(), headway=True)["TTC"] == 1.0
+
+
 def _accel(v0, a):
     x = v0 * T + 0.5 * a * T ** 2
     return np.stack([x, np.zeros(8), np.zeros(8)], -1)
