@@ -365,7 +365,7 @@ def lane_rollout(network, position, heading, speed: float, times: np.ndarray) ->
     s0, lat0 = lane.local_coordinates(position)
     out = np.empty((len(times), 3))
     out[0] = (position[0], position[1], heading)
-    travelled, base = 0.0, s0          # arc length on the current lane = base + travelled
+    base = s0                          # arc length on the current lane = base + travelled
     for i, t in enumerate(times[1:], 1):
         travelled = speed * t
         for _ in range(8):             # past the lane's end, on to the next one

@@ -132,9 +132,9 @@ def collisions(scene: Scene, traj: np.ndarray, headway: bool = False):
     # TTC: constant-velocity projection of the ego box, objects at the same future time
     ttc_bad = np.zeros(N, dtype=bool)
     for dt in TTC_HORIZON:
-        ttc_bad |= (_projected_hits(scene, traj, vel, t, dt) & ~hit & front & moving[..., None]).any((1, 2))
-        if headway:
-            ttc_bad |= (_projected_hits(scene, traj, vel, t, dt, dt_object=0.0) & ~hit & front
+        # the objects where they will be (NAVSIM) and, for `headway`, where they are now
+        for dt_object in (dt, 0.0) if headway else (dt,):
+            ttc_bad |= (_projected_hits(scene, traj, vel, t, dt, dt_object) & ~hit & front
                         & moving[..., None]).any((1, 2))
     return nc, np.where(ttc_bad, 0.0, 1.0)
 

@@ -82,7 +82,7 @@ def dataset(split: str, n: int, workers: int, cache: Path, data: str = "world", 
     0..n-1, or (data "highway") the scenes of highway-env episodes 0, 1, ... (highway_data.py),
     driven by highway-env's IDM/MOBIL or (split "dagger") by `model`."""
     driver = "" if model is None else f"{Path(model).resolve().name}_"   # DAgger: one cache per model
-    # highway-env inputs hold the others' roll-out (highway.PREDICTION): one cache per kind
+    # highway-env inputs hold the others' roll-out (highway.prediction()): one cache per kind
     from .highway import prediction
     path = cache / (f"{split}_{n}_v2.pkl" if data == "world" else f"highway_{split}_{driver}{n}_{prediction()}_v3.pkl")
     if path.is_file():

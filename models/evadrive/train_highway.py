@@ -39,16 +39,17 @@ COMMON = ["--config", "highway", "--data", "highway", "--train", "6000", "--val"
           "--seed", "3", "--refine-step", "0.5", "--caution-floor", "0.25", "--dagger-scenes", "1500"]
 STAGE2 = ["--epochs", "10", "--cycle", "5", "--refine-weight", "1.0"]
 STAGE3 = ["--epochs", "10", "--stop-after", "1", "--refine-weight", "3.0", "--refine-smooth", "2.0"]
-# v5: the inputs roll the others out along their lanes (highway.PREDICTION "lane"); the training
-# scenes are made again with it, and DAgger's scenes are those v4 drives with it (its rear-end
-# crashes: README §16a), 2 000 of them; then the shape term again for one epoch
-STAGE4 = ["--epochs", "6", "--cycle", "3", "--refine-weight", "1.0", "--seed", "4", "--dagger-scenes", "2000"]
-STAGE5 = STAGE3 + ["--seed", "4", "--dagger-scenes", "2000"]
+# v5: the inputs roll the others out along their lanes (highway.prediction() "lane"); the
+# training scenes are made again with it, and DAgger's scenes are those v4 drives with it (its
+# rear-end crashes: README §16a), 2 000 of them; then the shape term again for one epoch
+LANE = ["--dagger-scenes", "2000"]
+STAGE4 = LANE + ["--epochs", "6", "--cycle", "3", "--refine-weight", "1.0", "--seed", "4"]
+STAGE5 = LANE + STAGE3 + ["--seed", "4"]
 # and a last critic cycle whose BCE weighs the rare NC and TTC failures 4x (`--safety-weight`)
-STAGE6 = ["--critic-only", "--epochs", "3", "--safety-weight", "4", "--seed", "5", "--dagger-scenes", "2000"]
-# v6: one more critic cycle whose TTC label also fails on a time headway under 1 s (--headway-ttc)
-STAGE7 = ["--critic-only", "--epochs", "3", "--safety-weight", "4", "--headway-ttc", "--seed", "6",
-          "--dagger-scenes", "2000"]
+SAFETY = LANE + ["--critic-only", "--epochs", "3", "--safety-weight", "4"]
+STAGE6 = SAFETY + ["--seed", "5"]
+# v6: one more such cycle whose TTC label also fails on a time headway under 1 s (--headway-ttc)
+STAGE7 = SAFETY + ["--headway-ttc", "--seed", "6"]
 
 
 def main(argv=None):
