@@ -52,7 +52,10 @@ def test_deadline_shorter_than_the_queue_wait_is_dropped_before_compute():
                 s.planner.Plan(reqs[10], timeout=0.2)
                 raise AssertionError("expected DEADLINE_EXCEEDED")
             except grpc.RpcError as e:
-                assert e.code() == grpc.StatusCode.DEADLINE_EXCEEDED
+                # grpcio's client may end its own expired call as CANCELLED "Timeout expired"
+                # before the DEADLINE_EXCEEDED status lands (seen once in a fresh-clone run)
+                assert e.code() == grpc.StatusCode.DEADLINE_EXCEEDED or (
+                    e.code() == grpc.StatusCode.CANCELLED and e.details() == "Timeout expired"), e
             for f in slow:
                 f.result()
         deadline = time.time() + 10
