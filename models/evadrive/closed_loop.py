@@ -6,8 +6,8 @@
 At each 5 Hz policy step the env's state goes through the adapter (`highway.Adapter`) and the
 feature encoder, one Plan goes over gRPC to the server (the real binary, through the Python
 client; started here on loopback with its embedded default model unless `--addr` names a running
-one), and a tracking controller (pure pursuit for steering, a PI speed controller on the plan's mean speed
-over the next second) turns the returned trajectory into highway-env's continuous action
+one), and a tracking controller (pure pursuit for steering, a PI speed controller that reaches the
+plan's speed one second ahead in one second) turns the returned trajectory into highway-env's continuous action
 (acceleration, steering). A trajectory that arrives later than the step period (200 ms) after its
 Plan request is a deadline miss: it is counted and dropped, and the car keeps following its
 previous plan. The client's own encoding time is reported beside it (in a car it is the
@@ -54,14 +54,16 @@ LENGTH = 5.0                            # highway-env's vehicle length; the pose
 # --- tracking ---------------------------------------------------------------------------------
 
 class Tracker:
-    """Pure pursuit on the plan's path plus a PI controller on the plan's speed, previewed.
+    """Pure pursuit on the plan's path plus a PI controller on the plan's speed, previewed
+    (`VERSION` names the speed law in closed_loop.json: episodes of another law are not resumed).
 
     A plan is the ego's pose at planning time followed by the model's 8 poses (0.5 .. 4 s), in
     highway-env's world frame; it is followed until a new plan replaces it (or, after a deadline
     miss, for longer: past its end the path goes straight on at its last speed)."""
 
     KP, KI, I_MAX = 1.0, 0.2, 5.0
-    PREVIEW = 1.0                     # s of the plan the speed reference averages
+    PREVIEW = 1.0                     # s: the speed reference is the plan's this far ahead
+    VERSION = "preview-speed"         # closed_loop.json's "tracker" (earlier runs: "preview-mean")
 
     def __init__(self, dt: float = PERIOD):
         self.dt, self.integral = dt, 0.0
@@ -87,19 +89,16 @@ class Tracker:
         beta = np.arcsin(np.clip(kappa * LENGTH / 2, -1.0, 1.0))
         delta = np.arctan(2.0 * np.tan(beta))
         tau = t - self.t0
-        # the speed reference previews the plan: its mean speed over the next PREVIEW seconds
-        # (a receding-horizon plan's first half second alone is too short a target; a
-        # model that starts every plan at the current speed would never slow down)
-        times = PLAN_DT * np.arange(len(pts))
-        s_plan = np.concatenate([[0.0], np.cumsum(seg)])
-        t_end = times[-1]
-
-        def s_at(u):                                            # arc length at plan time u
-            return float(np.interp(u, times, s_plan)) + max(u - t_end, 0.0) * v_seg[-1]
-        v_ref = (s_at(tau + self.PREVIEW) - s_at(tau)) / self.PREVIEW
+        # the speed reference previews the plan: the speed it holds PREVIEW seconds ahead,
+        # reached in PREVIEW seconds, so a planned deceleration is executed in full (a receding
+        # plan brakes from its second half second on; its mean speed over the next second, the
+        # earlier reference, executed a quarter to a half of it and rear-ended slower leads), and a
+        # model that starts every plan at the current speed still slows down
+        t_mid = PLAN_DT * (np.arange(len(seg)) + 0.5)             # each half second's mean speed
+        v_ref = float(np.interp(tau + self.PREVIEW, t_mid, v_seg))  # held past the plan's end
         e = v_ref - speed
         self.integral = float(np.clip(self.integral + e * self.dt, -self.I_MAX, self.I_MAX))
-        accel = self.KP * e + self.KI * self.integral
+        accel = self.KP * e / self.PREVIEW + self.KI * self.integral
         # the contract's steering is left positive; highway-env's is mirrored
         return np.array([np.clip(accel / A_MAX, -1, 1), np.clip(-delta / STEER_MAX, -1, 1)])
 
@@ -280,6 +279,7 @@ def evaluate(addr: str, scenarios, n_main: int, n_var: int, out_json: Path, log=
     prev = Planner(previous_addr, timeout=30.0).info() if previous_addr else None
     res = {"model": info.name, "model_version": info.model_version, "backend": info.backend,
            "eval_seed0": EVAL_SEED0, "prediction": highway.prediction(),
+           "tracker": Tracker.VERSION,
            "previous_model": prev.name if prev else None,
            "previous_model_version": prev.model_version if prev else None,
            "step_period_ms": 1e3 * PERIOD, "policy_hz": highway.POLICY_HZ, "sim_hz": highway.SIM_HZ,
@@ -320,14 +320,17 @@ def machine() -> str:
 
 def resumable(old: dict, res: dict) -> set:
     """The main settings whose episodes an earlier run (`old`, its closed_loop.json) may lend this
-    one (`res`): those that do not depend on --model, i.e. the baselines, and the previous default
-    when the same weights served it (every demo model is named "demo": its version tells) on the
-    same inputs (the others' roll-out, highway.prediction; runs before it was recorded: "cv")."""
+    one (`res`): those that do not depend on --model, i.e. the baselines (constant velocity only
+    through the same tracking controller, `Tracker.VERSION`; runs before it was recorded:
+    "preview-mean"), and the previous default when the same weights served it (every demo model
+    is named "demo": its version tells) on the same inputs (the others' roll-out,
+    highway.prediction; runs before it was recorded: "cv") through the same tracker."""
+    same_tracker = old.get("tracker", "preview-mean") == res.get("tracker", "preview-mean")
     same_previous = res["previous_model"] is not None and all(
         old.get(k) == res[k] for k in ("previous_model", "previous_model_version")) and \
         old.get("prediction", "cv") == res.get("prediction", "cv")
     return {n for n, (driver, _, _) in MAIN.items()
-            if driver in ("idm", "cv") or (driver == "demo" and same_previous)}
+            if driver == "idm" or (same_tracker and (driver == "cv" or (driver == "demo" and same_previous)))}
 
 
 def main(argv=None):

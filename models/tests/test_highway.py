@@ -118,6 +118,11 @@ def test_tracker_follows_the_plans_speed_previewed():
     tr = closed_loop.Tracker()
     tr.set_plan(fr.to_world(_plan([31.0, 24.0] + [20.0] * 6)), 0.0)
     assert tr.action(fr, 30.0, 0.0)[0] < 0.0
+    # a plan that brakes at 4 m/s^2 from the current speed is executed at that rate, not at half
+    # of it (the previous reference, the mean speed over the next second, rear-ended slower leads)
+    tr = closed_loop.Tracker()
+    tr.set_plan(fr.to_world(_plan([29.0 - 2.0 * i for i in range(8)])), 0.0)
+    assert abs(tr.action(fr, 30.0, 0.0)[0] * closed_loop.A_MAX + 4.0) < 0.2
     tr.set_plan(fr.to_world(_plan([20.0] * 8)), 0.0)
     assert abs(tr.action(fr, 20.0, 0.0)[1]) < 1e-9            # straight plan: no steering
 
@@ -160,6 +165,12 @@ def test_resume_keeps_the_previous_default_only_for_the_same_weights():
     # the same weights on other inputs (the others' roll-out) drive differently
     assert closed_loop.resumable(old, {**same, "prediction": "lane"}) == set(base)
     assert closed_loop.resumable({**old, "prediction": "lane"}, {**same, "prediction": "lane"}) == set(base) | set(prev)
+    # another tracking controller drives constant velocity and the previous default differently;
+    # IDM/MOBIL drives itself
+    idm = [n for n, (driver, _, _) in closed_loop.MAIN.items() if driver == "idm"]
+    now = {**same, "tracker": closed_loop.Tracker.VERSION}
+    assert closed_loop.resumable(old, now) == set(idm)
+    assert closed_loop.resumable({**old, "tracker": closed_loop.Tracker.VERSION}, now) == set(base) | set(prev)
 
 
 def _straight_env():
