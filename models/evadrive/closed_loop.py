@@ -7,7 +7,7 @@ At each 5 Hz policy step the env's state goes through the adapter (`highway.Adap
 feature encoder, one Plan goes over gRPC to the server (the real binary, through the Python
 client; started here on loopback with its embedded default model unless `--addr` names a running
 one), and a tracking controller (pure pursuit for steering, a PI speed controller that reaches the
-plan's speed one second ahead in one second) turns the returned trajectory into highway-env's continuous action
+plan's speed 0.6 s ahead in 0.6 s) turns the returned trajectory into highway-env's continuous action
 (acceleration, steering). A trajectory that arrives later than the step period (200 ms) after its
 Plan request is a deadline miss: it is counted and dropped, and the car keeps following its
 previous plan. The client's own encoding time is reported beside it (in a car it is the
@@ -62,8 +62,11 @@ class Tracker:
     miss, for longer: past its end the path goes straight on at its last speed)."""
 
     KP, KI, I_MAX = 1.0, 0.2, 5.0
-    PREVIEW = 1.0                     # s: the speed reference is the plan's this far ahead
-    VERSION = "preview-speed"         # closed_loop.json's "tracker" (earlier runs: "preview-mean")
+    # s: the speed reference is the plan's this far ahead; chosen from 0.6 / 0.8 / 1.0 s on
+    # tuning seeds 1 500 000 + i (30 highway and merge episodes: no collision at any, 0.6 s the
+    # fastest), not on the evaluation's
+    PREVIEW = 0.6
+    VERSION = f"preview-speed {PREVIEW} s"   # closed_loop.json's "tracker" (earlier: "preview-mean")
 
     def __init__(self, dt: float = PERIOD):
         self.dt, self.integral = dt, 0.0

@@ -81,7 +81,10 @@ def dataset(split: str, n: int, workers: int, cache: Path, data: str = "world", 
     """(scenes, arrays) for the first n scenes of split, cached as a pickle: world.py's scenes
     0..n-1, or (data "highway") the scenes of highway-env episodes 0, 1, ... (highway_data.py),
     driven by highway-env's IDM/MOBIL or (split "dagger") by `model`."""
-    driver = "" if model is None else f"{Path(model).resolve().name}_"   # DAgger: one cache per model
+    driver = ""
+    if model is not None:   # DAgger: one cache per model and tracking controller that drove it
+        from .closed_loop import Tracker
+        driver = f"{Path(model).resolve().name}_{Tracker.VERSION.replace(' ', '')}_"
     # highway-env inputs hold the others' roll-out (highway.prediction()): one cache per kind
     from .highway import prediction
     path = cache / (f"{split}_{n}_v2.pkl" if data == "world" else f"highway_{split}_{driver}{n}_{prediction()}_v3.pkl")
