@@ -312,6 +312,18 @@ def evaluate(addr: str, scenarios, n_main: int, n_var: int, out_json: Path, log=
     return res
 
 
+def settings_named(arg: str) -> list:
+    """`--only`'s comma-separated setting names; the names hold commas themselves ("model K = 2,
+    balanced"), so the list is read by matching the known names, and anything left is an error."""
+    names = [n for n in {**MAIN, **VARIATIONS} if n in arg]
+    rest = arg
+    for n in names:
+        rest = rest.replace(n, "")
+    if rest.replace(",", "").strip():
+        raise SystemExit(f"--only: unknown setting in {arg!r}; known: {', '.join(map(repr, {**MAIN, **VARIATIONS}))}")
+    return names
+
+
 def machine() -> str:
     cpu = platform.processor() or platform.machine()
     try:
@@ -374,7 +386,7 @@ def main(argv=None):
                 s.wait_serving()
             res = evaluate(addr, args.scenarios.split(","), args.episodes, args.variation_episodes, out_json,
                            previous_addr=previous, n_previous=args.previous_episodes, jobs=args.jobs,
-                           only=args.only.split(",") if args.only else None, resume=args.resume)
+                           only=settings_named(args.only) if args.only else None, resume=args.resume)
             res["command"] = command
             out_json.write_text(json.dumps(res))
             picture(addr, args.out / "closed_loop.png")

@@ -92,7 +92,7 @@ def ci_table(comp: dict) -> str:
 def write(res: dict, path: Path):
     eps_all = res["episodes"]
     load = (f", load average {res['load_avg'][0]:.1f} at the start and {res['load_avg'][1]:.1f} at the end"
-            if "load_avg" in res else "")
+            if None not in res.get("load_avg", [None]) else "")
     trained = (f"`{res['model']}`, backend `{res['backend']}`, the demo model fine-tuned on highway-env "
                "training scenes by `python -m evadrive.train_highway` (README §16a; training seeds below the "
                "evaluation's)" if res["model"] == "highway" else

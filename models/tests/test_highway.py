@@ -219,3 +219,10 @@ def test_lane_rollout_takes_the_lane_a_car_heads_for_and_follows_the_ring():
     out = highway.lane_rollout(net, q, ring.heading_at(5.0), 8.0, highway.TIME_GRID)
     dist = [min(net.get_lane(net.get_closest_lane_index(x)).distance(x), 9.9) for x in out[:, :2]]
     assert max(dist) < 0.6
+
+
+def test_only_reads_setting_names_that_hold_commas():
+    assert closed_loop.settings_named("model K = 2, balanced") == ["model K = 2, balanced"]
+    assert closed_loop.settings_named("IDM/MOBIL,constant velocity") == ["IDM/MOBIL", "constant velocity"]
+    with pytest.raises(SystemExit):
+        closed_loop.settings_named("model K = 2, balanced,model K = 9")
