@@ -315,12 +315,13 @@ def evaluate(addr: str, scenarios, n_main: int, n_var: int, out_json: Path, log=
 def settings_named(arg: str) -> list:
     """`--only`'s comma-separated setting names; the names hold commas themselves ("model K = 2,
     balanced"), so the list is read by matching the known names, and anything left is an error."""
-    names = [n for n in {**MAIN, **VARIATIONS} if n in arg]
+    known = [*MAIN, *VARIATIONS]
+    names = [n for n in known if n in arg]
     rest = arg
     for n in names:
         rest = rest.replace(n, "")
     if rest.replace(",", "").strip():
-        raise SystemExit(f"--only: unknown setting in {arg!r}; known: {', '.join(map(repr, {**MAIN, **VARIATIONS}))}")
+        raise SystemExit(f"--only: unknown setting in {arg!r}; known: {', '.join(map(repr, known))}")
     return names
 
 
