@@ -6,6 +6,7 @@ for one epoch (stage 3, as the demo model's, README §17).
 
     python -m evadrive.train_highway [--out models/highway]      # about 3 h on 2 cores
     python -m evadrive.train_highway --from-v4 models/highway-v4  # stages 4-7 only: about 48 min
+    python -m evadrive.train_highway --recipe fast                # the short chain (FAST1-4)
 
 Stages 1-3 give v4 (constant-velocity inputs); stages 4-6 give v5 and stage 7 v6, the served
 model, on the lane roll-out's inputs (highway.lane_rollout, README §16a).
@@ -50,6 +51,14 @@ SAFETY = LANE + ["--critic-only", "--epochs", "3", "--safety-weight", "4"]
 STAGE6 = SAFETY + ["--seed", "5"]
 # v6: one more such cycle whose TTC label also fails on a time headway under 1 s (--headway-ttc)
 STAGE7 = SAFETY + ["--headway-ttc", "--seed", "6"]
+# the short chain (--recipe fast): stage 1 on the lane roll-out's inputs with the caution floor
+# from the start, 10 epochs; one DAgger fine-tune on the scenes it drives (as stage 4), the shape
+# term (stage 5) and one critic cycle with both safety labels (stage 7)
+FAST1 = RECIPE[:RECIPE.index("--epochs")] + ["--epochs", "10"] + RECIPE[RECIPE.index("--epochs") + 2:] \
+    + ["--caution-floor", "0.25"]
+FAST2 = STAGE4
+FAST3 = STAGE5
+FAST4 = STAGE7
 
 
 def main(argv=None):
@@ -57,36 +66,53 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=ROOT / "highway")
     ap.add_argument("--init", type=Path, default=ROOT / "demo-v2", help="the model stage 1 fine-tunes")
     ap.add_argument("--log-dir", type=Path, default=ROOT / "train")
+    ap.add_argument("--cache", type=Path, default=ROOT / ".cache", help="where the generated scenes are kept")
+    ap.add_argument("--recipe", choices=("fast", "v6"), default="v6",
+                    help="fast: the short chain (about 1 h); v6: stages 1-7, the served v6 (about 3 h)")
     ap.add_argument("--from-v4", type=Path,
-                    help="skip stages 1-3 and start stage 4 from this v4 model (the committed models/highway-v4)")
+                    help="v6 recipe: skip stages 1-3 and start stage 4 from this v4 model (models/highway-v4)")
     a = ap.parse_args(argv)
     t0 = time.time()
     with tempfile.TemporaryDirectory() as tmp:
-        # the DAgger scenes' cache is named after the driving model's folder: one per run
-        v4 = Path(tmp) / f"highway-v4-{os.getpid()}"
-        if a.from_v4 is None:
-            s1, s2 = Path(tmp) / f"highway-stage1-{os.getpid()}", Path(tmp) / "stage2"
-            os.environ["EVADRIVE_HIGHWAY_PREDICTION"] = "cv"     # v3 and v4 saw constant velocity
-            train.main(RECIPE + ["--init", str(a.init), "--out", str(s1), "--log-dir", str(a.log_dir)])
-            train.main(COMMON + STAGE2 + ["--init", str(s1), "--dagger", str(s1), "--out", str(s2),
-                                          "--log-dir", tmp])
-            shutil.copy(Path(tmp) / "highway_log.csv", a.log_dir / "highway_dagger_log.csv")
-            train.main(COMMON + STAGE3 + ["--init", str(s2), "--dagger", str(s1), "--out", str(v4),
-                                          "--log-dir", tmp])
+        def stage(args, init, dagger, out, log=None):
+            train.main(args + ["--init", str(init), "--out", str(out), "--cache", str(a.cache),
+                               "--log-dir", tmp] + (["--dagger", str(dagger)] if dagger else []))
+            if log:
+                shutil.copy(Path(tmp) / "highway_log.csv", a.log_dir / log)
+            if log in ("highway_log.csv", "highway_fast1_log.csv"):   # the first stage's curve
+                shutil.copy(Path(tmp) / "highway_curve.png", a.log_dir / log.replace("_log.csv", "_curve.png"))
+        if a.recipe == "fast":
+            fast(stage, a, Path(tmp))
         else:
-            shutil.copytree(a.from_v4, v4)
-        os.environ["EVADRIVE_HIGHWAY_PREDICTION"] = "lane"
-        s4 = Path(tmp) / "stage4"
-        train.main(COMMON + STAGE4 + ["--init", str(v4), "--dagger", str(v4), "--out", str(s4), "--log-dir", tmp])
-        shutil.copy(Path(tmp) / "highway_log.csv", a.log_dir / "highway_lane_log.csv")
-        s5, s6 = Path(tmp) / "stage5", Path(tmp) / "stage6"
-        train.main(COMMON + STAGE5 + ["--init", str(s4), "--dagger", str(v4), "--out", str(s5), "--log-dir", tmp])
-        train.main(COMMON + STAGE6 + ["--init", str(s5), "--dagger", str(v4), "--out", str(s6), "--log-dir", tmp])
-        shutil.copy(Path(tmp) / "highway_log.csv", a.log_dir / "highway_safety_log.csv")
-        train.main(COMMON + STAGE7 + ["--init", str(s6), "--dagger", str(v4), "--out", str(a.out),
-                                      "--log-dir", tmp])
-        shutil.copy(Path(tmp) / "highway_log.csv", a.log_dir / "highway_headway_log.csv")
-    print(f"train_highway: {time.time() - t0:.0f} s")
+            v6(stage, a, Path(tmp))
+    print(f"train_highway ({a.recipe}): {time.time() - t0:.0f} s")
+
+
+def fast(stage, a, tmp: Path):
+    # the DAgger scenes' cache is named after the driving model's folder: one per run
+    s1 = tmp / f"highway-fast1-{os.getpid()}"
+    os.environ["EVADRIVE_HIGHWAY_PREDICTION"] = "lane"
+    stage(FAST1, a.init, None, s1, "highway_fast1_log.csv")
+    stage(COMMON + FAST2, s1, s1, tmp / "fast2", "highway_fast2_log.csv")
+    stage(COMMON + FAST3, tmp / "fast2", s1, tmp / "fast3")
+    stage(COMMON + FAST4, tmp / "fast3", s1, a.out, "highway_fast4_log.csv")
+
+
+def v6(stage, a, tmp: Path):
+    v4 = tmp / f"highway-v4-{os.getpid()}"
+    if a.from_v4 is None:
+        s1 = tmp / f"highway-stage1-{os.getpid()}"
+        os.environ["EVADRIVE_HIGHWAY_PREDICTION"] = "cv"     # v3 and v4 saw constant velocity
+        stage(RECIPE, a.init, None, s1, "highway_log.csv")
+        stage(COMMON + STAGE2, s1, s1, tmp / "stage2", "highway_dagger_log.csv")
+        stage(COMMON + STAGE3, tmp / "stage2", s1, v4)
+    else:
+        shutil.copytree(a.from_v4, v4)
+    os.environ["EVADRIVE_HIGHWAY_PREDICTION"] = "lane"
+    stage(COMMON + STAGE4, v4, v4, tmp / "stage4", "highway_lane_log.csv")
+    stage(COMMON + STAGE5, tmp / "stage4", v4, tmp / "stage5")
+    stage(COMMON + STAGE6, tmp / "stage5", v4, tmp / "stage6", "highway_safety_log.csv")
+    stage(COMMON + STAGE7, tmp / "stage6", v4, a.out, "highway_headway_log.csv")
 
 
 if __name__ == "__main__":

@@ -1,5 +1,8 @@
 """The highway-env adapter (README §16a): frames, the contract's shapes, and a raster that puts
 the road where the simulator has it. Skipped where highway-env is not installed."""
+import os
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -226,3 +229,52 @@ def test_only_reads_setting_names_that_hold_commas():
     assert closed_loop.settings_named("IDM/MOBIL,constant velocity") == ["IDM/MOBIL", "constant velocity"]
     with pytest.raises(SystemExit):
         closed_loop.settings_named("model K = 2, balanced,model K = 9")
+
+
+@pytest.mark.parametrize("recipe,n_stages", [("fast", 4), ("v6", 7)])
+def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages):
+    """Each stage fine-tunes the one before it; the DAgger scenes are driven by the first
+    stage's model (v6: by v4); every stage reads the same scene cache; the logs land in --log-dir."""
+    from evadrive import train, train_highway
+
+    calls = []
+
+    def fake_main(argv):
+        calls.append((argv, os.environ.get("EVADRIVE_HIGHWAY_PREDICTION")))
+        out = Path(argv[argv.index("--out") + 1])
+        out.mkdir(parents=True)
+        tmp = Path(argv[argv.index("--log-dir") + 1])
+        (tmp / "highway_log.csv").write_text(f"{len(calls)}\n")
+        (tmp / "highway_curve.png").write_bytes(b"png")
+
+    monkeypatch.setattr(train, "main", fake_main)
+    monkeypatch.delenv("EVADRIVE_HIGHWAY_PREDICTION", raising=False)
+    logs, out = tmp_path / "logs", tmp_path / "out"
+    logs.mkdir()
+    train_highway.main(["--recipe", recipe, "--out", str(out), "--cache", str(tmp_path / "c"),
+                        "--log-dir", str(logs), "--init", "demo-init"])
+    assert len(calls) == n_stages
+    value = lambda argv, flag: argv[argv.index(flag) + 1]  # noqa: E731
+    assert value(calls[0][0], "--init") == "demo-init"
+    for (prev, _), (cur, _) in zip(calls, calls[1:]):
+        assert value(cur, "--init") == value(prev, "--out")
+    assert value(calls[-1][0], "--out") == str(out)
+    assert all(value(c, "--cache") == str(tmp_path / "c") for c, _ in calls)
+    assert all(value(c, "--log-dir") != str(logs) for c, _ in calls)   # a stage's log is copied
+    last = calls[-1][0]
+    assert "--headway-ttc" in last and "--critic-only" in last and value(last, "--safety-weight") == "4"
+    if recipe == "fast":
+        driver = value(calls[0][0], "--out")
+        assert all(value(c, "--dagger") == driver for c, _ in calls[1:])
+        assert "--dagger" not in calls[0][0]
+        assert [p for _, p in calls] == ["lane"] * 4        # every stage sees the lane roll-out
+        assert value(calls[0][0], "--caution-floor") == "0.25"
+        assert sorted(f.name for f in logs.iterdir()) == [
+            "highway_fast1_curve.png", "highway_fast1_log.csv", "highway_fast2_log.csv",
+            "highway_fast4_log.csv"]
+    else:
+        assert [p for _, p in calls] == ["cv"] * 3 + ["lane"] * 4
+        v4 = value(calls[2][0], "--out")
+        assert all(value(c, "--dagger") == v4 for c, _ in calls[3:])
+        assert (logs / "highway_log.csv").read_text() == "1\n"
+        assert (logs / "highway_headway_log.csv").read_text() == "7\n"
