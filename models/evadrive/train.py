@@ -271,6 +271,15 @@ def actor_loss(actor, critic, ref, cache, batch, vocab, args, gen, full: bool):
     return loss, {k: float(v) for k, v in terms.items()}
 
 
+def safety_weights(target, safety_weight: float):
+    """The critic's BCE weights: the safety terms' failures (NC or TTC = 0) are rare, so
+    --safety-weight weighs those entries up; every other entry weighs 1."""
+    import torch
+    weight = torch.ones_like(target)
+    weight[..., [0, 3]] += (safety_weight - 1.0) * (target[..., [0, 3]] < 0.5).float()
+    return weight
+
+
 def critic_loss(actor, critic, scenes, cache, batch, vocab, args, gen):
     """BCE on the true sub-scores + a listwise (ListNet) ranking term over each scene's candidates
     of every round, by wbar . (true sub-scores) + the adversarial alignment."""
@@ -283,10 +292,7 @@ def critic_loss(actor, critic, scenes, cache, batch, vocab, args, gen):
     scores = [scorer.score(sc, traj[b], headway=args.headway_ttc) for b, sc in enumerate(scenes)]
     target = torch.from_numpy(np.stack([np.stack([s[k] for k in SUB], -1) for s in scores])).float()
     r = critic(a_hat.detach(), wbar)
-    # the safety terms' failures (NC, TTC = 0) are rare: --safety-weight weighs them up
-    weight = torch.ones_like(target)
-    weight[..., [0, 3]] += (args.safety_weight - 1.0) * (target[..., [0, 3]] < 0.5).float()
-    bce = torch.nn.functional.binary_cross_entropy(r, target, weight=weight)
+    bce = torch.nn.functional.binary_cross_entropy(r, target, weight=safety_weights(target, args.safety_weight))
     u_true = (target * wbar[:, None]).sum(-1) / LIST_T
     u_pred = (r * wbar[:, None]).sum(-1) / LIST_T
     rank = -(torch.softmax(u_true, -1) * torch.log_softmax(u_pred, -1)).sum(-1).mean()

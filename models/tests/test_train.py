@@ -31,3 +31,11 @@ def test_train_then_finetune(tmp_path):
     assert all(torch.equal(v, before[k]) for k, v in actor3.state_dict().items())
     _, critic1, _ = export.load(out)
     assert any(not torch.equal(v, critic1.state_dict()[k]) for k, v in critic3.state_dict().items())
+
+
+def test_safety_weight_weighs_up_only_nc_and_ttc_failures():
+    # columns NC, DAC, EP, TTC, C; one candidate fails NC and DAC, one TTC and C, one nothing
+    target = torch.tensor([[[0.0, 0.0, 0.7, 1.0, 1.0], [1.0, 1.0, 0.2, 0.0, 0.0], [1.0] * 5]])
+    w = train.safety_weights(target, 4.0)
+    assert w.tolist() == [[[4, 1, 1, 1, 1], [1, 1, 1, 4, 1], [1] * 5]]
+    assert train.safety_weights(target, 1.0).eq(1).all()
