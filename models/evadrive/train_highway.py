@@ -51,11 +51,10 @@ SAFETY = LANE + ["--critic-only", "--epochs", "3", "--safety-weight", "4"]
 STAGE6 = SAFETY + ["--seed", "5"]
 # v6: one more such cycle whose TTC label also fails on a time headway under 1 s (--headway-ttc)
 STAGE7 = SAFETY + ["--headway-ttc", "--seed", "6"]
-# the short chain (--recipe fast): stage 1 on the lane roll-out's inputs with the caution floor
-# from the start, 10 epochs; one DAgger fine-tune on the scenes it drives (as stage 4), the shape
-# term (stage 5) and one critic cycle with both safety labels (stage 7)
-FAST1 = RECIPE[:RECIPE.index("--epochs")] + ["--epochs", "10"] + RECIPE[RECIPE.index("--epochs") + 2:] \
-    + ["--caution-floor", "0.25"]
+# the short chain (--recipe fast): stage 1 as v3's (RECIPE, constant-velocity inputs), then on the
+# lane roll-out's inputs one DAgger fine-tune on the scenes the stage-1 model drives (as stage 4),
+# the shape term (stage 5) and one critic cycle with both safety labels (stage 7): v4's stages 2-3
+# and stage 6 are left out
 FAST2 = STAGE4
 FAST3 = STAGE5
 FAST4 = STAGE7
@@ -91,8 +90,9 @@ def main(argv=None):
 def fast(stage, a, tmp: Path):
     # the DAgger scenes' cache is named after the driving model's folder: one per run
     s1 = tmp / f"highway-fast1-{os.getpid()}"
+    os.environ["EVADRIVE_HIGHWAY_PREDICTION"] = "cv"
+    stage(RECIPE, a.init, None, s1, "highway_fast1_log.csv")
     os.environ["EVADRIVE_HIGHWAY_PREDICTION"] = "lane"
-    stage(FAST1, a.init, None, s1, "highway_fast1_log.csv")
     stage(COMMON + FAST2, s1, s1, tmp / "fast2", "highway_fast2_log.csv")
     stage(COMMON + FAST3, tmp / "fast2", s1, tmp / "fast3")
     stage(COMMON + FAST4, tmp / "fast3", s1, a.out, "highway_fast4_log.csv")

@@ -267,8 +267,8 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
         driver = value(calls[0][0], "--out")
         assert all(value(c, "--dagger") == driver for c, _ in calls[1:])
         assert "--dagger" not in calls[0][0]
-        assert [p for _, p in calls] == ["lane"] * 4        # every stage sees the lane roll-out
-        assert value(calls[0][0], "--caution-floor") == "0.25"
+        assert [p for _, p in calls] == ["cv"] + ["lane"] * 3
+        assert value(calls[0][0], "--epochs") == "20" and value(calls[1][0], "--caution-floor") == "0.25"
         assert sorted(f.name for f in logs.iterdir()) == [
             "highway_fast1_curve.png", "highway_fast1_log.csv", "highway_fast2_log.csv",
             "highway_fast4_log.csv"]
