@@ -6,7 +6,7 @@ for one epoch (stage 3, as the demo model's, README §17).
 
     python -m evadrive.train_highway [--out models/highway]      # about 3 h on 2 cores
     python -m evadrive.train_highway --from-v4 models/highway-v4  # stages 4-7 only: about 48 min
-    python -m evadrive.train_highway --recipe fast                # the short chain (FAST1-4)
+    python -m evadrive.train_highway --recipe fast                # the short chain: 87 min, not served (§16a)
 
 Stages 1-3 give v4 (constant-velocity inputs); stages 4-6 give v5 and stage 7 v6, the served
 model, on the lane roll-out's inputs (highway.lane_rollout, README §16a).
@@ -67,7 +67,7 @@ def main(argv=None):
     ap.add_argument("--log-dir", type=Path, default=ROOT / "train")
     ap.add_argument("--cache", type=Path, default=ROOT / ".cache", help="where the generated scenes are kept")
     ap.add_argument("--recipe", choices=("fast", "v6"), default="v6",
-                    help="fast: the short chain (about 1 h); v6: stages 1-7, the served v6 (about 3 h)")
+                    help="fast: the short chain (87 min, highway collisions 20%%); v6: stages 1-7, the served v6 (about 3 h)")
     ap.add_argument("--from-v4", type=Path,
                     help="v6 recipe: skip stages 1-3 and start stage 4 from this v4 model (models/highway-v4)")
     a = ap.parse_args(argv)
