@@ -51,13 +51,6 @@ SAFETY = LANE + ["--critic-only", "--epochs", "3", "--safety-weight", "4"]
 STAGE6 = SAFETY + ["--seed", "5"]
 # v6: one more such cycle whose TTC label also fails on a time headway under 1 s (--headway-ttc)
 STAGE7 = SAFETY + ["--headway-ttc", "--seed", "6"]
-# the short chain (--recipe fast): stage 1 as v3's (RECIPE, constant-velocity inputs), then on the
-# lane roll-out's inputs one DAgger fine-tune on the scenes the stage-1 model drives (as stage 4),
-# the shape term (stage 5) and one critic cycle with both safety labels (stage 7): v4's stages 2-3
-# and stage 6 are left out
-FAST2 = STAGE4
-FAST3 = STAGE5
-FAST4 = STAGE7
 
 
 def main(argv=None):
@@ -73,12 +66,12 @@ def main(argv=None):
     a = ap.parse_args(argv)
     t0 = time.time()
     with tempfile.TemporaryDirectory() as tmp:
-        def stage(args, init, dagger, out, log=None):
+        def stage(args, init, dagger, out, log=None, curve=False):
             train.main(args + ["--init", str(init), "--out", str(out), "--cache", str(a.cache),
                                "--log-dir", tmp] + (["--dagger", str(dagger)] if dagger else []))
             if log:
                 shutil.copy(Path(tmp) / "highway_log.csv", a.log_dir / log)
-            if log in ("highway_log.csv", "highway_fast1_log.csv"):   # the first stage's curve
+            if curve:
                 shutil.copy(Path(tmp) / "highway_curve.png", a.log_dir / log.replace("_log.csv", "_curve.png"))
         if a.recipe == "fast":
             fast(stage, a, Path(tmp))
@@ -88,14 +81,16 @@ def main(argv=None):
 
 
 def fast(stage, a, tmp: Path):
+    """The short chain: stage 1 as v3's, then on the lane roll-out's inputs stages 4, 5 and 7
+    with the DAgger scenes the stage-1 model drives (v4's stages 2-3 and stage 6 left out)."""
     # the DAgger scenes' cache is named after the driving model's folder: one per run
     s1 = tmp / f"highway-fast1-{os.getpid()}"
     os.environ["EVADRIVE_HIGHWAY_PREDICTION"] = "cv"
-    stage(RECIPE, a.init, None, s1, "highway_fast1_log.csv")
+    stage(RECIPE, a.init, None, s1, "highway_fast1_log.csv", curve=True)
     os.environ["EVADRIVE_HIGHWAY_PREDICTION"] = "lane"
-    stage(COMMON + FAST2, s1, s1, tmp / "fast2", "highway_fast2_log.csv")
-    stage(COMMON + FAST3, tmp / "fast2", s1, tmp / "fast3")
-    stage(COMMON + FAST4, tmp / "fast3", s1, a.out, "highway_fast4_log.csv")
+    stage(COMMON + STAGE4, s1, s1, tmp / "fast2", "highway_fast2_log.csv")
+    stage(COMMON + STAGE5, tmp / "fast2", s1, tmp / "fast3")
+    stage(COMMON + STAGE7, tmp / "fast3", s1, a.out, "highway_fast4_log.csv")
 
 
 def v6(stage, a, tmp: Path):
@@ -103,7 +98,7 @@ def v6(stage, a, tmp: Path):
     if a.from_v4 is None:
         s1 = tmp / f"highway-stage1-{os.getpid()}"
         os.environ["EVADRIVE_HIGHWAY_PREDICTION"] = "cv"     # v3 and v4 saw constant velocity
-        stage(RECIPE, a.init, None, s1, "highway_log.csv")
+        stage(RECIPE, a.init, None, s1, "highway_log.csv", curve=True)
         stage(COMMON + STAGE2, s1, s1, tmp / "stage2", "highway_dagger_log.csv")
         stage(COMMON + STAGE3, tmp / "stage2", s1, v4)
     else:
