@@ -81,12 +81,35 @@ def make_env(name: str, render: bool = False, overrides: dict = None):
     extra = {**extra, **(overrides or {})}
     base = load_env_creator(gym.spec(env_id).entry_point)
     cls = type(base.__name__ + "NoReward", (base,),
-               {"_reward": lambda self, action: 0.0, "_rewards": lambda self, action: {}})
+               {"_reward": lambda self, action: 0.0, "_rewards": lambda self, action: {},
+                "define_spaces": _unobserved_spaces(base)})
     config = {"action": {"type": "ContinuousAction"}, "policy_frequency": POLICY_HZ,
               "simulation_frequency": SIM_HZ, "duration": duration, "offroad_terminal": False,
               "offscreen_rendering": render,
               **extra}
     return cls(config=config, render_mode="rgb_array" if render else None)
+
+
+class _Unobserved:
+    """An observation type whose `observe()` is None: the adapter reads the road itself, and
+    highway-env's Kinematics observation (a pandas frame per step, read by no one here) was a
+    third of an episode's time. Observing changes nothing in the simulation (tested)."""
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def observe(self):
+        return None
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+
+def _unobserved_spaces(base):
+    def define_spaces(self):
+        base.define_spaces(self)
+        self.observation_type = _Unobserved(self.observation_type)
+    return define_spaces
 
 
 # --- frames ---------------------------------------------------------------------------------

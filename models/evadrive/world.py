@@ -147,6 +147,24 @@ def box_corners(xyh: np.ndarray, length, width) -> np.ndarray:
 
 
 def boxes_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Whether rectangles a [..., 4, 2] and b [..., 4, 2] (broadcast) overlap -> bool [...].
+
+    Only pairs whose circumscribed circles meet get the separating-axis test: on a road most
+    pairs are far apart, and testing them all was 85% of a critic training step (the scorer's
+    NC and TTC checks, [N, 8, A] pairs each). The answer is the test's on every pair (tested)."""
+    a, b = np.asarray(a), np.asarray(b)
+    ca, cb = a.mean(-2), b.mean(-2)                                   # centres, before broadcasting
+    ra = np.sqrt(((a - ca[..., None, :]) ** 2).sum(-1)).max(-1)       # circumradii
+    rb = np.sqrt(((b - cb[..., None, :]) ** 2).sum(-1)).max(-1)
+    near = ((ca - cb) ** 2).sum(-1) <= (ra + rb) ** 2 * (1 + 1e-9) + 1e-12
+    out = np.zeros(near.shape, dtype=bool)
+    if near.any():
+        shape = near.shape + (4, 2)
+        out[near] = separating_axes_overlap(np.broadcast_to(a, shape)[near], np.broadcast_to(b, shape)[near])
+    return out
+
+
+def separating_axes_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Separating-axis test for rectangles a [..., 4, 2], b [..., 4, 2] (broadcast) -> bool [...]."""
     a, b = np.broadcast_arrays(a, b)
     axes = np.concatenate([a[..., 1:3, :] - a[..., 0:2, :], b[..., 1:3, :] - b[..., 0:2, :]], -2)  # [..., 4, 2]

@@ -34,6 +34,27 @@ def test_scene_shapes(name):
     assert 0.0 <= f["image_features"].min() and f["image_features"].max() <= 1.0
 
 
+@pytest.mark.parametrize("name", list(highway.SCENARIOS))
+def test_skipping_the_observation_changes_nothing_in_the_simulation(name, monkeypatch):
+    """make_env's envs do not build highway-env's observation (highway._Unobserved); with it
+    built as highway-env would, 12 steps of the same seed and actions leave every vehicle
+    where it is without it."""
+    def run():
+        env = highway.make_env(name)
+        obs, _ = env.reset(seed=closed_loop.EVAL_SEED0 + 3)
+        seen = [obs]
+        for k in range(12):
+            seen.append(env.step(np.array([0.3 * np.sin(k), 0.1 * np.cos(k)], np.float32))[0])
+        road = env.unwrapped.road
+        return seen, [(v.position.tolist(), v.heading, v.speed, v.crashed) for v in road.vehicles]
+    seen, state = run()
+    assert all(o is None for o in seen)
+    monkeypatch.setattr(highway._Unobserved, "observe", lambda self: self.inner.observe())
+    seen_obs, state_obs = run()
+    assert all(isinstance(o, np.ndarray) for o in seen_obs)
+    assert state == state_obs and len(state) > 1
+
+
 def test_highway_raster_puts_the_road_where_the_simulator_has_it():
     env = highway.make_env("highway")
     env.reset(seed=closed_loop.EVAL_SEED0)

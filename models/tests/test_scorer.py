@@ -183,3 +183,26 @@ def test_features_fixed_projection():
     # the ego stands on the road and its route (pixel of x = y = 0: row 16, column 32)
     assert raster[0, 16, 32] == 1.0 and raster[1, 16, 32] == 1.0 and raster[4, 16, 32] == 0.0
     assert f["image_features"][0 * 4 + 2, 4 * 0 + 2 * 1 + 0] > 0.5
+
+
+def test_boxes_overlap_is_the_separating_axis_test_on_every_pair():
+    """The circumcircle prefilter only skips pairs the full test finds apart: random boxes, many
+    of them touching (a corner on an edge, shared edges), broadcast as the scorer does."""
+    from evadrive.world import box_corners, boxes_overlap, separating_axes_overlap
+    g = np.random.default_rng(0)
+    ego = box_corners(np.c_[g.uniform(-30, 30, (64, 8, 2)).reshape(-1, 2), g.uniform(-np.pi, np.pi, 512)].reshape(64, 8, 3),
+                      4.5, 1.9)
+    xyh = np.concatenate([g.uniform(-30, 30, (8, 12, 2)), g.uniform(-np.pi, np.pi, (8, 12, 1))], -1)
+    obj = box_corners(xyh, g.uniform(2, 12, 12), g.uniform(1, 3, 12))
+    a, b = ego[:, :, None], obj[None]                                     # [64, 8, 1] x [1, 8, 12]
+    got = boxes_overlap(a, b)
+    assert got.shape == (64, 8, 12) and got.any() and not got.all()
+    np.testing.assert_array_equal(got, separating_axes_overlap(a, b))
+    # touching: the same box shifted by exactly its length or width, or turned about a corner
+    base = np.array([3.0, -2.0, 0.3])
+    c, s = np.cos(base[2]), np.sin(base[2])
+    shifts = [(4.5 * c, 4.5 * s), (-1.9 * s, 1.9 * c), (4.5 * c - 1.9 * s, 4.5 * s + 1.9 * c), (4.6 * c, 4.6 * s)]
+    other = np.array([[base[0] + dx, base[1] + dy, base[2] + t] for dx, dy in shifts for t in (0.0, 1e-12, np.pi / 2)])
+    a, b = box_corners(base, 4.5, 1.9), box_corners(other, 4.5, 1.9)
+    np.testing.assert_array_equal(boxes_overlap(a, b), separating_axes_overlap(a, b))
+    assert boxes_overlap(a, a) and bool(boxes_overlap(box_corners(np.zeros(3), 1, 1), box_corners(np.zeros(3), 1, 1)))
