@@ -11,8 +11,9 @@ export PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
 files=(models/requirements.txt tests/requirements.txt tests/deploy/requirements.txt tests/recording/requirements.txt)
 [ -x .venv/bin/python ] || python3 -m venv .venv
 pip=(.venv/bin/pip install -q)
-# Each partial torch install makes pip report the dependencies still missing; only that is muted.
-missing="^ERROR: pip's dependency resolver does not|^torch [^ ]+ requires .*, which is not installed"
+# Each partial torch install makes pip report the dependencies still missing or not yet
+# upgraded (the venv's old setuptools); only that is muted, and torch_deps.py --check checks them.
+missing="^ERROR: pip's dependency resolver does not|^torch [^ ]+ requires .*(, which is not installed|which is incompatible)\.?$"
 pip_torch() { "${pip[@]}" "$@" 2> >(grep -vE "$missing" >&2); }
 stamp=.venv/.requirements.sha
 want=$(cat "${files[@]}" tests/torch_deps.py | sha256sum)
@@ -28,6 +29,7 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   trap 'rm -f "$rest"' EXIT
   grep -hvE '^torch[=<>~ ]' "${files[@]}" > "$rest"
   pip_torch -r "$rest"
+  .venv/bin/python tests/torch_deps.py --skip triton --check
   .venv/bin/python -c 'import torch; torch.ones(1)' # the CUDA build must import without triton
   echo "$want" > "$stamp"
 fi
