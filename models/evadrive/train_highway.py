@@ -4,12 +4,15 @@ aggregation step (stage 2: scenes of episodes the stage-1 model drives itself, l
 expert, added to the training scenes, and a fine-tune on both) and the refinements' shape term
 for one epoch (stage 3, as the demo model's, README §17).
 
-    python -m evadrive.train_highway [--out models/highway]      # about 3 h on 2 cores
-    python -m evadrive.train_highway --from-v4 models/highway-v4  # stages 4-7 only: about 48 min
+    python -m evadrive.train_highway [--out models/highway]      # 75 min on 2 cores (stop 30)
+    python -m evadrive.train_highway --from-v4 models/highway-v4  # stages 4-7 only (48 min before stop 29)
     python -m evadrive.train_highway --recipe fast                # the short chain: 87 min, not served (§16a)
 
 Stages 1-3 give v4 (constant-velocity inputs); stages 4-6 give v5 and stage 7 v6, the served
-model, on the lane roll-out's inputs (highway.lane_rollout, README §16a).
+model, on the lane roll-out's inputs (highway.lane_rollout, README §16a). The chain is
+deterministic on one machine but not across machines: a cold rerun (models/highway-v6-rerun)
+is as safe as v6 and slower. `highway_run.json` in --log-dir records the stage times, the
+libraries and the CPU of a run.
 
 Why a fine-tune of the demo model on highway-env scenes only, and not a model trained from
 scratch on both worlds: the demo model already holds the synthetic world (its features, its
@@ -22,7 +25,10 @@ folder with `--model`.
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
+import json
 import os
+import platform
 import shutil
 import tempfile
 import time
@@ -60,15 +66,18 @@ def main(argv=None):
     ap.add_argument("--log-dir", type=Path, default=ROOT / "train")
     ap.add_argument("--cache", type=Path, default=ROOT / ".cache", help="where the generated scenes are kept")
     ap.add_argument("--recipe", choices=("fast", "v6"), default="v6",
-                    help="fast: the short chain (87 min, highway collisions 20%%); v6: stages 1-7, the served v6 (about 3 h)")
+                    help="fast: the short chain (87 min before stop 29, highway collisions 20%%); v6: stages 1-7 (75 min cold; the served v6 is an earlier run, §16a)")
     ap.add_argument("--from-v4", type=Path,
                     help="v6 recipe: skip stages 1-3 and start stage 4 from this v4 model (models/highway-v4)")
     a = ap.parse_args(argv)
     t0 = time.time()
+    seconds = []
     with tempfile.TemporaryDirectory() as tmp:
         def stage(args, init, dagger, out, log=None, curve=False):
+            t = time.time()
             train.main(args + ["--init", str(init), "--out", str(out), "--cache", str(a.cache),
                                "--log-dir", tmp] + (["--dagger", str(dagger)] if dagger else []))
+            seconds.append(round(time.time() - t, 1))
             if log:
                 shutil.copy(Path(tmp) / "highway_log.csv", a.log_dir / log)
             if curve:
@@ -77,7 +86,33 @@ def main(argv=None):
             fast(stage, a, Path(tmp))
         else:
             v6(stage, a, Path(tmp))
-    print(f"train_highway ({a.recipe}): {time.time() - t0:.0f} s")
+    total = time.time() - t0
+    (a.log_dir / "highway_run.json").write_text(json.dumps(run_record(a.recipe, total, seconds), indent=1) + "\n")
+    print(f"train_highway ({a.recipe}): {total:.0f} s")
+
+
+def run_record(recipe: str, total: float, seconds: list) -> dict:
+    """What a rerun elsewhere needs to compare against: the chain is deterministic on one machine
+    but not across machines (README §16a, Faster training), so the libraries and the CPU are kept."""
+    def version(dist):
+        try:
+            return importlib.metadata.version(dist)
+        except importlib.metadata.PackageNotFoundError:
+            return None
+    cpu, flags = platform.processor(), []
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "model name":
+                cpu = value.strip()
+            elif key.strip() == "flags":
+                flags = sorted(f for f in value.split() if f.startswith(("avx", "amx", "fma", "sse4")))
+                break
+    except OSError:
+        pass
+    return {"recipe": recipe, "seconds": round(total, 1), "stage_seconds": seconds,
+            "cpu": cpu, "cpu_count": os.cpu_count(), "simd": flags, "python": platform.python_version(),
+            "versions": {d: version(d) for d in ("torch", "numpy", "scipy", "highway-env", "gymnasium")}}
 
 
 def fast(stage, a, tmp: Path):

@@ -1,5 +1,6 @@
 """The highway-env adapter (README §16a): frames, the contract's shapes, and a raster that puts
 the road where the simulator has it. Skipped where highway-env is not installed."""
+import json
 import os
 from pathlib import Path
 
@@ -284,6 +285,10 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
     assert all(value(c, "--log-dir") != str(logs) for c, _ in calls)   # a stage's log is copied
     last = calls[-1][0]
     assert "--headway-ttc" in last and "--critic-only" in last and value(last, "--safety-weight") == "4"
+    run = json.loads((logs / "highway_run.json").read_text())
+    assert run["recipe"] == recipe and len(run["stage_seconds"]) == n_stages
+    assert run["seconds"] >= sum(run["stage_seconds"]) - 0.1 * n_stages
+    assert run["versions"]["torch"] and run["versions"]["numpy"] and run["cpu_count"] >= 1
     if recipe == "fast":
         driver = value(calls[0][0], "--out")
         assert all(value(c, "--dagger") == driver for c, _ in calls[1:])
@@ -292,7 +297,7 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
         assert value(calls[0][0], "--epochs") == "20" and value(calls[1][0], "--caution-floor") == "0.25"
         assert sorted(f.name for f in logs.iterdir()) == [
             "highway_fast1_curve.png", "highway_fast1_log.csv", "highway_fast2_log.csv",
-            "highway_fast4_log.csv"]
+            "highway_fast4_log.csv", "highway_run.json"]
     else:
         assert [p for _, p in calls] == ["cv"] * 3 + ["lane"] * 4
         v4 = value(calls[2][0], "--out")
