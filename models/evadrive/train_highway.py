@@ -11,7 +11,7 @@ for one epoch (stage 3, as the demo model's, README §17).
 Stages 1-3 give v4 (constant-velocity inputs); stages 4-6 give v5 and stage 7 v6, the served
 model, on the lane roll-out's inputs (highway.lane_rollout, README §16a). The chain is
 deterministic on one machine but not across machines: a cold rerun (models/highway-v6-rerun)
-is as safe as v6 and slower. `highway_run.json` in --log-dir records the stage times, the
+collides no more (within the noise) and is slower. `highway_run.json` in --log-dir records the stage times, the
 libraries and the CPU of a run.
 
 Why a fine-tune of the demo model on highway-env scenes only, and not a model trained from
@@ -99,19 +99,14 @@ def run_record(recipe: str, total: float, seconds: list) -> dict:
             return importlib.metadata.version(dist)
         except importlib.metadata.PackageNotFoundError:
             return None
-    cpu, flags = platform.processor(), []
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = line.partition(":")
-            if key.strip() == "model name":
-                cpu = value.strip()
-            elif key.strip() == "flags":
-                flags = sorted(f for f in value.split() if f.startswith(("avx", "amx", "fma", "sse4")))
-                break
-    except OSError:
-        pass
-    return {"recipe": recipe, "seconds": round(total, 1), "stage_seconds": seconds,
-            "cpu": cpu, "cpu_count": os.cpu_count(), "simd": flags, "python": platform.python_version(),
+    from .closed_loop import machine
+    try:   # the SIMD kernels numpy and torch pick differ by these
+        flags = next(line.split(":", 1)[1].split() for line in open("/proc/cpuinfo") if line.startswith("flags"))
+    except (OSError, StopIteration):
+        flags = []
+    return {"recipe": recipe, "seconds": round(total, 1), "stage_seconds": seconds, "machine": machine(),
+            "cpu_count": os.cpu_count(), "simd": sorted(f for f in flags if f.startswith(("avx", "amx", "fma", "sse4"))),
+            "python": platform.python_version(),
             "versions": {d: version(d) for d in ("torch", "numpy", "scipy", "highway-env", "gymnasium")}}
 
 
