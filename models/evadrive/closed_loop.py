@@ -249,14 +249,15 @@ VARIATIONS.update({f"model K = 2, {p}": ("model", 2, p) for p in ("conservative"
 
 
 def _run_setting(job) -> tuple:
-    """One (scenario, setting) over its seeds, in a worker process with its own env and channel."""
-    scenario, name, n, addrs = job
+    """One (scenario, setting) over its seeds (`seed0` + i: the evaluation's unless a job names
+    others, as highway_select's tuning episodes), in a worker process with its own env and channel."""
+    scenario, name, n, addrs, seed0 = (*job, EVAL_SEED0) if len(job) == 4 else job
     from evadrive_client import Planner
     driver, k, preset = {**MAIN, **VARIATIONS}[name]
     planner = Planner(addrs[driver], timeout=30.0) if driver in addrs else None
     env, eps, t0 = highway.make_env(scenario), [], time.time()
     for i in range(n):
-        e = run_episode(scenario, EVAL_SEED0 + i, driver, planner=planner, k=k, preset=preset, env=env)
+        e = run_episode(scenario, seed0 + i, driver, planner=planner, k=k, preset=preset, env=env)
         for key in ("plan_ms", "encode_ms"):          # 0.1 ms is plenty, and keeps the JSON small
             e[key] = [round(x, 1) for x in e[key]]
         eps.append(e)

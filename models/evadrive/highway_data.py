@@ -38,7 +38,7 @@ import numpy as np
 from . import expert, features, highway, world
 
 ORDER = ("highway", "merge", "roundabout", "intersection")
-SEED0 = {"train": 0, "val": 1_000_000, "dagger": 2_000_000}
+SEED0 = {"train": 0, "val": 1_000_000, "dagger": 2_000_000, "tune": 3_000_000}   # tune: highway_select
 DAGGER_PRESETS = ("balanced", "conservative", "balanced", "aggressive")  # by episode, as served
 DAGGER_WARNING = 1.0           # s: model-driven scenes closer than this to their crash are dropped
 EVERY = 5                      # policy steps between scenes (1 s)

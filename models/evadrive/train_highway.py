@@ -34,7 +34,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from . import train
+from . import highway_select, train
 
 ROOT = Path(__file__).resolve().parent.parent
 RECIPE = ["--config", "highway", "--data", "highway", "--train", "6000", "--val", "200",
@@ -53,10 +53,14 @@ LANE = ["--dagger-scenes", "2000"]
 STAGE4 = LANE + ["--epochs", "6", "--cycle", "3", "--refine-weight", "1.0", "--seed", "4"]
 STAGE5 = LANE + STAGE3 + ["--seed", "4"]
 # and a last critic cycle whose BCE weighs the rare NC and TTC failures 4x (`--safety-weight`)
-SAFETY = LANE + ["--critic-only", "--epochs", "3", "--safety-weight", "4"]
-STAGE6 = SAFETY + ["--seed", "5"]
-# v6: one more such cycle whose TTC label also fails on a time headway under 1 s (--headway-ttc)
-STAGE7 = SAFETY + ["--headway-ttc", "--seed", "6"]
+SAFETY = LANE + ["--critic-only", "--epochs", "3"]
+STAGE6 = SAFETY + ["--safety-weight", "4", "--seed", "5"]
+
+
+def stage7(safety_weight: float = 4.0) -> list:
+    """v6: one more such cycle whose TTC label also fails on a time headway under 1 s
+    (--headway-ttc); the served v6 weighed the failures 4x, highway_select searches the weight."""
+    return SAFETY + ["--safety-weight", f"{safety_weight:g}", "--headway-ttc", "--seed", "6"]
 
 
 def main(argv=None):
@@ -67,6 +71,12 @@ def main(argv=None):
     ap.add_argument("--cache", type=Path, default=ROOT / ".cache", help="where the generated scenes are kept")
     ap.add_argument("--recipe", choices=("fast", "v6"), default="v6",
                     help="fast: the short chain (87 min before stop 29, highway collisions 20%%); v6: stages 1-7 (75 min cold; the served v6 is an earlier run, §16a)")
+    ap.add_argument("--no-select", action="store_true",
+                    help="v6 recipe: train the last stage once (safety weight 4, as the served v6) instead of searching "
+                         "its safety weight in the closed loop (highway_select)")
+    ap.add_argument("--tune-episodes", type=int, default=30,
+                    help="tuning episodes per scenario (highway, merge) of each candidate and of IDM/MOBIL")
+    ap.add_argument("--max-candidates", type=int, default=2, help="last-stage candidates the search may train")
     ap.add_argument("--from-v4", type=Path,
                     help="v6 recipe: skip stages 1-3 and start stage 4 from this v4 model (models/highway-v4)")
     a = ap.parse_args(argv)
@@ -82,16 +92,13 @@ def main(argv=None):
                 shutil.copy(Path(tmp) / "highway_log.csv", a.log_dir / log)
             if curve:
                 shutil.copy(Path(tmp) / "highway_curve.png", a.log_dir / log.replace("_log.csv", "_curve.png"))
-        if a.recipe == "fast":
-            fast(stage, a, Path(tmp))
-        else:
-            v6(stage, a, Path(tmp))
+        selection = fast(stage, a, Path(tmp)) if a.recipe == "fast" else v6(stage, a, Path(tmp))
     total = time.time() - t0
-    (a.log_dir / "highway_run.json").write_text(json.dumps(run_record(a.recipe, total, seconds), indent=1) + "\n")
+    (a.log_dir / "highway_run.json").write_text(json.dumps(run_record(a.recipe, total, seconds, selection), indent=1) + "\n")
     print(f"train_highway ({a.recipe}): {total:.0f} s")
 
 
-def run_record(recipe: str, total: float, seconds: list) -> dict:
+def run_record(recipe: str, total: float, seconds: list, selection: dict = None) -> dict:
     """What a rerun elsewhere needs to compare against: the chain is deterministic on one machine
     but not across machines (README §16a, Faster training), so the libraries and the CPU are kept."""
     def version(dist):
@@ -104,7 +111,8 @@ def run_record(recipe: str, total: float, seconds: list) -> dict:
         flags = next(line.split(":", 1)[1].split() for line in open("/proc/cpuinfo") if line.startswith("flags"))
     except (OSError, StopIteration):
         flags = []
-    return {"recipe": recipe, "seconds": round(total, 1), "stage_seconds": seconds, "machine": machine(),
+    return {"recipe": recipe, "seconds": round(total, 1), "stage_seconds": seconds,
+            "select_seconds": selection["seconds"] if selection else None, "machine": machine(),
             "cpu_count": os.cpu_count(), "simd": sorted(f for f in flags if f.startswith(("avx", "amx", "fma", "sse4"))),
             "python": platform.python_version(),
             "versions": {d: version(d) for d in ("torch", "numpy", "scipy", "highway-env", "gymnasium")}}
@@ -120,7 +128,7 @@ def fast(stage, a, tmp: Path):
     os.environ["EVADRIVE_HIGHWAY_PREDICTION"] = "lane"
     stage(COMMON + STAGE4, s1, s1, tmp / "fast2", "highway_fast2_log.csv")
     stage(COMMON + STAGE5, tmp / "fast2", s1, tmp / "fast3")
-    stage(COMMON + STAGE7, tmp / "fast3", s1, a.out, "highway_fast4_log.csv")
+    stage(COMMON + stage7(), tmp / "fast3", s1, a.out, "highway_fast4_log.csv")
 
 
 def v6(stage, a, tmp: Path):
@@ -137,7 +145,19 @@ def v6(stage, a, tmp: Path):
     stage(COMMON + STAGE4, v4, v4, tmp / "stage4", "highway_lane_log.csv")
     stage(COMMON + STAGE5, tmp / "stage4", v4, tmp / "stage5")
     stage(COMMON + STAGE6, tmp / "stage5", v4, tmp / "stage6", "highway_safety_log.csv")
-    stage(COMMON + STAGE7, tmp / "stage6", v4, a.out, "highway_headway_log.csv")
+    if a.no_select:
+        stage(COMMON + stage7(), tmp / "stage6", v4, a.out, "highway_headway_log.csv")
+        return
+    # the last stage as a dial: its safety weight is searched in the closed loop on tuning seeds
+    def candidate(w):
+        log = "highway_headway_log.csv" if w == highway_select.START else f"highway_headway_w{w:g}_log.csv"
+        stage(COMMON + stage7(w), tmp / "stage6", v4, tmp / f"stage7-w{w:g}", log)
+        return tmp / f"stage7-w{w:g}"
+    best, record = highway_select.search(candidate, a.tune_episodes, a.log_dir, a.max_candidates)
+    highway_select.write(record, a.log_dir / "highway_selection.json")
+    shutil.copytree(best, a.out, dirs_exist_ok=True)
+    print(f"served: {record['chosen']} ({a.out})")
+    return record
 
 
 if __name__ == "__main__":

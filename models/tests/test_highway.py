@@ -253,13 +253,22 @@ def test_only_reads_setting_names_that_hold_commas():
         closed_loop.settings_named("model K = 2, balanced,model K = 9")
 
 
-@pytest.mark.parametrize("recipe,n_stages", [("fast", 4), ("v6", 7)])
-def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages):
+@pytest.mark.parametrize("recipe,n_stages,select", [("fast", 4, False), ("v6", 7, False), ("v6", 9, True)])
+def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages, select):
     """Each stage fine-tunes the one before it; the DAgger scenes are driven by the first
-    stage's model (v6: by v4); every stage reads the same scene cache; the logs land in --log-dir."""
-    from evadrive import train, train_highway
+    stage's model (v6: by v4); every stage reads the same scene cache; the logs land in --log-dir.
+    With the selection, the last stage runs once per safety weight from the same stage-6 model,
+    and --out is a copy of the candidate highway_select.tune chose."""
+    from evadrive import highway_select, train, train_highway
 
-    calls = []
+    calls, tuned = [], []
+
+    def fake_search(train_candidate, n, log_dir, max_candidates, log=print):
+        folders = [train_candidate(w) for w in (4.0, 2.0, 8.0)[:max_candidates]]
+        tuned.append((folders, n))
+        return folders[1], {"chosen": "safety weight 2", "seconds": 1.5}
+
+    monkeypatch.setattr(highway_select, "search", fake_search)
 
     def fake_main(argv):
         calls.append((argv, os.environ.get("EVADRIVE_HIGHWAY_PREDICTION")))
@@ -268,19 +277,39 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
         tmp = Path(argv[argv.index("--log-dir") + 1])
         (tmp / "highway_log.csv").write_text(f"{len(calls)}\n")
         (tmp / "highway_curve.png").write_bytes(b"png")
+        (out / "manifest.json").write_text(json.dumps({"stage": len(calls)}))
 
     monkeypatch.setattr(train, "main", fake_main)
     monkeypatch.delenv("EVADRIVE_HIGHWAY_PREDICTION", raising=False)
     logs, out = tmp_path / "logs", tmp_path / "out"
     logs.mkdir()
     train_highway.main(["--recipe", recipe, "--out", str(out), "--cache", str(tmp_path / "c"),
-                        "--log-dir", str(logs), "--init", "demo-init"])
+                        "--log-dir", str(logs), "--init", "demo-init"]
+                       + (["--no-select"] if recipe == "v6" and not select else []) + ["--tune-episodes", "7", "--max-candidates", "3"])
     assert len(calls) == n_stages
     value = lambda argv, flag: argv[argv.index(flag) + 1]  # noqa: E731
+    assert all(c.count("--safety-weight") <= 1 for c, _ in calls)
     assert value(calls[0][0], "--init") == "demo-init"
-    for (prev, _), (cur, _) in zip(calls, calls[1:]):
+    chain = calls[:7] if select else calls
+    for (prev, _), (cur, _) in zip(chain, chain[1:]):
         assert value(cur, "--init") == value(prev, "--out")
-    assert value(calls[-1][0], "--out") == str(out)
+    if select:
+        stage6 = value(calls[5][0], "--out")
+        last = calls[6:]
+        assert [value(c, "--safety-weight") for c, _ in last] == ["4", "2", "8"]
+        assert all(value(c, "--init") == stage6 and c[len(c) - c[::-1].index("--seed")] == "6" and "--headway-ttc" in c
+                   for c, _ in last)   # the last --seed wins (COMMON names one too)
+        [(folders, n)] = tuned
+        assert n == 7 and [str(p) for p in folders] == [value(c, "--out") for c, _ in last]
+        assert json.loads((out / "manifest.json").read_text()) == {"stage": 8}     # weight 2's
+        assert json.loads((logs / "highway_selection.json").read_text())["chosen"] == "safety weight 2"
+        assert json.loads((logs / "highway_run.json").read_text())["select_seconds"] == 1.5
+        assert (logs / "highway_headway_w2_log.csv").read_text() == "8\n"
+        assert (logs / "highway_headway_w8_log.csv").read_text() == "9\n"
+        calls = calls[:7]
+    else:
+        assert not tuned
+        assert value(calls[-1][0], "--out") == str(out)
     assert all(value(c, "--cache") == str(tmp_path / "c") for c, _ in calls)
     assert all(value(c, "--log-dir") != str(logs) for c, _ in calls)   # a stage's log is copied
     last = calls[-1][0]
