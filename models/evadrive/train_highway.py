@@ -34,7 +34,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from . import highway_select, train
+from . import highway_select, reproducible, train
 
 ROOT = Path(__file__).resolve().parent.parent
 RECIPE = ["--config", "highway", "--data", "highway", "--train", "6000", "--val", "200",
@@ -112,7 +112,7 @@ def run_record(recipe: str, total: float, seconds: list, selection: dict = None)
     except (OSError, StopIteration):
         flags = []
     return {"recipe": recipe, "seconds": round(total, 1), "stage_seconds": seconds,
-            "select_seconds": selection["seconds"] if selection else None, "machine": machine(),
+            "select_seconds": selection["seconds"] if selection else None, "pins": reproducible.pinned(), "machine": machine(),
             "cpu_count": os.cpu_count(), "simd": sorted(f for f in flags if f.startswith(("avx", "amx", "fma", "sse4"))),
             "python": platform.python_version(),
             "versions": {d: version(d) for d in ("torch", "numpy", "scipy", "highway-env", "gymnasium")}}
@@ -161,4 +161,5 @@ def v6(stage, a, tmp: Path):
 
 
 if __name__ == "__main__":
+    reproducible.ensure("evadrive.train_highway")       # before anything heavy runs: re-exec pinned
     main()

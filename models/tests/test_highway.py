@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("highway_env")
 
-from evadrive import closed_loop, features, highway  # noqa: E402
+from evadrive import closed_loop, features, highway, reproducible  # noqa: E402
 
 
 def test_frame_round_trip_and_mirror():
@@ -318,6 +318,7 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
     assert run["recipe"] == recipe and len(run["stage_seconds"]) == n_stages
     assert run["seconds"] >= sum(run["stage_seconds"]) - 0.1 * n_stages
     assert run["versions"]["torch"] and run["versions"]["numpy"] and run["cpu_count"] >= 1
+    assert set(run["pins"]) == set(reproducible.PINS)
     if recipe == "fast":
         driver = value(calls[0][0], "--out")
         assert all(value(c, "--dagger") == driver for c, _ in calls[1:])
