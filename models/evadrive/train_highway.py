@@ -76,6 +76,7 @@ def main(argv=None):
                          "its safety weight in the closed loop (highway_select)")
     ap.add_argument("--tune-episodes", type=int, default=30,
                     help="tuning episodes per scenario (highway, merge) of each candidate and of IDM/MOBIL")
+    ap.add_argument("--keep-stages", type=Path, help="copy every stage's model (and each candidate) into this folder")
     ap.add_argument("--max-candidates", type=int, default=2, help="last-stage candidates the search may train")
     ap.add_argument("--from-v4", type=Path,
                     help="v6 recipe: skip stages 1-3 and start stage 4 from this v4 model (models/highway-v4)")
@@ -88,6 +89,8 @@ def main(argv=None):
             train.main(args + ["--init", str(init), "--out", str(out), "--cache", str(a.cache),
                                "--log-dir", tmp] + (["--dagger", str(dagger)] if dagger else []))
             seconds.append(round(time.time() - t, 1))
+            if a.keep_stages:
+                shutil.copytree(out, a.keep_stages / Path(out).name, dirs_exist_ok=True)
             if log:
                 shutil.copy(Path(tmp) / "highway_log.csv", a.log_dir / log)
             if curve:

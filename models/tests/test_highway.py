@@ -285,8 +285,9 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
     logs.mkdir()
     train_highway.main(["--recipe", recipe, "--out", str(out), "--cache", str(tmp_path / "c"),
                         "--log-dir", str(logs), "--init", "demo-init"]
-                       + (["--no-select"] if recipe == "v6" and not select else []) + ["--tune-episodes", "7", "--max-candidates", "3"])
+                       + (["--no-select"] if recipe == "v6" and not select else []) + ["--tune-episodes", "7", "--max-candidates", "3", "--keep-stages", str(tmp_path / "kept")])
     assert len(calls) == n_stages
+    assert sorted(f.name for f in (tmp_path / "kept").iterdir()) == sorted(Path(c[c.index("--out") + 1]).name for c, _ in calls)
     value = lambda argv, flag: argv[argv.index(flag) + 1]  # noqa: E731
     assert all(c.count("--safety-weight") <= 1 for c, _ in calls)
     assert value(calls[0][0], "--init") == "demo-init"
