@@ -80,14 +80,40 @@ def make_env(name: str, render: bool = False, overrides: dict = None):
     env_id, extra, duration, _ = SCENARIOS[name]
     extra = {**extra, **(overrides or {})}
     base = load_env_creator(gym.spec(env_id).entry_point)
+    shipped = _idm_shipped()
+
+    def reset(self, *, seed=None, options=None):
+        from highway_env.vehicle.behavior import IDMVehicle
+        for k, v in shipped.items():
+            setattr(IDMVehicle, k, v)
+        return base.reset(self, seed=seed, options=options)
+
     cls = type(base.__name__ + "NoReward", (base,),
                {"_reward": lambda self, action: 0.0, "_rewards": lambda self, action: {},
-                "define_spaces": _unobserved_spaces(base)})
+                "define_spaces": _unobserved_spaces(base), "reset": reset})
     config = {"action": {"type": "ContinuousAction"}, "policy_frequency": POLICY_HZ,
               "simulation_frequency": SIM_HZ, "duration": duration, "offroad_terminal": False,
               "offscreen_rendering": render,
               **extra}
     return cls(config=config, render_mode="rgb_array" if render else None)
+
+
+# highway-env's intersection env writes three IDM parameters on the *class* of its other
+# vehicles (IntersectionEnv._make_vehicles: jam distance 7 m, comfort accelerations +6 / -3 m/s^2
+# where highway-env ships 10 m, +3, -5), so every env of a process that had run one intersection
+# episode drove its traffic, and its IDM ego, with them; which training and DAgger episodes did
+# depended on what each worker process had run before (stop 31). make_env's envs put
+# highway-env's values back before each reset; an intersection env sets its own again inside it.
+IDM_PARAMETERS = ("DISTANCE_WANTED", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN")
+_IDM_SHIPPED = {}
+
+
+def _idm_shipped() -> dict:
+    """highway-env's own IDM parameters, read once, before any env of this module has reset."""
+    if not _IDM_SHIPPED:
+        from highway_env.vehicle.behavior import IDMVehicle
+        _IDM_SHIPPED.update({k: getattr(IDMVehicle, k) for k in IDM_PARAMETERS})
+    return _IDM_SHIPPED
 
 
 class _Unobserved:

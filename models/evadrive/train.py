@@ -85,9 +85,10 @@ def dataset(split: str, n: int, workers: int, cache: Path, data: str = "world", 
     if model is not None:   # DAgger: one cache per model and tracking controller that drove it
         from .closed_loop import Tracker
         driver = f"{Path(model).resolve().name}_{Tracker.VERSION.replace(' ', '')}_"
-    # highway-env inputs hold the others' roll-out (highway.prediction()): one cache per kind
+    # highway-env inputs hold the others' roll-out (highway.prediction()): one cache per kind;
+    # v4: scenes made since the IDM parameters are reset per episode (highway._idm_shipped)
     from .highway import prediction
-    path = cache / (f"{split}_{n}_v2.pkl" if data == "world" else f"highway_{split}_{driver}{n}_{prediction()}_v3.pkl")
+    path = cache / (f"{split}_{n}_v2.pkl" if data == "world" else f"highway_{split}_{driver}{n}_{prediction()}_v4.pkl")
     if path.is_file():
         return pickle.loads(path.read_bytes())
     from multiprocessing import Pool

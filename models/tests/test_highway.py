@@ -335,3 +335,28 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
         assert all(value(c, "--dagger") == v4 for c, _ in calls[3:])
         assert (logs / "highway_log.csv").read_text() == "1\n"
         assert (logs / "highway_headway_log.csv").read_text() == "7\n"
+
+
+def test_an_intersection_episode_leaves_the_other_scenarios_traffic_as_highway_env_ships_it():
+    """highway-env's intersection env sets three IDM parameters on the class of its traffic;
+    make_env's envs reset them first, so a highway episode is the same after an intersection
+    episode as before it (they were not: training and DAgger scenes depended on the order in
+    which a worker process ran its episodes)."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    # highway-env 1.12.2's own values (IDMVehicle: 5 m + the 5 m vehicle length, +3, -5 m/s^2)
+    assert highway._idm_shipped() == {"DISTANCE_WANTED": 10.0, "COMFORT_ACC_MAX": 3.0, "COMFORT_ACC_MIN": -5.0}
+
+    def highway_positions():
+        env = highway.make_env("highway")
+        env.reset(seed=closed_loop.EVAL_SEED0)
+        for _ in range(10):
+            env.step(np.zeros(2))
+        return np.array([v.position for v in env.unwrapped.road.vehicles])
+
+    before = highway_positions()
+    highway.make_env("intersection").reset(seed=closed_loop.EVAL_SEED0)
+    assert (IDMVehicle.DISTANCE_WANTED, IDMVehicle.COMFORT_ACC_MIN) == (7, -3)    # inside its own episode
+    after = highway_positions()
+    assert {k: getattr(IDMVehicle, k) for k in highway.IDM_PARAMETERS} == highway._idm_shipped()
+    assert np.array_equal(before, after)
