@@ -2,17 +2,17 @@
 README §16a, "Reproducible").
 
 Why: torch, MKL, oneDNN, OpenBLAS and numpy each pick their SIMD kernels by the CPU they find,
-and kernels of different widths round differently. On one machine the highway chain is
-deterministic; across machines it is not (stage 1's first-epoch imitation loss 18.691 on an
-AMD EPYC with AVX2, 18.471 on a Xeon with AVX-512, same seeds), and the training amplifies a
-last-bit difference into another model. Measured here (stop 31, AMD EPYC, 20 steps of stage 1):
-torch's kernels alone, forced from AVX2 to the scalar path (ATEN_CPU_CAPABILITY=default), move
-the imitation loss from 31.57468 to 31.57125; the same setting twice gives the same bits.
+and kernels of different widths round differently; the chain's training amplifies a last-bit
+difference into another model. Measured (stop 31, AMD EPYC, 20 steps of stage 1): torch's
+kernels alone, forced from AVX2 to the scalar path (ATEN_CPU_CAPABILITY=default), move the
+imitation loss from 31.57468 to 31.57125; the same setting twice gives the same bits.
 
-`PINS` caps every library at AVX2, the widest path that both kinds of machine have, so a
-machine with AVX-512 runs the kernels a machine without it runs. On the AMD EPYC dev VM (no
-AVX-512) the pins change nothing: the same 20 steps give the same bits with and without them.
-Not pinned: the server's faer kernels (the tuning episodes of highway_select run through it).
+`PINS` caps every library at AVX2, so a VM whose CPU has AVX-512 runs the kernels one without it
+runs. On the AMD EPYC dev VM (no AVX-512) they change nothing: the same 20 steps give the same
+bits with and without them. What made two runs of the chain differ until stop 31 was not this
+but highway-env's IDM parameters leaking from intersection episodes into the others
+(highway._idm_shipped); the pins only keep the CPU from becoming the next cause. Not pinned:
+the server's faer kernels (highway_select's tuning episodes run through it).
 """
 from __future__ import annotations
 
