@@ -6,10 +6,11 @@ rerun: 76% of IDM/MOBIL's speed on the highway, 1% collisions) and fast but coll
 4-7 rerun from v4: 96%, 12%), while the open-loop validation PDMS that picks each stage's epoch
 does not see it. Where a run lands is set largely by the last critic: the served v6's actor with
 the slow rerun's critic drove at 105% of IDM/MOBIL's highway speed with 20% collisions, and the
-rerun's actor with v6's critic at 83% with none; on the rerun's actor the last stage with the
-failures weighed 1x / 2x / 4x (train.py --safety-weight) gave 20% / 12% / 1% collisions at 90% /
-83% / 76% of the speed (50 episodes each, stop 31). So the last stage, a critic-only cycle, is a
-dial, and this module turns it as a threshold is chosen on held-out data:
+rerun's actor with v6's critic at 83% with none (50 episodes each); the rerun given one more
+critic cycle with the failures weighed 1x or 2x (train.py --safety-weight; its own was 4x:
+1%, 76%) collided on 20% or 12% of the highway episodes at 90% or 83% of the speed (stop 31).
+So the last stage, a critic-only cycle, is a dial, and this module turns it as a threshold is
+chosen on held-out data:
 
     search(train_candidate, n, log_dir) -> (model folder, record)
 

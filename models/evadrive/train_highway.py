@@ -4,15 +4,18 @@ aggregation step (stage 2: scenes of episodes the stage-1 model drives itself, l
 expert, added to the training scenes, and a fine-tune on both) and the refinements' shape term
 for one epoch (stage 3, as the demo model's, README §17).
 
-    python -m evadrive.train_highway [--out models/highway]      # 75 min on 2 cores (stop 30)
+    python -m evadrive.train_highway [--out models/highway]      # 75 min on 2 cores (stop 30) + the search, ~8
     python -m evadrive.train_highway --from-v4 models/highway-v4  # stages 4-7 only (48 min before stop 29)
     python -m evadrive.train_highway --recipe fast                # the short chain: 87 min, not served (§16a)
 
 Stages 1-3 give v4 (constant-velocity inputs); stages 4-6 give v5 and stage 7 v6, the served
-model, on the lane roll-out's inputs (highway.lane_rollout, README §16a). The chain is
-deterministic on one machine but not across machines: a cold rerun (models/highway-v6-rerun)
-collides no more (within the noise) and is slower. `highway_run.json` in --log-dir records the stage times, the
-libraries and the CPU of a run.
+model, on the lane roll-out's inputs (highway.lane_rollout, README §16a). Stage 7 is now
+searched in the closed loop: its safety weight is doubled or halved on tuning episodes
+(highway_select; --no-select trains it once, as v6). Runs differed until stop 31, even on one
+machine, because highway-env's intersection env leaked its IDM parameters into the other
+scenarios' episodes (highway._idm_shipped); the command re-runs itself with every numeric
+library capped at AVX2 (evadrive.reproducible) so the CPU does not decide either.
+`highway_run.json` in --log-dir records the stage times, the libraries, the pins and the CPU.
 
 Why a fine-tune of the demo model on highway-env scenes only, and not a model trained from
 scratch on both worlds: the demo model already holds the synthetic world (its features, its
