@@ -17,6 +17,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent.parent
 
 
+def server_binary() -> Path:
+    """target/release/evadrive-server, or $EVADRIVE_SERVER_BIN (as the tests' harness); exits
+    with what to build when it is missing."""
+    binary = Path(os.environ.get("EVADRIVE_SERVER_BIN", ROOT / "target" / "release" / "evadrive-server"))
+    if not binary.exists():
+        sys.exit(f"{binary} is missing: run `cargo build --release -p evadrive-server` first")
+    return binary
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -29,9 +38,7 @@ class Server:
     def __init__(self, model: Path, log: Path):
         """`model` None: the binary's embedded default model. The binary is
         target/release/evadrive-server, or $EVADRIVE_SERVER_BIN (as the tests' harness)."""
-        binary = Path(os.environ.get("EVADRIVE_SERVER_BIN", ROOT / "target" / "release" / "evadrive-server"))
-        if not binary.exists():
-            sys.exit(f"{binary} is missing: run `cargo build --release -p evadrive-server` first")
+        binary = server_binary()
         self.addr = f"127.0.0.1:{_free_port()}"
         self.log = open(log, "w")
         self.proc = subprocess.Popen(

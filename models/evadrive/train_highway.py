@@ -84,6 +84,9 @@ def main(argv=None):
     ap.add_argument("--from-v4", type=Path,
                     help="v6 recipe: skip stages 1-3 and start stage 4 from this v4 model (models/highway-v4)")
     a = ap.parse_args(argv)
+    if a.recipe == "v6" and not a.no_select:
+        from .eval_serving import server_binary
+        server_binary()            # the search serves its candidates: fail now, not after the training
     t0 = time.time()
     seconds = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -269,6 +269,7 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
         return folders[1], {"chosen": "safety weight 2", "seconds": 1.5}
 
     monkeypatch.setattr(highway_select, "search", fake_search)
+    monkeypatch.setenv("EVADRIVE_SERVER_BIN", __file__)        # the search's server is checked up front
 
     def fake_main(argv):
         calls.append((argv, os.environ.get("EVADRIVE_HIGHWAY_PREDICTION")))
@@ -360,3 +361,16 @@ def test_an_intersection_episode_leaves_the_other_scenarios_traffic_as_highway_e
     after = highway_positions()
     assert {k: getattr(IDMVehicle, k) for k in highway.IDM_PARAMETERS} == highway._idm_shipped()
     assert np.array_equal(before, after)
+
+
+def test_train_highway_without_the_server_fails_before_training(monkeypatch, tmp_path):
+    """The search serves its candidates with the release binary: a missing binary stops the
+    command at once, not after an hour of training."""
+    from evadrive import train, train_highway
+
+    calls = []
+    monkeypatch.setattr(train, "main", lambda argv: calls.append(argv))
+    monkeypatch.setenv("EVADRIVE_SERVER_BIN", str(tmp_path / "no-server"))
+    with pytest.raises(SystemExit, match="cargo build --release"):
+        train_highway.main(["--out", str(tmp_path / "out"), "--log-dir", str(tmp_path)])
+    assert calls == []
