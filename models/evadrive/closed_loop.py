@@ -249,9 +249,9 @@ VARIATIONS.update({f"model K = 2, {p}": ("model", 2, p) for p in ("conservative"
 
 
 def _run_setting(job) -> tuple:
-    """One (scenario, setting) over its seeds (`seed0` + i: the evaluation's unless a job names
-    others, as highway_select's tuning episodes), in a worker process with its own env and channel."""
-    scenario, name, n, addrs, seed0 = (*job, EVAL_SEED0) if len(job) == 4 else job
+    """One (scenario, setting) over its seeds (`seed0` + i: EVAL_SEED0, or highway_select's
+    tuning seeds), in a worker process with its own env and channel."""
+    scenario, name, n, addrs, seed0 = job
     from evadrive_client import Planner
     driver, k, preset = {**MAIN, **VARIATIONS}[name]
     planner = Planner(addrs[driver], timeout=30.0) if driver in addrs else None
@@ -290,9 +290,9 @@ def evaluate(addr: str, scenarios, n_main: int, n_var: int, out_json: Path, log=
            "machine": machine(), "jobs": jobs,
            "settings": {"main": list(MAIN), "variations": list(VARIATIONS), "previous": PREVIOUS}, "load_avg": [os.getloadavg()[0], None], "episodes": {}}
     count = {"model": n_main, "idm": n_main, "cv": n_main, "demo": n_main if n_previous is None else n_previous}
-    settings = [(s, name, count[MAIN[name][0]], addrs) for s in scenarios for name in MAIN
+    settings = [(s, name, count[MAIN[name][0]], addrs, EVAL_SEED0) for s in scenarios for name in MAIN
                 if MAIN[name][0] in addrs or MAIN[name][0] in ("idm", "cv")]
-    settings += [(s, name, n_var, addrs) for s in scenarios for name in VARIATIONS if n_var > 0]
+    settings += [(s, name, n_var, addrs, EVAL_SEED0) for s in scenarios for name in VARIATIONS if n_var > 0]
     settings = [j for j in settings if j[2] > 0 and (only is None or j[1] in only)]
     if resume and out_json.is_file():
         old = json.loads(out_json.read_text())

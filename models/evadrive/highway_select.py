@@ -46,12 +46,12 @@ def summary(eps: dict, idm: dict) -> dict:
     """One driver's tuning episodes per scenario, against IDM/MOBIL's on the same seeds."""
     out = {"collisions": 0, "speed_ratio": 1e9, "misses": 0, "scenarios": {}}
     for s, e in eps.items():
-        speed, ref = np.mean([x["mean_speed"] for x in e]), np.mean([x["mean_speed"] for x in idm[s]])
+        speed = float(np.mean([x["mean_speed"] for x in e]))
+        ratio = round(speed / float(np.mean([x["mean_speed"] for x in idm[s]])), 4)
         c = int(sum(x["collision"] for x in e))
-        out["scenarios"][s] = {"episodes": len(e), "collisions": c, "mean_speed": round(float(speed), 3),
-                               "speed_ratio": round(float(speed / ref), 4)}
+        out["scenarios"][s] = {"episodes": len(e), "collisions": c, "mean_speed": round(speed, 3), "speed_ratio": ratio}
         out["collisions"] += c
-        out["speed_ratio"] = min(out["speed_ratio"], round(float(speed / ref), 4))
+        out["speed_ratio"] = min(out["speed_ratio"], ratio)
         out["misses"] += int(sum(x.get("misses", 0) for x in e))
     return out
 
