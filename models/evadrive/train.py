@@ -188,6 +188,20 @@ def traj_l1(a, b):
     return (d[..., 0] + d[..., 1] + W["heading"] * d[..., 2]).mean(-1)
 
 
+def near_speed_l1(a, b, n: int = 2):
+    """Mean L1 (m/s, x and y summed) of the first n half-second velocities, from the ego's pose
+    (0, 0, 0) -> [...]. The closed loop's tracker (closed_loop.Tracker) follows a plan's speed
+    0.6 to 0.8 s ahead and replans every 0.2 s, so a plan that is 0.5 m/s slow there slows the
+    car by that at every step; in traj_l1 that error is 0.25 m at one pose of eight, which the
+    imitation term barely sees (README §16a, the speed deficit)."""
+    import torch
+
+    def v(x):
+        x = torch.cat([torch.zeros_like(x[..., :1, :2]), x[..., :n, :2]], -2)
+        return (x[..., 1:, :] - x[..., :-1, :]) / 0.5
+    return (v(a) - v(b)).abs().sum(-1).mean(-1)
+
+
 def shape_l1(a, b):
     """Mean L1 of the motion's shape, from the ego's pose (0, 0, 0): second differences of x, y
     (accelerations) and first differences of heading (yaw rates, x 5) -> [...]. Comfort is a
@@ -242,6 +256,8 @@ def actor_loss(actor, critic, ref, cache, batch, vocab, args, gen, full: bool):
         pick = lambda x: x[torch.arange(len(x)), n_star]  # noqa: E731
         terms["imit"] = terms["imit"] + traj_l1(pick(traj), expert).mean() \
             + W["y1"] * traj_l1(actor.poses.denorm(pick(y1)), expert).mean()
+        if args.near_speed_weight:
+            terms["imit"] = terms["imit"] + args.near_speed_weight * near_speed_l1(pick(traj), expert).mean()
         if t > 0:   # refinement: each refined slot takes a step from its anchor towards the expert
             if args.refine_target == "improve":  # the nearest proposal that is better than the anchor
                 step = improvement_targets(anchors.detach(), batch, floor=args.caution_floor)
@@ -374,6 +390,8 @@ def main(argv=None):
                     help="rounds t >= 1: 'step' towards the expert, or 'improve': the nearest better proposal")
     ap.add_argument("--adv-refined", type=float, default=1.0,
                     help="scale of the adversarial term -E[wbar . r] on the refined slots of rounds t >= 1")
+    ap.add_argument("--near-speed-weight", type=float, default=0.0,
+                    help="weight of the plans' first-second velocities against the expert's (near_speed_l1)")
     ap.add_argument("--caution-floor", type=float, default=0.0,
                     help="the imitation target's time-margin weight for every preference (expert.caution)")
     ap.add_argument("--dagger", type=Path, help="with --data highway: add scenes of episodes this model drives")

@@ -8,10 +8,12 @@ for one epoch (stage 3, as the demo model's, README §17).
     python -m evadrive.train_highway --from-v4 models/highway-v4  # stages 4-7 only (48 min before stop 29)
     python -m evadrive.train_highway --recipe fast                # the short chain: 87 min, not served (§16a)
 
-Stages 1-3 give v4 (constant-velocity inputs); stages 4-6 give v5 and stage 7 v6, the served
-model, on the lane roll-out's inputs (highway.lane_rollout, README §16a). Stage 7 is now
-searched in the closed loop: its safety weight is doubled or halved on tuning episodes
-(highway_select; --no-select trains it once, as v6). Runs differed until stop 31, even on one
+Stages 1-3 give v4 (constant-velocity inputs); stages 4-6 gave v5 and stage 7 v6, on the lane
+roll-out's inputs (highway.lane_rollout, README §16a). Since v8 the chain branches after stage
+4: stage 5's epoch (the shape term and the near-speed term, train.near_speed_l1) gives the
+served actor, stages 6-7 train the critic on from stage 4, and the served model is stage 5's
+actor with stage 7's critic. Stage 7 is searched in the closed loop: its safety weight is doubled or
+halved on tuning episodes (highway_select; --no-select trains it once). Runs differed until stop 31, even on one
 machine, because highway-env's intersection env leaked its IDM parameters into the other
 scenarios' episodes (highway._idm_shipped); the command re-runs itself with every numeric
 library capped at AVX2 (evadrive.reproducible) so the CPU does not decide either.
@@ -37,7 +39,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from . import highway_select, reproducible, train
+from . import export, highway_select, reproducible, train
 
 ROOT = Path(__file__).resolve().parent.parent
 RECIPE = ["--config", "highway", "--data", "highway", "--train", "6000", "--val", "200",
@@ -55,6 +57,10 @@ STAGE3 = ["--epochs", "10", "--stop-after", "1", "--refine-weight", "3.0", "--re
 LANE = ["--dagger-scenes", "2000"]
 STAGE4 = LANE + ["--epochs", "6", "--cycle", "3", "--refine-weight", "1.0", "--seed", "4"]
 STAGE5 = LANE + STAGE3 + ["--seed", "4"]
+# v8: stage 5's epoch also matches the plans' first-second velocities to the expert's
+# (train.near_speed_l1): the closed loop's tracker follows those, and v7 braked by them
+# everywhere (80% of IDM/MOBIL's highway speed); its critic changes nothing in that epoch
+NEAR = ["--near-speed-weight", "8"]
 # and a last critic cycle whose BCE weighs the rare NC and TTC failures 4x (`--safety-weight`)
 SAFETY = LANE + ["--critic-only", "--epochs", "3"]
 STAGE6 = SAFETY + ["--safety-weight", "4", "--seed", "5"]
@@ -152,16 +158,29 @@ def v6(stage, a, tmp: Path):
         shutil.copytree(a.from_v4, v4)
     os.environ["EVADRIVE_HIGHWAY_PREDICTION"] = "lane"
     stage(COMMON + STAGE4, v4, v4, tmp / "stage4", "highway_lane_log.csv")
-    stage(COMMON + STAGE5, tmp / "stage4", v4, tmp / "stage5")
-    stage(COMMON + STAGE6, tmp / "stage5", v4, tmp / "stage6", "highway_safety_log.csv")
+    # v8 branches after stage 4: stage 5 (the shape and near-speed epoch, actor only) gives the
+    # served actor, and the critic cycles 6-7 go on from stage 4's model, on its candidates; the
+    # served model is stage 5's actor with stage 7's critic (merge). Why: with the critic cycles
+    # on stage 5's model instead, 3-5 of 30 highway tuning episodes ended in a rear-end collision
+    # at 102-108% of IDM/MOBIL's speed (safety weights 2-8, and with the DAgger scenes stage 5
+    # drives); with stage 5 trained against the stage-7 critic, the actor slowed to 69% (§16a)
+    stage(COMMON + STAGE5 + NEAR, tmp / "stage4", v4, tmp / "stage5")
+    stage(COMMON + STAGE6, tmp / "stage4", v4, tmp / "stage6", "highway_safety_log.csv")
+
+    def merge(critic_from: Path, out: Path) -> Path:
+        shutil.copytree(critic_from, out, dirs_exist_ok=True)
+        shutil.copy(tmp / "stage5" / export.ACTOR_FILE, out / export.ACTOR_FILE)
+        return out
+
     if a.no_select:
-        stage(COMMON + stage7(), tmp / "stage6", v4, a.out, "highway_headway_log.csv")
+        stage(COMMON + stage7(), tmp / "stage6", v4, tmp / "stage7", "highway_headway_log.csv")
+        merge(tmp / "stage7", a.out)
         return
     # the last stage as a dial: its safety weight is searched in the closed loop on tuning seeds
     def candidate(w):
         log = "highway_headway_log.csv" if w == highway_select.START else f"highway_headway_w{w:g}_log.csv"
         stage(COMMON + stage7(w), tmp / "stage6", v4, tmp / f"stage7-w{w:g}", log)
-        return tmp / f"stage7-w{w:g}"
+        return merge(tmp / f"stage7-w{w:g}", tmp / f"served-w{w:g}")
     best, record = highway_select.search(candidate, a.tune_episodes, a.log_dir, a.max_candidates)
     highway_select.write(record, a.log_dir / "highway_selection.json")
     shutil.copytree(best, a.out, dirs_exist_ok=True)

@@ -257,8 +257,9 @@ def test_only_reads_setting_names_that_hold_commas():
 def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages, select):
     """Each stage fine-tunes the one before it; the DAgger scenes are driven by the first
     stage's model (v6: by v4); every stage reads the same scene cache; the logs land in --log-dir.
-    With the selection, the last stage runs once per safety weight from the same stage-6 model,
-    and --out is a copy of the candidate highway_select.tune chose."""
+    v6 recipe (v8's branch): stages 6-7 go on from stage 4, and --out is stage 5's actor with
+    the last stage's critic. With the selection, the last stage runs once per safety weight from
+    the same stage-6 model, and --out holds the critic of the candidate highway_select chose."""
     from evadrive import highway_select, train, train_highway
 
     calls, tuned = [], []
@@ -279,6 +280,8 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
         (tmp / "highway_log.csv").write_text(f"{len(calls)}\n")
         (tmp / "highway_curve.png").write_bytes(b"png")
         (out / "manifest.json").write_text(json.dumps({"stage": len(calls)}))
+        for f in ("actor.safetensors", "critic.safetensors"):
+            (out / f).write_bytes(f"{f[0]}{len(calls)}".encode())
 
     monkeypatch.setattr(train, "main", fake_main)
     monkeypatch.delenv("EVADRIVE_HIGHWAY_PREDICTION", raising=False)
@@ -293,8 +296,11 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
     assert all(c.count("--safety-weight") <= 1 for c, _ in calls)
     assert value(calls[0][0], "--init") == "demo-init"
     chain = calls[:7] if select else calls
-    for (prev, _), (cur, _) in zip(chain, chain[1:]):
-        assert value(cur, "--init") == value(prev, "--out")
+    # v8: stages 6-7 go on from stage 4 (the 4th call), stage 5 is a branch (module doc)
+    parent = [i - 1 for i in range(len(chain))] if recipe == "fast" else [-1, 0, 1, 2, 3, 3, 5][:len(chain)]
+    for i in range(1, len(chain)):
+        assert value(chain[i][0], "--init") == value(chain[parent[i]][0], "--out")
+    served = lambda critic: (out / "actor.safetensors").read_bytes() == b"a5" and (out / "critic.safetensors").read_bytes() == critic  # noqa: E731
     if select:
         stage6 = value(calls[5][0], "--out")
         last = calls[6:]
@@ -302,8 +308,10 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
         assert all(value(c, "--init") == stage6 and c[len(c) - c[::-1].index("--seed")] == "6" and "--headway-ttc" in c
                    for c, _ in last)   # the last --seed wins (COMMON names one too)
         [(folders, n)] = tuned
-        assert n == 7 and [str(p) for p in folders] == [value(c, "--out") for c, _ in last]
+        assert n == 7 and [p.name for p in folders] == [f"served-w{w}" for w in (4, 2, 8)]   # merged
         assert json.loads((out / "manifest.json").read_text()) == {"stage": 8}     # weight 2's
+        assert served(b"c8")                    # stage 5's actor with weight 2's critic
+        assert "--near-speed-weight" in calls[4][0] and "--critic-only" not in calls[4][0]
         assert json.loads((logs / "highway_selection.json").read_text())["chosen"] == "safety weight 2"
         assert json.loads((logs / "highway_run.json").read_text())["select_seconds"] == 1.5
         assert (logs / "highway_headway_w2_log.csv").read_text() == "8\n"
@@ -311,7 +319,7 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
         calls = calls[:7]
     else:
         assert not tuned
-        assert value(calls[-1][0], "--out") == str(out)
+        assert value(calls[-1][0], "--out") == str(out) if recipe == "fast" else served(b"c7")
     assert all(value(c, "--cache") == str(tmp_path / "c") for c, _ in calls)
     assert all(value(c, "--log-dir") != str(logs) for c, _ in calls)   # a stage's log is copied
     last = calls[-1][0]

@@ -39,3 +39,15 @@ def test_safety_weight_weighs_up_only_nc_and_ttc_failures():
     w = train.safety_weights(target, 4.0)
     assert w.tolist() == [[[4, 1, 1, 1, 1], [1, 1, 1, 4, 1], [1] * 5]]
     assert train.safety_weights(target, 1.0).eq(1).all()
+
+
+
+def test_near_speed_term_sees_a_slow_first_second_that_the_pose_l1_barely_sees():
+    def plan(*speeds):          # straight ahead, each half second at its speed (m/s)
+        x = torch.cumsum(0.5 * torch.tensor(speeds, dtype=torch.float64), 0)
+        return torch.stack([x, torch.zeros(8), torch.zeros(8)], -1)
+    expert = plan(*[20.0] * 8)
+    dip = plan(20.0, 19.5, 20.5, *[20.0] * 5)      # 0.5 m/s slow at 0.5-1 s, made up after
+    assert train.near_speed_l1(expert, expert).item() == 0.0
+    assert abs(train.near_speed_l1(dip, expert).item() - 0.25) < 1e-9       # (0 + 0.5) / 2 m/s
+    assert abs(train.traj_l1(dip, expert).item() - 0.25 / 8) < 1e-9          # 0.25 m at one pose of 8
