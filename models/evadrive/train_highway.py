@@ -12,10 +12,10 @@ Stages 1-3 give v4 (constant-velocity inputs); stages 4-6 gave v5 and stage 7 v6
 roll-out's inputs (highway.lane_rollout, README §16a). Since v8 the chain branches after stage
 4: stage 5's epoch (the shape term and the near-speed term, train.near_speed_l1) gives the
 served actor, stages 6-7 train the critic on from stage 4, and the served model is stage 5's
-actor with stage 7's critic. Stage 7 is searched in the closed loop: its safety weight is doubled or
-halved on tuning episodes (highway_select; --no-select trains it once). Runs differed until stop 31, even on one
-machine, because highway-env's intersection env leaked its IDM parameters into the other
-scenarios' episodes (highway._idm_shipped); the command re-runs itself with every numeric
+actor with stage 7's critic. Stage 7 is searched in the closed loop: its safety weight is
+doubled or halved on tuning episodes (highway_select; --no-select trains it once). Runs
+differed until stop 31, even on one machine, because highway-env's intersection env leaked
+its IDM parameters into the other scenarios' episodes (highway._idm_shipped); the command re-runs itself with every numeric
 library capped at AVX2 (evadrive.reproducible) so the CPU does not decide either.
 `highway_run.json` in --log-dir records the stage times, the libraries, the pins and the CPU.
 
