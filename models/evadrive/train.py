@@ -193,7 +193,7 @@ def near_speed_l1(a, b, n: int = 2):
     (0, 0, 0) -> [...]. The closed loop's tracker (closed_loop.Tracker) follows a plan's speed
     0.6 to 0.8 s ahead and replans every 0.2 s, so a plan that is 0.5 m/s slow there slows the
     car by that at every step; in traj_l1 that error is 0.25 m at one pose of eight, which the
-    imitation term barely sees (README §16a, the speed deficit)."""
+    imitation term barely sees (README §16a, "Why v7 was slow")."""
     import torch
 
     def v(x):
