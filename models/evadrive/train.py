@@ -45,6 +45,7 @@ import numpy as np
 from .expert import constant_velocity
 from . import expert, features, labelled, pareto, scorer
 from .config import CONFIGS, PRESETS
+from .world import DT
 
 ROOT = Path(__file__).resolve().parent.parent
 SUB = scorer.SUBSCORES
@@ -188,18 +189,20 @@ def traj_l1(a, b):
     return (d[..., 0] + d[..., 1] + W["heading"] * d[..., 2]).mean(-1)
 
 
+def _steps(x):
+    """[..., P, 3] poses -> [..., P, 3] their differences, the first from the ego's pose (0, 0, 0)."""
+    import torch
+    x = torch.cat([torch.zeros_like(x[..., :1, :]), x], -2)
+    return x[..., 1:, :] - x[..., :-1, :]
+
+
 def near_speed_l1(a, b, n: int = 2):
     """Mean L1 (m/s, x and y summed) of the first n half-second velocities, from the ego's pose
     (0, 0, 0) -> [...]. The closed loop's tracker (closed_loop.Tracker) follows a plan's speed
     0.6 to 0.8 s ahead and replans every 0.2 s, so a plan that is 0.5 m/s slow there slows the
     car by that at every step; in traj_l1 that error is 0.25 m at one pose of eight, which the
     imitation term barely sees (README §16a, "Why v7 was slow")."""
-    import torch
-
-    def v(x):
-        x = torch.cat([torch.zeros_like(x[..., :1, :2]), x[..., :n, :2]], -2)
-        return (x[..., 1:, :] - x[..., :-1, :]) / 0.5
-    return (v(a) - v(b)).abs().sum(-1).mean(-1)
+    return ((_steps(a)[..., :n, :2] - _steps(b)[..., :n, :2]) / DT).abs().sum(-1).mean(-1)
 
 
 def shape_l1(a, b):
@@ -207,11 +210,8 @@ def shape_l1(a, b):
     (accelerations) and first differences of heading (yaw rates, x 5) -> [...]. Comfort is a
     threshold on exactly these, so a refinement that lands near its target with a jerky error
     loses C (models/eval: a round's refinements moved towards the expert and still scored worse)."""
-    import torch
-
     def diffs(x):
-        x = torch.cat([torch.zeros_like(x[..., :1, :]), x], -2)
-        d1 = x[..., 1:, :] - x[..., :-1, :]
+        d1 = _steps(x)
         return d1[..., 1:, :2] - d1[..., :-1, :2], d1[..., 2]
     (aa, ha), (ab, hb) = diffs(a), diffs(b)
     return (aa - ab).abs().sum(-1).mean(-1) + W["heading"] * (ha - hb).abs().mean(-1)

@@ -15,8 +15,9 @@ served actor, stages 6-7 train the critic on from stage 4, and the served model 
 actor with stage 7's critic. Stage 7 is searched in the closed loop: its safety weight is
 doubled or halved on tuning episodes (highway_select; --no-select trains it once). Runs
 differed until stop 31, even on one machine, because highway-env's intersection env leaked
-its IDM parameters into the other scenarios' episodes (highway._idm_shipped); the command re-runs itself with every numeric
-library capped at AVX2 (evadrive.reproducible) so the CPU does not decide either.
+its IDM parameters into the other scenarios' episodes (highway._idm_shipped); the command
+re-runs itself with every numeric library capped at AVX2 (evadrive.reproducible) so the CPU
+does not decide either.
 `highway_run.json` in --log-dir records the stage times, the libraries, the pins and the CPU.
 
 Why a fine-tune of the demo model on highway-env scenes only, and not a model trained from

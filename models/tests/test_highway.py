@@ -300,7 +300,9 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
     parent = [i - 1 for i in range(len(chain))] if recipe == "fast" else [-1, 0, 1, 2, 3, 3, 5][:len(chain)]
     for i in range(1, len(chain)):
         assert value(chain[i][0], "--init") == value(chain[parent[i]][0], "--out")
-    served = lambda critic: (out / "actor.safetensors").read_bytes() == b"a5" and (out / "critic.safetensors").read_bytes() == critic  # noqa: E731
+
+    def served(critic: bytes) -> bool:      # stage 5's actor (the 5th call) with this critic
+        return (out / "actor.safetensors").read_bytes() == b"a5" and (out / "critic.safetensors").read_bytes() == critic
     if select:
         stage6 = value(calls[5][0], "--out")
         last = calls[6:]

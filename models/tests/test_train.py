@@ -41,7 +41,6 @@ def test_safety_weight_weighs_up_only_nc_and_ttc_failures():
     assert train.safety_weights(target, 1.0).eq(1).all()
 
 
-
 def test_near_speed_term_sees_a_slow_first_second_that_the_pose_l1_barely_sees():
     def plan(*speeds):          # straight ahead, each half second at its speed (m/s)
         x = torch.cumsum(0.5 * torch.tensor(speeds, dtype=torch.float64), 0)
