@@ -42,13 +42,17 @@ def save(actor, critic, cfg: Config, folder) -> None:
 
 
 def model_version(folder) -> str:
-    """The manifest's `version`, else the content version (README §8): `sha256-` and the first
-    16 hex digits of SHA-256 over actor.safetensors then critic.safetensors."""
-    import hashlib
+    """The manifest's `version`, else the content version (README §8, `content_version`)."""
     folder = Path(folder)
     explicit = json.loads((folder / MANIFEST_FILE).read_text()).get("version", "")
-    if explicit:
-        return explicit
+    return explicit or content_version(folder)
+
+
+def content_version(folder) -> str:
+    """`sha256-` and the first 16 hex digits of SHA-256 over the folder's actor.safetensors then
+    critic.safetensors: the weights' identity, whatever the folder or the manifest is called."""
+    import hashlib
+    folder = Path(folder)
     h = hashlib.sha256((folder / ACTOR_FILE).read_bytes())
     h.update((folder / CRITIC_FILE).read_bytes())
     return "sha256-" + h.hexdigest()[:16]

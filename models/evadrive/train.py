@@ -78,18 +78,26 @@ def _arrays(sc):
     return sc, f
 
 
+def cache_path(split: str, n: int, cache: Path, data: str = "world", model: Path = None) -> Path:
+    """Where `dataset` keeps its pickle. DAgger's scenes: one cache per model and tracking
+    controller that drove them, the model named by its weights (`export.content_version`), not by
+    its folder, whose name in the chain carries the pid: a rerun finds them, another model does not."""
+    driver = ""
+    if model is not None:
+        from .closed_loop import Tracker
+        from .export import content_version
+        driver = f"{content_version(model)}_{Tracker.VERSION.replace(' ', '')}_"
+    # highway-env inputs hold the others' roll-out (highway.prediction()): one cache per kind;
+    # v4: scenes made since the IDM parameters are reset per episode (highway._idm_shipped)
+    from .highway import prediction
+    return cache / (f"{split}_{n}_v2.pkl" if data == "world" else f"highway_{split}_{driver}{n}_{prediction()}_v4.pkl")
+
+
 def dataset(split: str, n: int, workers: int, cache: Path, data: str = "world", model: Path = None):
     """(scenes, arrays) for the first n scenes of split, cached as a pickle: world.py's scenes
     0..n-1, or (data "highway") the scenes of highway-env episodes 0, 1, ... (highway_data.py),
     driven by highway-env's IDM/MOBIL or (split "dagger") by `model`."""
-    driver = ""
-    if model is not None:   # DAgger: one cache per model and tracking controller that drove it
-        from .closed_loop import Tracker
-        driver = f"{Path(model).resolve().name}_{Tracker.VERSION.replace(' ', '')}_"
-    # highway-env inputs hold the others' roll-out (highway.prediction()): one cache per kind;
-    # v4: scenes made since the IDM parameters are reset per episode (highway._idm_shipped)
-    from .highway import prediction
-    path = cache / (f"{split}_{n}_v2.pkl" if data == "world" else f"highway_{split}_{driver}{n}_{prediction()}_v4.pkl")
+    path = cache_path(split, n, cache, data, model)
     if path.is_file():
         return pickle.loads(path.read_bytes())
     from multiprocessing import Pool

@@ -137,7 +137,7 @@ def run_record(recipe: str, total: float, seconds: list, selection: dict = None)
 def fast(stage, a, tmp: Path):
     """The short chain: stage 1 as v3's, then on the lane roll-out's inputs stages 4, 5 and 7
     with the DAgger scenes the stage-1 model drives (v4's stages 2-3 and stage 6 left out)."""
-    # the DAgger scenes' cache is named after the driving model's folder: one per run
+    # the DAgger scenes' cache is named by the driving model's weights (train.cache_path)
     s1 = tmp / f"highway-fast1-{os.getpid()}"
     os.environ["EVADRIVE_HIGHWAY_PREDICTION"] = "cv"
     stage(RECIPE, a.init, None, s1, "highway_fast1_log.csv", curve=True)

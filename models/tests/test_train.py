@@ -50,3 +50,19 @@ def test_near_speed_term_sees_a_slow_first_second_that_the_pose_l1_barely_sees()
     assert train.near_speed_l1(expert, expert).item() == 0.0
     assert abs(train.near_speed_l1(dip, expert).item() - 0.25) < 1e-9       # (0 + 0.5) / 2 m/s
     assert abs(train.traj_l1(dip, expert).item() - 0.25 / 8) < 1e-9          # 0.25 m at one pose of 8
+
+
+def test_dagger_cache_is_named_by_the_driving_models_weights(tmp_path):
+    """The chain's stage folders carry the pid: the DAgger scenes a model drove are found again
+    under another folder name with the same weights, and not for other weights."""
+    import shutil
+    from conftest import MODELS
+    a, b, c = tmp_path / "highway-v4-111", tmp_path / "highway-v4-222", tmp_path / "highway-v4-111x"
+    for d in (a, b, c):
+        shutil.copytree(MODELS / "tiny", d)
+    crit = c / export.CRITIC_FILE
+    crit.write_bytes(crit.read_bytes()[:-1] + bytes([crit.read_bytes()[-1] ^ 1]))
+    key = [train.cache_path("dagger", 1500, tmp_path, "highway", d) for d in (a, b, c)]
+    assert key[0] == key[1] and key[0] != key[2]
+    assert export.content_version(a) in key[0].name
+    assert train.cache_path("train", 6000, tmp_path, "highway") != key[0]    # IDM/MOBIL-driven scenes
