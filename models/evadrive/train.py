@@ -36,6 +36,7 @@ import argparse
 import copy
 import csv
 import math
+import os
 import pickle
 import time
 from pathlib import Path
@@ -121,7 +122,9 @@ def dataset(split: str, n: int, workers: int, cache: Path, data: str = "world", 
     arrays["expert"] = np.stack([s.expert for s in scenes]).astype(np.float32)
     data = (scenes, arrays)
     cache.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(pickle.dumps(data))
+    part = path.with_name(path.name + f".{os.getpid()}.part")   # a killed run leaves no half cache
+    part.write_bytes(pickle.dumps(data))
+    part.replace(path)
     return data
 
 

@@ -38,6 +38,7 @@ import platform
 import shutil
 import tempfile
 import time
+from multiprocessing import get_context
 from pathlib import Path
 
 from . import export, highway_select, reproducible, train
@@ -147,14 +148,40 @@ def fast(stage, a, tmp: Path):
     stage(COMMON + stage7(), tmp / "fast3", s1, a.out, "highway_fast4_log.csv")
 
 
+def scenes(cache: Path, prediction: str, workers: int, args: list):
+    """The IDM/MOBIL-driven training and validation scenes (highway_data) of a stage run with
+    `args`, on `prediction`'s inputs (highway.prediction), made into the cache as train.main would."""
+    os.environ["EVADRIVE_HIGHWAY_PREDICTION"] = prediction
+    for split, flag in (("train", "--train"), ("val", "--val")):
+        train.dataset(split, int(args[args.index(flag) + 1]), workers, cache, "highway")
+
+
+def prefetch_lane_scenes(cache: Path):
+    """Stage 4's scenes (the lane roll-out's inputs) made in a second process while stages 1-3
+    train: they need no model (IDM/MOBIL drives), and training runs on one thread, so the second
+    core is otherwise idle then. Episodes are made in seed order with any number of workers, so
+    the cache holds what stage 4 would have made itself. -> the process, to join before stage 4."""
+    proc = get_context("spawn").Process(target=scenes, args=(cache, "lane", 1, COMMON), name="lane-scenes")
+    proc.start()
+    return proc
+
+
 def v6(stage, a, tmp: Path):
     v4 = tmp / f"highway-v4-{os.getpid()}"
     if a.from_v4 is None:
         s1 = tmp / f"highway-stage1-{os.getpid()}"
-        os.environ["EVADRIVE_HIGHWAY_PREDICTION"] = "cv"     # v3 and v4 saw constant velocity
-        stage(RECIPE, a.init, None, s1, "highway_log.csv", curve=True)
-        stage(COMMON + STAGE2, s1, s1, tmp / "stage2", "highway_dagger_log.csv")
-        stage(COMMON + STAGE3, tmp / "stage2", s1, v4)
+        scenes(a.cache, "cv", 2, RECIPE)   # stage 1's scenes first, on both cores (v3 and v4 saw
+        lane = prefetch_lane_scenes(a.cache)   # constant velocity), then stage 4's beside training
+        try:
+            stage(RECIPE, a.init, None, s1, "highway_log.csv", curve=True)
+            stage(COMMON + STAGE2, s1, s1, tmp / "stage2", "highway_dagger_log.csv")
+            stage(COMMON + STAGE3, tmp / "stage2", s1, v4)
+        except BaseException:
+            lane.terminate()       # it leaves no partial cache file: dataset writes by rename
+            raise
+        lane.join()
+        if lane.exitcode != 0:
+            raise SystemExit(f"train_highway: making stage 4's scenes failed (exit code {lane.exitcode})")
     else:
         shutil.copytree(a.from_v4, v4)
     os.environ["EVADRIVE_HIGHWAY_PREDICTION"] = "lane"

@@ -284,6 +284,19 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
             (out / f).write_bytes(f"{f[0]}{len(calls)}".encode())
 
     monkeypatch.setattr(train, "main", fake_main)
+    made, lane = [], []       # v6: stage 1's scenes made up front, stage 4's beside stages 1-3
+
+    def fake_dataset(split, n, workers, cache, data="world", model=None):
+        made.append((split, n, workers, cache, data, model, os.environ.get("EVADRIVE_HIGHWAY_PREDICTION")))
+
+    class Prefetch:
+        exitcode = 0
+
+        def join(self):
+            lane.append(("joined", len(calls)))
+
+    monkeypatch.setattr(train, "dataset", fake_dataset)
+    monkeypatch.setattr(train_highway, "prefetch_lane_scenes", lambda cache: lane.append((cache, len(calls))) or Prefetch())
     monkeypatch.delenv("EVADRIVE_HIGHWAY_PREDICTION", raising=False)
     logs, out = tmp_path / "logs", tmp_path / "out"
     logs.mkdir()
@@ -344,8 +357,29 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
         assert [p for _, p in calls] == ["cv"] * 3 + ["lane"] * 4
         v4 = value(calls[2][0], "--out")
         assert all(value(c, "--dagger") == v4 for c, _ in calls[3:])
+        cache = tmp_path / "c"
+        assert made == [("train", 6000, 2, cache, "highway", None, "cv"), ("val", 200, 2, cache, "highway", None, "cv")]
+        assert lane == [(cache, 0), ("joined", 3)]          # started before stage 1, joined before stage 4
         assert (logs / "highway_log.csv").read_text() == "1\n"
         assert (logs / "highway_headway_log.csv").read_text() == "7\n"
+
+
+def test_stage_4s_scenes_made_ahead_are_those_stage_4_makes(monkeypatch, tmp_path):
+    """train_highway's prefetch (its process runs `scenes` with one worker) gives stage 4 the
+    cache file that stage 4's own train.dataset call (two workers) reads, with the same scenes:
+    episodes are made in seed order whatever the number of workers."""
+    from evadrive import train, train_highway
+    monkeypatch.setenv("EVADRIVE_HIGHWAY_PREDICTION", "cv")
+    n = 12
+    args = ["--train", str(n), "--val", "3"]
+    train_highway.scenes(tmp_path / "one", "lane", 1, args)
+    assert os.environ["EVADRIVE_HIGHWAY_PREDICTION"] == "lane"
+    assert sorted(f.name for f in (tmp_path / "one").iterdir()) == [
+        train.cache_path("train", n, tmp_path, "highway").name, train.cache_path("val", 3, tmp_path, "highway").name]
+    (_, one), (_, two) = (train.dataset("train", n, w, tmp_path / d, "highway") for w, d in ((1, "one"), (2, "two")))
+    assert sorted(one) == sorted(two)
+    for k in one:
+        np.testing.assert_array_equal(one[k], two[k], err_msg=k)
 
 
 def test_an_intersection_episode_leaves_the_other_scenarios_traffic_as_highway_env_ships_it():
