@@ -4,8 +4,8 @@ aggregation step (stage 2: scenes of episodes the stage-1 model drives itself, l
 expert, added to the training scenes, and a fine-tune on both) and the refinements' shape term
 for one epoch (stage 3, as the demo model's, README §17).
 
-    python -m evadrive.train_highway [--out models/highway]      # 75 min on 2 cores (stop 30) + the search, ~8
-    python -m evadrive.train_highway --from-v4 models/highway-v4  # stages 4-7 only (48 min before stop 29)
+    python -m evadrive.train_highway [--out models/highway]      # 82 min cold on 2 cores, the search included (stop 33)
+    python -m evadrive.train_highway --from-v4 models/highway-v4  # stages 4-7 only
     python -m evadrive.train_highway --recipe fast                # the short chain: 87 min, not served (§16a)
 
 Stages 1-3 give v4 (constant-velocity inputs); stages 4-6 gave v5 and stage 7 v6, on the lane
