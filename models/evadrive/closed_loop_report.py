@@ -93,10 +93,11 @@ def write(res: dict, path: Path):
     eps_all = res["episodes"]
     load = (f", load average {res['load_avg'][0]:.1f} at the start and {res['load_avg'][1]:.1f} at the end"
             if None not in res.get("load_avg", [None]) else "")
-    trained = (f"`{res['model']}`, backend `{res['backend']}`, the demo model fine-tuned on highway-env "
+    served = f"`{res['model']}`" + (f" version `{res['model_version']}`" if res.get("model_version") else "")
+    trained = (f"{served}, backend `{res['backend']}`, the demo model fine-tuned on highway-env "
                "training scenes by `python -m evadrive.train_highway` (README §16a; training seeds below the "
                "evaluation's)" if res["model"] == "highway" else
-               f"`{res['model']}`, backend `{res['backend']}`")
+               f"{served}, backend `{res['backend']}`")
     version = res.get("previous_model_version")
     previous = (f"; the previous default model is `{res['previous_model']}`"
                 + (f" version `{version}`" if version else "")

@@ -164,7 +164,7 @@ def test_report_is_written_from_the_json_alone(tmp_path):
     model = [ep(s, 20.0, 0.0) for s in range(4)]
     eps = {"model K = 2, balanced": model, "IDM/MOBIL": [ep(s, 20.0, 0.0, False) for s in range(4)],
            "constant velocity": [ep(s, 25.0, float(s % 2), False) for s in range(4)]}
-    res = {"model": "highway", "backend": "cpu-faer", "eval_seed0": closed_loop.EVAL_SEED0,
+    res = {"model": "highway", "model_version": "sha256-0123456789abcdef", "backend": "cpu-faer", "eval_seed0": closed_loop.EVAL_SEED0,
            "step_period_ms": 200.0, "sim_hz": 15, "machine": "test", "episodes": {"highway": eps},
            "settings": {"main": list(closed_loop.MAIN), "variations": list(closed_loop.VARIATIONS),
                         "previous": closed_loop.PREVIOUS}}
@@ -172,6 +172,7 @@ def test_report_is_written_from_the_json_alone(tmp_path):
     text = (tmp_path / "CLOSED_LOOP.md").read_text()
     assert "| model K = 2, balanced - IDM/MOBIL | 4 | +0.000 [+0.000, +0.000]" in text
     assert "collisions 0% vs IDM/MOBIL 0% (met" in text and "constant velocity 50% (met" in text
+    assert "served\nmodel is `highway` version `sha256-0123456789abcdef`, backend" in text   # which weights
 
 
 def test_resume_keeps_the_previous_default_only_for_the_same_weights():
