@@ -366,15 +366,17 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
 
 
 def test_stage_4s_scenes_made_ahead_are_those_stage_4_makes(monkeypatch, tmp_path):
-    """train_highway's prefetch (its process runs `scenes` with one worker) gives stage 4 the
-    cache file that stage 4's own train.dataset call (two workers) reads, with the same scenes:
-    episodes are made in seed order whatever the number of workers."""
+    """train_highway's prefetch (a spawned process running `scenes` with one worker, on the lane
+    roll-out's inputs) gives stage 4 the cache file that stage 4's own train.dataset call (two
+    workers) reads, with the same scenes: episodes are made in seed order whatever the workers."""
     from evadrive import train, train_highway
-    monkeypatch.setenv("EVADRIVE_HIGHWAY_PREDICTION", "cv")
     n = 12
-    args = ["--train", str(n), "--val", "3"]
-    train_highway.scenes(tmp_path / "one", "lane", 1, args)
-    assert os.environ["EVADRIVE_HIGHWAY_PREDICTION"] == "lane"
+    monkeypatch.setattr(train_highway, "COMMON", ["--train", str(n), "--val", "3"])   # passed to the child
+    monkeypatch.setenv("EVADRIVE_HIGHWAY_PREDICTION", "cv")        # the parent's, as during stage 1
+    proc = train_highway.prefetch_lane_scenes(tmp_path / "one")
+    proc.join(timeout=240)
+    assert proc.exitcode == 0
+    monkeypatch.setenv("EVADRIVE_HIGHWAY_PREDICTION", "lane")      # as stage 4 runs
     assert sorted(f.name for f in (tmp_path / "one").iterdir()) == [
         train.cache_path("train", n, tmp_path, "highway").name, train.cache_path("val", 3, tmp_path, "highway").name]
     (_, one), (_, two) = (train.dataset("train", n, w, tmp_path / d, "highway") for w, d in ((1, "one"), (2, "two")))
