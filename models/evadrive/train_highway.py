@@ -153,7 +153,9 @@ def scenes(cache: Path, prediction: str, workers: int, args: list):
     `args`, on `prediction`'s inputs (highway.prediction), made into the cache as train.main would."""
     os.environ["EVADRIVE_HIGHWAY_PREDICTION"] = prediction
     for split, flag in (("train", "--train"), ("val", "--val")):
-        train.dataset(split, int(args[args.index(flag) + 1]), workers, cache, "highway")
+        n = int(args[args.index(flag) + 1])
+        if not train.cache_path(split, n, cache, "highway").is_file():   # cached: the stage reads it
+            train.dataset(split, n, workers, cache, "highway")
 
 
 def prefetch_lane_scenes(cache: Path):
