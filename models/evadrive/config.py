@@ -11,6 +11,11 @@ import numpy as np
 
 FORMAT = "evadrive-model"
 FORMAT_VERSION = 2
+# Format 3 adds the elitist loop's steps (README §6 step 2); a manifest whose steps are the
+# format-2 loop's (elite_step 0, offspring_step 1) is still written as format 2, so an older
+# reader refuses only a model whose answers it would get wrong.
+FORMAT_VERSIONS = (2, 3)
+STEP_FIELDS = ("elite_step", "offspring_step")
 LOOPS = ("elitist", "paper")
 OBJECTIVES = ("NC", "DAC", "EP", "TTC", "C")
 
@@ -63,6 +68,10 @@ class Config:
     loop: str = "elitist"
     n_elite: int = 3
     tau_preference: float = 0.05
+    # README §6 step 2: round t >= 1 moves each slot this fraction of the way from its parent (an
+    # elite, then the guidance draws) to the network's refinement of it, rewards included.
+    elite_step: float = 0.0
+    offspring_step: float = 1.0
     default_iterations: int = 2
     max_iterations: int = 4
     default_guidance: int = 4
@@ -80,10 +89,16 @@ class Config:
             total = total + w[..., k]
         return (w / total[..., None]).astype(np.float32)
 
+    @property
+    def stepped(self) -> bool:
+        """Whether the steps differ from the format-2 loop's (the manifest is format 3)."""
+        return (self.elite_step, self.offspring_step) != (0.0, 1.0)
+
     def to_manifest(self) -> dict:
-        m = {"format": FORMAT, "format_version": FORMAT_VERSION}
+        m = {"format": FORMAT, "format_version": 3 if self.stepped else FORMAT_VERSION}
         for f in dataclasses.fields(self):
-            m[f.name] = getattr(self, f.name)
+            if f.name not in STEP_FIELDS or self.stepped:
+                m[f.name] = getattr(self, f.name)
         return m
 
     def to_json(self) -> str:
@@ -94,10 +109,13 @@ class Config:
     def from_manifest(m: dict, source: str = "manifest.json") -> "Config":
         if m.get("format") != FORMAT:
             raise ValueError(f"{source}: unknown format {m.get('format')!r} (expected {FORMAT!r})")
-        if m.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"{source}: format_version {m.get('format_version')!r}, this loader "
-                             f"reads {FORMAT_VERSION}")
+        version = m.get("format_version")
+        if version not in FORMAT_VERSIONS:
+            raise ValueError(f"{source}: format_version {version!r}, this loader reads "
+                             f"{' and '.join(map(str, FORMAT_VERSIONS))}")
         names = [f.name for f in dataclasses.fields(Config)]
+        if version == 2:          # format 2 has no steps: its loop is (0, 1)
+            names = [n for n in names if n not in STEP_FIELDS]
         missing = [n for n in names if n not in m]
         if missing:
             raise ValueError(f"{source}: missing field(s) {missing}")
@@ -120,7 +138,15 @@ class Config:
             raise ValueError(f"{source}: the elitist loop needs 1 <= n_elite < n_candidates")
         if not cfg.tau_preference > 0:
             raise ValueError(f"{source}: tau_preference must be positive")
-        return cfg
+        steps = (cfg.elite_step, cfg.offspring_step)
+        if not all(isinstance(a, (int, float)) and 0.0 <= a <= 1.0 for a in steps):
+            raise ValueError(f"{source}: elite_step and offspring_step must be in [0, 1]")
+        if version == 3 and not cfg.stepped:
+            raise ValueError(f"{source}: format_version 3 with the format-2 steps (0, 1); write 2")
+        if cfg.loop == "paper" and cfg.stepped:
+            raise ValueError(f"{source}: the paper loop has no steps (elite_step 0, offspring_step 1)")
+        return dataclasses.replace(cfg, elite_step=float(cfg.elite_step),
+                                   offspring_step=float(cfg.offspring_step))
 
     @staticmethod
     def read(path) -> "Config":
@@ -133,6 +159,12 @@ class Config:
         Path(path).write_text(self.to_json())
 
 
+def paper_loop(manifest: dict) -> dict:
+    """The same model under the paper's literal loop (README §6): no elites, no steps (format 2)."""
+    m = {k: v for k, v in manifest.items() if k not in STEP_FIELDS}
+    return dict(m, format_version=FORMAT_VERSION, loop="paper", n_elite=0)
+
+
 TINY = Config(name="tiny", d_model=32, n_heads=4, d_ffn=48, n_candidates=16, n_poses=6,
               n_history=3, n_image_tokens=10, d_image=20, d_ego=8, n_stage1_layers=2,
               n_decoder_layers=1, d_critic=24, default_guidance=4)
@@ -142,8 +174,12 @@ PAPER = Config(name="paper", d_model=256, n_heads=8, d_ffn=1024, n_candidates=64
 # Trained on the synthetic world (evadrive.train); sized for 2 CPU cores (README §13, §16).
 DEMO = Config(name="demo", d_model=64, n_heads=4, d_ffn=128, n_candidates=20, n_poses=8,
               n_history=4, n_image_tokens=32, d_image=32, d_ego=8, n_stage1_layers=2,
-              n_decoder_layers=1, d_critic=64, default_guidance=4, n_elite=4)
-# The demo model fine-tuned on highway-env scenes (evadrive.train_highway, issue 18); same shapes.
-HIGHWAY = dataclasses.replace(DEMO, name="highway")
-CONFIGS = {"tiny": TINY, "paper": PAPER, "demo": DEMO, "highway": HIGHWAY}
-RANDOM_CONFIGS = ("tiny", "paper")   # seeded random weights (make_models) and golden vectors
+              n_decoder_layers=1, d_critic=64, default_guidance=4, n_elite=4,
+              elite_step=0.15, offspring_step=0.15)
+# The demo model fine-tuned on highway-env scenes (evadrive.train_highway, issue 18); same
+# shapes, format 2's loop (its closed-loop evaluation ran on it).
+HIGHWAY = dataclasses.replace(DEMO, name="highway", elite_step=0.0, offspring_step=1.0)
+# tiny's sizes with format 3's steps (README §6 step 2), distinct so a swap of the two shows.
+STEPPED = dataclasses.replace(TINY, name="stepped", elite_step=0.25, offspring_step=0.5)
+CONFIGS = {"tiny": TINY, "paper": PAPER, "demo": DEMO, "highway": HIGHWAY, "stepped": STEPPED}
+RANDOM_CONFIGS = ("tiny", "paper", "stepped")   # seeded random weights (make_models) and golden vectors

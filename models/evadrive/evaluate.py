@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from . import scenes as scene_sets
+from .config import paper_loop
 from . import labelled, scorer
 from .eval_report import picture, report, tradeoff_plot
 from .eval_scores import KEYS, _auc, _row, _score1, _scores, nearest, paired_ci
@@ -94,7 +95,7 @@ def evaluate(model: Path, n_scenes: int, seeds, workers: int, previous: Path = N
         with tempfile.TemporaryDirectory() as tmp:
             paper = Path(tmp) / model.name
             shutil.copytree(model, paper)
-            m = dict(manifest, loop="paper", n_elite=0)
+            m = paper_loop(manifest)
             (paper / "manifest.json").write_text(json.dumps(m, indent=2) + "\n")
             pj = [(i, s, "balanced", k) for i in range(len(items)) for s in seeds for k in ks if k > 1]
             with serving(paper, None) as a:
@@ -237,7 +238,7 @@ def _baseline_rows(base, scores, k_default):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", type=Path, default=ROOT / "models" / "demo")
-    ap.add_argument("--previous", type=Path, default=ROOT / "models" / "demo-v2",
+    ap.add_argument("--previous", type=Path, default=ROOT / "models" / "demo-v3",
                     help="the previous default model, compared at K = 1, 2 ('' to skip)")
     ap.add_argument("--addr", help="a running server for --model (default: start target/release/evadrive-server)")
     ap.add_argument("--n-scenes", type=int, default=1000)

@@ -50,11 +50,16 @@ def model_version(folder) -> str:
 
 def content_version(folder) -> str:
     """`sha256-` and the first 16 hex digits of SHA-256 over the folder's actor.safetensors then
-    critic.safetensors: the weights' identity, whatever the folder or the manifest is called."""
+    critic.safetensors, then a format-3 manifest's elite_step and offspring_step as little-endian
+    float64: the identity of the weights and the loop, whatever the folder is called."""
     import hashlib
+    import struct
     folder = Path(folder)
     h = hashlib.sha256((folder / ACTOR_FILE).read_bytes())
     h.update((folder / CRITIC_FILE).read_bytes())
+    m = json.loads((folder / MANIFEST_FILE).read_text())
+    if m.get("format_version") == 3:
+        h.update(struct.pack("<dd", float(m["elite_step"]), float(m["offspring_step"])))
     return "sha256-" + h.hexdigest()[:16]
 
 

@@ -1,4 +1,5 @@
-"""`python -m evadrive.make_models [--out models]` regenerates models/tiny and models/paper.
+"""`python -m evadrive.make_models [--out models]` regenerates models/tiny, models/paper and
+models/stepped.
 
 Weights come from numpy generators seeded per tensor name (weights.py), never from torch, so
 the folders are bit-identical on every run.

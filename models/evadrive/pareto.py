@@ -97,6 +97,14 @@ def sample_guidance(front, crowding, n_draws, n_candidates, seed, rnd, tau, s=No
     return front[best], gap
 
 
+def step(parent: np.ndarray, refined: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    """README §6 step 2: rows (1 - alpha_n) parent_n + alpha_n refined_n (alpha [N]; parent and
+    refined [N, ...]); alpha 0 is the parent's row and alpha 1 the refined one, exactly."""
+    a = np.asarray(alpha, dtype=np.float64).reshape((-1,) + (1,) * (parent.ndim - 1))
+    out = np.where(a == 0.0, parent, (1.0 - a) * parent + a * refined)
+    return np.where(a == 1.0, refined, out)
+
+
 def weighted_scores(r: np.ndarray, w) -> np.ndarray:
     """w . r per row, summed in objective order."""
     w = np.asarray(w, dtype=np.float64)

@@ -75,7 +75,7 @@ def plan(actor, critic, requests: List[Request], dtype=torch.float64, trace: boo
                                _stack(wbar, dtype))
     vocab = actor.anchors.detach().to("cpu", torch.float64).numpy()
     anchors = [vocab] * len(requests)        # round t's anchors, per scene (metric, float64)
-    carried = [None] * len(requests)         # (y1, candidates, rewards) rows of the elites
+    parents = [None] * len(requests)         # (y1, candidates, rewards, E') of each slot's parent
     for t in range(max(q.iterations for q in requests)):
         active = [s for s, q in enumerate(requests) if q.iterations > t]
         sub = cache if len(active) == len(requests) else cache.select(torch.tensor(active))
@@ -86,9 +86,12 @@ def plan(actor, critic, requests: List[Request], dtype=torch.float64, trace: boo
         y1 = y1.to(torch.float64).numpy()
         for i, s in enumerate(active):
             q = requests[s]
-            if carried[s] is not None:       # step 2: the elites take slots 0..E'-1, unchanged
-                e = len(carried[s][0])
-                y1[i][:e], traj[i][:e], rewards[i][:e] = carried[s]
+            if parents[s] is not None:       # step 2: each slot steps from its parent
+                py, pt, pr, e = parents[s]
+                a = np.full(N, cfg.offspring_step)
+                a[:e] = cfg.elite_step
+                y1[i], traj[i], rewards[i] = (pareto.step(p, x, a) for p, x in
+                                              ((py, y1[i]), (pt, traj[i]), (pr, rewards[i])))
             r = rewards[i]
             ranks = pareto.non_dominated_sort(r)
             front = pareto.pareto_front(ranks)
@@ -101,9 +104,9 @@ def plan(actor, critic, requests: List[Request], dtype=torch.float64, trace: boo
                                                  score, cfg.tau_preference)
                 if elitist:
                     elite, elite_gap = pareto.elites(r, front, q.preference, cfg.n_elite)
-                    carried[s] = (y1[i][elite].copy(), traj[i][elite].copy(), r[elite].copy())
                     e = len(elite)
                     slots = np.concatenate([elite, g[np.arange(N - e) % q.guidance]])
+                    parents[s] = (y1[i][slots].copy(), traj[i][slots].copy(), r[slots].copy(), e)
                 else:
                     slots = g[np.arange(N) % q.guidance]          # slot n takes g[n mod M]
                 anchors[s] = traj[i][slots]

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import csv
 import math
 import os
@@ -428,7 +429,11 @@ def main(argv=None):
     from .critic import Critic
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
-    cfg = CONFIGS[args.config]
+    served = CONFIGS[args.config]
+    # Training and its validation run format 2's loop (rollout() has no steps); the served steps
+    # of README §6 step 2 were chosen on validation worlds after training and are only written
+    # to the exported manifest, so the seeded command still makes the committed weights.
+    cfg = dataclasses.replace(served, elite_step=0.0, offspring_step=1.0)
     assert (cfg.n_image_tokens, cfg.d_image) == (features.N_TOKENS, features.D_FEATURE)
 
     t0 = time.time()
@@ -445,6 +450,7 @@ def main(argv=None):
 
     if args.init is not None:                     # fine-tune: start from a model folder
         actor, critic, _ = export.load(args.init)
+        actor.cfg = dataclasses.replace(actor.cfg, elite_step=0.0, offspring_step=1.0)
         actor.train(), critic.train()
         if args.refit_vocabulary:          # another world's speeds need other anchors (highway-env)
             with torch.no_grad():
@@ -541,7 +547,7 @@ def main(argv=None):
             wr.writerows(rows)
         if val["PDMS"] >= best[0]:                             # keep the best validation epoch
             best = (val["PDMS"], epoch + 1)
-            export.save(actor, critic, cfg, args.out)
+            export.save(actor, critic, served, args.out)
         plot([{k: (v if v != "" else np.nan) for k, v in r.items()} for r in rows],
              args.log_dir / f"{cfg.name}_curve.png", {"expert": ex, "constant velocity": cv})
     print(f"done in {time.time() - t0:.0f} s: {args.out} (epoch {best[1]}, val PDMS {best[0]:.4f}), {log_path}")

@@ -33,12 +33,14 @@ def test_manifest_round_trip(name, tmp_path):
     cfg.write(tmp_path / "m.json")
     m = json.loads((tmp_path / "m.json").read_text())
     assert list(m)[:3] == ["format", "format_version", "name"]
-    assert m["format"] == "evadrive-model" and m["format_version"] == 2
+    # format 3 only where the loop's steps differ from format 2's (README §6 step 2)
+    assert m["format"] == "evadrive-model" and m["format_version"] == (3 if cfg.stepped else 2)
+    assert ("elite_step" in m) == cfg.stepped
     assert Config.read(tmp_path / "m.json") == cfg
     assert (tmp_path / "m.json").read_text() == (config.Path(__file__).parents[1] / name / "manifest.json").read_text()
 
 
-@pytest.mark.parametrize("change,match", [({"format": "other"}, "format"), ({"format_version": 1}, "format_version 1, this loader reads 2"), ({"loop": "greedy"}, "loop"), ({"n_elite": 0}, "n_elite"),
+@pytest.mark.parametrize("change,match", [({"format": "other"}, "format"), ({"format_version": 1}, "format_version 1, this loader reads 2 and 3"), ({"loop": "greedy"}, "loop"), ({"n_elite": 0}, "n_elite"),
                                           ({"tau": None, "__drop": "tau"}, "missing"), ({"extra": 1}, "unknown field")])
 def test_manifest_refusals(change, match):
     m = TINY.to_manifest()
@@ -48,3 +50,24 @@ def test_manifest_refusals(change, match):
         del m[drop]
     with pytest.raises(ValueError, match=match):
         Config.from_manifest(m)
+
+
+@pytest.mark.parametrize("change,match", [
+    ({"elite_step": 0.2, "offspring_step": 0.2}, "unknown field"),                  # steps need format 3
+    ({"format_version": 3}, "missing field"),
+    ({"format_version": 3, "elite_step": 0.0, "offspring_step": 1.0}, "write 2"),
+    ({"format_version": 3, "elite_step": -0.1, "offspring_step": 1.0}, r"\[0, 1\]"),
+    ({"format_version": 3, "elite_step": 0.2, "offspring_step": 1.5}, r"\[0, 1\]"),
+    ({"format_version": 3, "elite_step": 0.2, "offspring_step": 0.2, "loop": "paper", "n_elite": 0}, "no steps"),
+])
+def test_step_refusals(change, match):
+    m = TINY.to_manifest()
+    m.update(change)
+    with pytest.raises(ValueError, match=match):
+        Config.from_manifest(m)
+
+
+def test_paper_loop_of_a_stepped_manifest_reads_as_format_2():
+    m = config.paper_loop(config.DEMO.to_manifest())
+    cfg = Config.from_manifest(m)
+    assert m["format_version"] == 2 and cfg.loop == "paper" and not cfg.stepped

@@ -116,3 +116,25 @@ def test_list_cli(capsys):
     export.main(["--list", "tiny"])
     out = capsys.readouterr().out
     assert "stage2.decoder.0.ffn.2.bias" in out and "[16, 6, 3]" in out
+
+
+def test_content_version_covers_the_steps_of_a_format_3_manifest(tmp_path):
+    """README §8: the same weights under other steps answer differently, so their version differs;
+    a format-2 manifest's version is its weights' alone (every earlier version stands)."""
+    import json
+    import shutil
+    from evadrive.export import content_version
+    a, b = tmp_path / "a", tmp_path / "b"
+    shutil.copytree(MODELS / "stepped", a)
+    shutil.copytree(MODELS / "stepped", b)
+    m = json.loads((b / "manifest.json").read_text())
+    (b / "manifest.json").write_text(json.dumps(dict(m, elite_step=0.3)))
+    assert content_version(a) != content_version(b)
+    (b / "manifest.json").write_text(json.dumps(dict(m, name="renamed")))
+    assert content_version(a) == content_version(b)
+    two = {k: v for k, v in m.items() if k not in ("elite_step", "offspring_step")}
+    (b / "manifest.json").write_text(json.dumps(dict(two, format_version=2)))
+    import hashlib
+    h = hashlib.sha256((b / "actor.safetensors").read_bytes())
+    h.update((b / "critic.safetensors").read_bytes())
+    assert content_version(b) == "sha256-" + h.hexdigest()[:16]

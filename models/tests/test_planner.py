@@ -87,7 +87,7 @@ def test_loop_semantics(model):
                 for n in range(cfg.n_candidates):
                     src = rd.elites[n] if n < e else rd.guidance[(n - e) % q.guidance]
                     np.testing.assert_array_equal(nxt.anchors[n], rd.candidates[src])
-                for n in range(e):
+                for n in range(e):         # format 2's steps (0, 1): an elite is copied
                     for key in ("stage1_poses", "candidates", "rewards"):
                         np.testing.assert_array_equal(getattr(nxt, key)[n], getattr(rd, key)[rd.elites[n]])
                 # the best preference score so far is never lost
@@ -126,3 +126,30 @@ def test_refined_slots_name_each_slots_anchor(model):
             slots, src = refined_slots(prev, len(cur.candidates))
             assert len(slots) == cfg.n_candidates - len(prev.elites) > 0
             np.testing.assert_array_equal(cur.anchors[slots], prev.candidates[src])
+
+
+def test_steps_move_each_slot_from_its_parent(model):
+    """README §6 step 2 with format 3's steps: round 1's rows are (1 - a) parent + a refined. The
+    refined rows are those of the same requests under steps (1, 1): round 0 and round 1's anchors
+    do not depend on the steps, so neither does the network's round-1 output."""
+    import dataclasses
+    actor, critic, cfg = model
+    reqs = [q for q in requests(cfg) if q.iterations >= 2]
+    runs = {}
+    for steps in ((0.25, 0.5), (1.0, 1.0)):
+        actor.cfg = dataclasses.replace(cfg, elite_step=steps[0], offspring_step=steps[1])
+        try:
+            runs[steps] = plan(actor, critic, [dataclasses.replace(q, iterations=2) for q in reqs])
+        finally:
+            actor.cfg = cfg
+    for got, full in zip(runs[(0.25, 0.5)], runs[(1.0, 1.0)]):
+        r0, r1, f1 = got.rounds[0], got.rounds[1], full.rounds[1]
+        np.testing.assert_array_equal(r1.anchors, f1.anchors)
+        e = len(r0.elites)
+        parent = np.concatenate([r0.elites, r0.guidance[np.arange(cfg.n_candidates - e) % len(r0.guidance)]])
+        a = np.where(np.arange(cfg.n_candidates) < e, 0.25, 0.5)
+        for key in ("stage1_poses", "candidates", "rewards"):
+            p, x = getattr(r0, key)[parent], getattr(f1, key)
+            want = (1 - a).reshape((-1,) + (1,) * (p.ndim - 1)) * p + a.reshape((-1,) + (1,) * (p.ndim - 1)) * x
+            np.testing.assert_allclose(getattr(r1, key), want, rtol=1e-12, atol=1e-12, err_msg=key)
+        assert not np.allclose(r1.candidates, f1.candidates)     # the steps changed something

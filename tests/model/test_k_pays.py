@@ -37,6 +37,7 @@ def run(model, jobs, items):
 
 def test_the_elitist_loop_and_the_presets_pay(tmp_path):
     from evadrive import evaluate as ev
+    from evadrive.config import paper_loop
 
     items = ev.held_out(SCENES)
     worlds = [sc for sc, _ in items]
@@ -47,7 +48,7 @@ def test_the_elitist_loop_and_the_presets_pay(tmp_path):
     paper = tmp_path / "demo-paper"
     shutil.copytree(ROOT / "models" / "demo", paper)
     m = json.loads((paper / "manifest.json").read_text())
-    (paper / "manifest.json").write_text(json.dumps(dict(m, loop="paper", n_elite=0)))
+    (paper / "manifest.json").write_text(json.dumps(paper_loop(m)))
     paper_plans, pinfo = run(paper, [(i, SEED, "balanced", 2) for i in range(SCENES)], items)
     assert pinfo.loop == "paper"
 

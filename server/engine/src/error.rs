@@ -23,11 +23,11 @@ pub enum LoadError {
         found: String,
         expected: &'static str,
     },
-    #[error("{file}: format_version {found}, this engine reads {expected}")]
+    #[error("{file}: format_version {found}, this engine reads {}", versions(expected))]
     Version {
         file: PathBuf,
         found: u64,
-        expected: u64,
+        expected: &'static [u64],
     },
     #[error("{file}: not a valid safetensors file: {reason}")]
     Safetensors { file: PathBuf, reason: String },
@@ -92,4 +92,10 @@ impl PlanError {
     pub fn is_fatal(&self) -> bool {
         matches!(self, PlanError::Device(_))
     }
+}
+
+/// `2 and 3`.
+fn versions(v: &[u64]) -> String {
+    let v: Vec<String> = v.iter().map(u64::to_string).collect();
+    v.join(" and ")
 }

@@ -5,7 +5,9 @@ use std::collections::BTreeMap;
 
 /// The only format this engine reads.
 pub const FORMAT: &str = "evadrive-model";
-pub const FORMAT_VERSION: u64 = 2;
+/// The format versions this engine reads: 3 adds the elitist loop's steps (models/README.md §6
+/// step 2); a format-2 manifest has none and runs with (`elite_step`, `offspring_step`) = (0, 1).
+pub const FORMAT_VERSIONS: [u64; 2] = [2, 3];
 /// Objective order of every reward vector (§5).
 pub const OBJECTIVES: [&str; 5] = ["NC", "DAC", "EP", "TTC", "C"];
 /// Number of objectives `O`.
@@ -67,6 +69,13 @@ pub struct Manifest {
     pub n_elite: usize,
     /// `tau_w`, the temperature of the elitist guidance's preference term.
     pub tau_preference: f64,
+    /// Step 2 of round `t >= 1`: an elite slot's rows are `(1 - a) parent + a refined` with this
+    /// `a` (format 3; 0, the elite unchanged, in format 2).
+    #[serde(default)]
+    pub elite_step: f64,
+    /// The same for the slots refined from the guidance draws (format 3; 1 in format 2).
+    #[serde(default = "one")]
+    pub offspring_step: f64,
     pub default_iterations: usize,
     pub max_iterations: usize,
     pub default_guidance: usize,
@@ -78,18 +87,24 @@ pub struct Manifest {
     pub version: String,
 }
 
+fn one() -> f64 {
+    1.0
+}
+
 /// Longest accepted explicit `version`.
 pub const MAX_VERSION_LEN: usize = 128;
 
 /// `sha256-` and the first 16 hex digits of SHA-256 over `actor.safetensors` then
-/// `critic.safetensors` (models/README.md §8): equal weights, equal version, whatever the
-/// folder is called.
-pub fn content_version(actor: &[u8], critic: &[u8]) -> String {
+/// `critic.safetensors`, then, for a format-3 manifest, its `elite_step` and `offspring_step` as
+/// little-endian float64 (models/README.md §8): equal weights and loop, equal version, whatever
+/// the folder is called.
+pub fn content_version(actor: &[u8], critic: &[u8], steps: Option<[f64; 2]>) -> String {
     use sha2::{Digest, Sha256};
-    let digest = Sha256::new()
-        .chain_update(actor)
-        .chain_update(critic)
-        .finalize();
+    let mut h = Sha256::new().chain_update(actor).chain_update(critic);
+    for v in steps.into_iter().flatten() {
+        h.update(v.to_le_bytes());
+    }
+    let digest = h.finalize();
     let hex: String = digest[..8].iter().map(|b| format!("{b:02x}")).collect();
     format!("sha256-{hex}")
 }
@@ -166,6 +181,7 @@ impl Manifest {
         if self.tau_preference <= 0.0 {
             return Err("tau_preference must be positive".into());
         }
+        self.check_steps()?;
         match self.loop_kind {
             Loop::Paper if self.n_elite != 0 => {
                 return Err(format!(
@@ -193,6 +209,36 @@ impl Manifest {
             return Err("default_iterations must be in 1..=max_iterations".into());
         }
         Ok(())
+    }
+
+    /// The steps the content version covers: format 3's, none in format 2.
+    pub fn version_steps(&self) -> Option<[f64; 2]> {
+        (self.format_version == 3).then_some([self.elite_step, self.offspring_step])
+    }
+
+    /// Whether the steps differ from format 2's loop (0, 1).
+    pub fn stepped(&self) -> bool {
+        (self.elite_step, self.offspring_step) != (0.0, 1.0)
+    }
+
+    /// The steps are fractions, only format 3 may move them, and only the elitist loop has them.
+    fn check_steps(&self) -> Result<(), String> {
+        for (name, v) in [
+            ("elite_step", self.elite_step),
+            ("offspring_step", self.offspring_step),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(format!("{name} is {v}, must be in [0, 1]"));
+            }
+        }
+        match (self.format_version, self.stepped()) {
+            (2, true) => Err("elite_step/offspring_step other than (0, 1) need format_version 3".into()),
+            (3, false) => Err("format_version 3 with the format-2 steps (0, 1); write 2".into()),
+            _ if self.stepped() && self.loop_kind == Loop::Paper => {
+                Err("the paper loop has no steps (elite_step 0, offspring_step 1)".into())
+            }
+            _ => Ok(()),
+        }
     }
 
     /// `d_h = d / h`.

@@ -143,29 +143,49 @@ fn select<S>(
     }
 }
 
-/// Step 2 (elitist, `t >= 1`): slot `n` takes row `e_n` of the previous round's stage-I poses,
-/// candidates and rewards, copied, so an elite keeps the scores it was chosen for.
+/// Step 2 (elitist, `t >= 1`): slot `n`'s stage-I poses, candidate and rewards become
+/// `(1 - a) parent + a refined`, its parent being the previous round's row its anchor came
+/// from (elite `e_n`, then the guidance draws) and `a` the manifest's `elite_step` or
+/// `offspring_step`. Format 2's (0, 1) copies each elite with the scores it was chosen for and
+/// keeps the network's rows elsewhere, exactly.
 fn splice<S>(params: &LoopParams, prev: &RoundResult, job: &mut RoundJob<'_, S>) {
     let len = params.p * 3;
-    for (n, &e) in prev.elites.iter().enumerate() {
-        let (dst, src) = (n * len..(n + 1) * len, e * len..(e + 1) * len);
-        job.stage1_poses[dst.clone()].copy_from_slice(&prev.stage1_poses[src.clone()]);
-        job.candidates[dst].copy_from_slice(&prev.candidates[src]);
-        job.rewards[n * O..(n + 1) * O].copy_from_slice(&prev.rewards[e * O..(e + 1) * O]);
+    for n in 0..params.n {
+        let (c, a) = match prev.elites.get(n) {
+            Some(&e) => (e, params.elite_step),
+            None => (parent(prev, n), params.offspring_step),
+        };
+        let (dst, src) = (n * len..(n + 1) * len, c * len..(c + 1) * len);
+        step(&mut job.stage1_poses[dst.clone()], &prev.stage1_poses[src.clone()], a);
+        step(&mut job.candidates[dst], &prev.candidates[src], a);
+        step(&mut job.rewards[n * O..(n + 1) * O], &prev.rewards[c * O..(c + 1) * O], a);
     }
+}
+
+/// `x <- (1 - a) p + a x`, elementwise; `a = 0` copies `p` and `a = 1` keeps `x`, exactly.
+fn step(x: &mut [f32], p: &[f32], a: f32) {
+    if a == 0.0 {
+        x.copy_from_slice(p);
+    } else if a != 1.0 {
+        for (x, &p) in x.iter_mut().zip(p) {
+            *x = (1.0 - a) * p + a * *x;
+        }
+    }
+}
+
+/// The previous round's candidate that slot `n >= E'` of this round was refined from.
+fn parent(round: &RoundResult, n: usize) -> usize {
+    let (g, e) = (&round.guidance, &round.elites);
+    g[(n - e.len()) % g.len()]
 }
 
 /// Step 6: slot `n < E'` of the next round takes elite `e_n`, slot `n >= E'` guidance
 /// trajectory `g[(n - E') mod M]` (`E' = 0` in the paper loop).
 fn next_anchors(params: &LoopParams, round: &RoundResult) -> Vec<f32> {
     let len = params.p * 3;
-    let (g, e) = (&round.guidance, &round.elites);
     (0..params.n)
         .flat_map(|n| {
-            let c = e
-                .get(n)
-                .copied()
-                .unwrap_or_else(|| g[(n - e.len()) % g.len()]);
+            let c = round.elites.get(n).copied().unwrap_or_else(|| parent(round, n));
             round.candidates[c * len..(c + 1) * len].iter().copied()
         })
         .collect()

@@ -44,6 +44,9 @@ pub struct Shape {
     pub n_elite: usize,
     /// `tau_w`, the temperature of the elitist guidance's preference term.
     pub tau_preference: f64,
+    /// Step 2's fractions for the elite slots and the guidance-refined slots (§6).
+    pub elite_step: f32,
+    pub offspring_step: f32,
     /// Pose normalisation (models/README.md §2), metric.
     pub pose_offset: [f64; 3],
     pub pose_scale: [f64; 3],
@@ -72,6 +75,8 @@ impl Shape {
             loop_kind: m.loop_kind,
             n_elite: m.n_elite,
             tau_preference: m.tau_preference,
+            elite_step: m.elite_step as f32,
+            offspring_step: m.offspring_step as f32,
             pose_offset: m.pose_offset,
             pose_scale: m.pose_scale,
         }

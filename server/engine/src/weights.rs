@@ -2,7 +2,7 @@
 //! safetensors, checked tensor by tensor against the shapes the manifest implies.
 
 use crate::error::LoadError;
-use crate::manifest::{Manifest, FORMAT, FORMAT_VERSION, O};
+use crate::manifest::{Manifest, FORMAT, FORMAT_VERSIONS, O};
 use safetensors::{Dtype, SafeTensors};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -57,7 +57,8 @@ impl Model {
     ) -> Result<Model, LoadError> {
         let mut manifest = read_manifest(&folder.join(MANIFEST_FILE), manifest)?;
         if manifest.version.is_empty() {
-            manifest.version = crate::manifest::content_version(actor, critic);
+            let steps = manifest.version_steps();
+            manifest.version = crate::manifest::content_version(actor, critic, steps);
         }
         let (actor_shapes, critic_shapes) = expected_tensors(&manifest);
         let actor = read_tensors(&folder.join(ACTOR_FILE), actor, &actor_shapes)?;
@@ -99,11 +100,11 @@ fn read_manifest(file: &Path, bytes: &[u8]) -> Result<Manifest, LoadError> {
         });
     }
     let version = value.get("format_version").and_then(|v| v.as_u64());
-    if version != Some(FORMAT_VERSION) {
+    if !version.is_some_and(|v| FORMAT_VERSIONS.contains(&v)) {
         return Err(LoadError::Version {
             file: file.into(),
             found: version.unwrap_or(0),
-            expected: FORMAT_VERSION,
+            expected: &FORMAT_VERSIONS,
         });
     }
     let manifest: Manifest = serde_json::from_value(value).map_err(|e| bad(e.to_string()))?;

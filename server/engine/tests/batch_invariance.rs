@@ -73,6 +73,11 @@ fn paper_cpu() {
     cpu("paper");
 }
 
+#[test]
+fn stepped_cpu() {
+    cpu("stepped");
+}
+
 #[cfg(feature = "wgpu")]
 mod wgpu {
     use super::*;
@@ -104,12 +109,22 @@ mod wgpu {
 
     #[test]
     fn tiny_wgpu() {
-        let Some(engine) = common::wgpu_engine("tiny") else {
+        wgpu_paths("tiny");
+    }
+
+    /// Format 3's steps: the device loop's splice kernel reads each scene's own M.
+    #[test]
+    fn stepped_wgpu() {
+        wgpu_paths("stepped");
+    }
+
+    fn wgpu_paths(config: &str) {
+        let Some(engine) = common::wgpu_engine(config) else {
             return;
         };
-        let (batch, mixed) = invariance(&engine, "tiny");
+        let (batch, mixed) = invariance(&engine, config);
         // Five scenes per buffer set: four sets in one submission.
-        let model = Model::load(common::model_dir("tiny")).unwrap();
+        let model = Model::load(common::model_dir(config)).unwrap();
         let small = WgpuBackend::with_chunk(&model, AdapterPolicy::Any, Some(5)).unwrap();
         let split = Engine::with_backend(&model, small);
         assert_eq!(

@@ -92,7 +92,7 @@ fn unknown_format_and_version() {
             e,
             LoadError::Version {
                 found: 1,
-                expected: 2,
+                expected: [2, 3],
                 ..
             }
         ),
@@ -100,7 +100,7 @@ fn unknown_format_and_version() {
     );
     let msg = e.to_string();
     assert!(
-        msg.contains("manifest.json: format_version 1, this engine reads 2"),
+        msg.contains("manifest.json: format_version 1, this engine reads 2 and 3"),
         "{msg}"
     );
 
@@ -171,6 +171,38 @@ fn loop_fields() {
         },
         "elitist with E = N",
     );
+    // Format 3's steps (models/README.md §6 step 2): only format 3 moves them, within [0, 1],
+    // and only in the elitist loop.
+    let steps = |m: &mut serde_json::Value, e: f64, o: f64| {
+        m["format_version"] = 3.into();
+        m["elite_step"] = e.into();
+        m["offspring_step"] = o.into();
+    };
+    let msg = bad(
+        &|m| {
+            steps(m, 0.2, 0.2);
+            m["format_version"] = 2.into();
+        },
+        "format 2 with steps",
+    );
+    assert!(msg.contains("need format_version 3"), "{msg}");
+    let msg = bad(&|m| steps(m, 0.0, 1.0), "format 3 without steps");
+    assert!(msg.contains("write 2"), "{msg}");
+    let msg = bad(&|m| steps(m, -0.1, 1.0), "negative step");
+    assert!(msg.contains("elite_step is -0.1"), "{msg}");
+    let msg = bad(&|m| steps(m, 0.5, 1.5), "step above 1");
+    assert!(msg.contains("offspring_step is 1.5"), "{msg}");
+    let msg = bad(
+        &|m| {
+            steps(m, 0.2, 0.2);
+            m["loop"] = "paper".into();
+            m["n_elite"] = 0.into();
+        },
+        "paper loop with steps",
+    );
+    assert!(msg.contains("paper loop has no steps"), "{msg}");
+    let m = loads(&|m| steps(m, 0.25, 0.5)).expect("format 3 with steps");
+    assert_eq!((m.manifest.elite_step, m.manifest.offspring_step), (0.25, 0.5));
     // The boundaries are accepted.
     for (lp, e) in [
         ("paper", Some(0u64)),

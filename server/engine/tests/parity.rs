@@ -1,7 +1,8 @@
 //! Parity, written once and run on every backend path: each against the float64 golden vectors
 //! (tests/common/golden_check.rs), and the wgpu paths also against the CPU backend's discrete
 //! choices. Paths: the CPU backend; wgpu through the host loop (`plan_stepwise`); wgpu's device
-//! loop (`plan`). Cases: every golden case (tiny covers K = 1..4 in one mixed batch); paper on
+//! loop (`plan`). Cases: every golden case (tiny covers K = 1..4 in one mixed batch, and so does
+//! stepped, tiny's sizes with format 3's steps of README §6 step 2); paper on
 //! wgpu is one K = 2 scene (lavapipe runs the paper size slowly).
 
 mod common;
@@ -29,11 +30,11 @@ fn engine_on(config: &str, path: Path) -> Option<Engine> {
 fn cases(config: &str, path: Path) -> Vec<usize> {
     let golden = Golden::open(config);
     let all: Vec<usize> = (0..golden.meta_usize("n_cases")).collect();
-    if config == "tiny" {
+    if config == "tiny" || config == "stepped" {
         let ks: Vec<usize> = all.iter().map(|&c| golden.request(c).iterations).collect();
         assert!(
             (1..=4).all(|k| ks.contains(&k)),
-            "tiny golden cases cover K = 1..4"
+            "{config} golden cases cover K = 1..4"
         );
     }
     if config == "paper" && path != Path::Cpu {
@@ -125,4 +126,7 @@ parity_tests! {
     paper_k2_wgpu_host_loop: "paper", Path::WgpuHostLoop;
     tiny_wgpu_device_loop: "tiny", Path::WgpuDeviceLoop;
     paper_k2_wgpu_device_loop: "paper", Path::WgpuDeviceLoop;
+    stepped_cpu: "stepped", Path::Cpu;
+    stepped_wgpu_host_loop: "stepped", Path::WgpuHostLoop;
+    stepped_wgpu_device_loop: "stepped", Path::WgpuDeviceLoop;
 }

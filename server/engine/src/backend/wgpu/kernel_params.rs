@@ -173,8 +173,9 @@ pub struct SpliceParams {
     /// Round `t`'s first float in the pose histories (`dst_off_r`: the rewards').
     pub dst_off: u32,
     pub dst_off_r: u32,
-    pub _p1: u32,
-    pub _p2: u32,
+    /// The manifest's steps of the elite slots and of the guidance-refined slots.
+    pub elite_step: f32,
+    pub offspring_step: f32,
 }
 
 impl KernelParams for GemmParams {}

@@ -46,10 +46,10 @@ pub fn record(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize, stride: u
     );
 }
 
-/// Round `t >= 1` of the elitist loop: slots `n < E'` of the first `jobs` scenes take round
-/// `t-1`'s elite rows of `Y1`, `T_pred` and `r`, in place in the history buffers (`stride`
-/// scenes per round; round `t`'s rows are where the network wrote them); one dispatch for the
-/// three.
+/// Round `t >= 1` of the elitist loop: each slot of the first `jobs` scenes steps from its
+/// parent, round `t-1`'s row of `Y1`, `T_pred` and `r` it was refined from, by the manifest's
+/// `elite_step` or `offspring_step`, in place in the history buffers (`stride` scenes per
+/// round; round `t`'s rows are where the network wrote them); one dispatch for the three.
 pub fn splice(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize, stride: usize, t: usize) {
     let d = &net.dims;
     let span = d.p * 3;
@@ -64,14 +64,20 @@ pub fn splice(rec: &mut OpRecorder, net: &Net, set: &Set, jobs: usize, stride: u
         _p0: 0,
         dst_off: (t * stride * d.n * span) as u32,
         dst_off_r: (t * stride * d.n * O) as u32,
-        _p1: 0,
-        _p2: 0,
+        elite_step: d.elite_step,
+        offspring_step: d.offspring_step,
     };
     let floats = (jobs * d.n * (2 * span + O)) as u32;
     rec.dispatch(
         Kernel::Splice,
         params.words(),
-        &[&set.hist_y1, &set.hist_cand, &set.hist_rewards, &set.pout],
+        &[
+            &set.hist_y1,
+            &set.hist_cand,
+            &set.hist_rewards,
+            &set.pout,
+            &set.info,
+        ],
         floats.div_ceil(256),
     );
 }
