@@ -23,7 +23,10 @@ pub enum LoadError {
         found: String,
         expected: &'static str,
     },
-    #[error("{file}: format_version {found}, this engine reads {}", versions(expected))]
+    #[error(
+        "{file}: format_version {found}, this engine reads {}",
+        versions(expected)
+    )]
     Version {
         file: PathBuf,
         found: u64,

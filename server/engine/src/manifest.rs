@@ -232,7 +232,9 @@ impl Manifest {
             }
         }
         match (self.format_version, self.stepped()) {
-            (2, true) => Err("elite_step/offspring_step other than (0, 1) need format_version 3".into()),
+            (2, true) => {
+                Err("elite_step/offspring_step other than (0, 1) need format_version 3".into())
+            }
             (3, false) => Err("format_version 3 with the format-2 steps (0, 1); write 2".into()),
             _ if self.stepped() && self.loop_kind == Loop::Paper => {
                 Err("the paper loop has no steps (elite_step 0, offspring_step 1)".into())

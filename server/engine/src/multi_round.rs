@@ -156,9 +156,17 @@ fn splice<S>(params: &LoopParams, prev: &RoundResult, job: &mut RoundJob<'_, S>)
             None => (parent(prev, n), params.offspring_step),
         };
         let (dst, src) = (n * len..(n + 1) * len, c * len..(c + 1) * len);
-        step(&mut job.stage1_poses[dst.clone()], &prev.stage1_poses[src.clone()], a);
+        step(
+            &mut job.stage1_poses[dst.clone()],
+            &prev.stage1_poses[src.clone()],
+            a,
+        );
         step(&mut job.candidates[dst], &prev.candidates[src], a);
-        step(&mut job.rewards[n * O..(n + 1) * O], &prev.rewards[c * O..(c + 1) * O], a);
+        step(
+            &mut job.rewards[n * O..(n + 1) * O],
+            &prev.rewards[c * O..(c + 1) * O],
+            a,
+        );
     }
 }
 
@@ -185,7 +193,11 @@ fn next_anchors(params: &LoopParams, round: &RoundResult) -> Vec<f32> {
     let len = params.p * 3;
     (0..params.n)
         .flat_map(|n| {
-            let c = round.elites.get(n).copied().unwrap_or_else(|| parent(round, n));
+            let c = round
+                .elites
+                .get(n)
+                .copied()
+                .unwrap_or_else(|| parent(round, n));
             round.candidates[c * len..(c + 1) * len].iter().copied()
         })
         .collect()

@@ -182,8 +182,14 @@ fn held_out_agreement_with_f32() {
             .iter()
             .zip(&want)
             .filter(|(a, b)| {
-                let apart = a.trajectory.chunks_exact(3).zip(b.trajectory.chunks_exact(3));
-                apart.map(|(p, q)| (p[0] - q[0]).hypot(p[1] - q[1])).fold(0.0, f32::max) < 0.25
+                let apart = a
+                    .trajectory
+                    .chunks_exact(3)
+                    .zip(b.trajectory.chunks_exact(3));
+                apart
+                    .map(|(p, q)| (p[0] - q[0]).hypot(p[1] - q[1]))
+                    .fold(0.0, f32::max)
+                    < 0.25
             })
             .count();
         eprintln!(

@@ -202,7 +202,10 @@ fn loop_fields() {
     );
     assert!(msg.contains("paper loop has no steps"), "{msg}");
     let m = loads(&|m| steps(m, 0.25, 0.5)).expect("format 3 with steps");
-    assert_eq!((m.manifest.elite_step, m.manifest.offspring_step), (0.25, 0.5));
+    assert_eq!(
+        (m.manifest.elite_step, m.manifest.offspring_step),
+        (0.25, 0.5)
+    );
     // The boundaries are accepted.
     for (lp, e) in [
         ("paper", Some(0u64)),
