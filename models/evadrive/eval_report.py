@@ -41,6 +41,8 @@ HISTORY = [  # earlier versions of this report (README §17), for comparison
      "conservative 0.900 / aggressive 0.914"),
     ("v2 model (demo-v2), elitist loop (stop 23), 1000 scenes x 3 seeds", "0.806", "0.805", "0.805", "0.805",
      "conservative 0.790 / aggressive 0.940"),
+    ("v3 model (demo-v3), elitist loop without steps (stop 24), 1000 scenes x 3 seeds", "0.850", "0.850",
+     "0.850", "0.850", "conservative 0.792 / aggressive 0.939"),
 ]
 
 
@@ -226,9 +228,10 @@ def _refinement_rows(res) -> list:
     return [
         "## What a round adds (K = %d, balanced)" % max(int(x) for x in res["by_k"]),
         "",
-        "True score of each refined slot of round t minus that of the front member it was refined",
-        "from (its anchor), averaged per scene, with 95% intervals over scenes x seeds. The answer",
-        f"is a candidate refined in the last round, not a carried elite, in {share} of the plans.",
+        "True score of each slot of round t refined from a guidance draw minus that of the front",
+        "member it was refined from (its anchor), averaged per scene, with 95% intervals over scenes",
+        "x seeds (after the manifest's steps, README §6 step 2). The answer is such a slot of the last",
+        f"round, not an elite's, in {share} of the plans.",
         "",
         "| round | " + " | ".join(KEYS) + " |",
         "|" + "---|" * (1 + len(KEYS)),
