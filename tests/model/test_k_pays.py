@@ -1,14 +1,13 @@
-"""The loop's measured claims, guarded in CI through the real server on the demo model, over a
-fixed subset of held-out scenes and a fixed seed (models/eval/README.md, "CI guard"):
+"""The loop's measured claims, guarded in CI through the real server on the demo model, over
+fixed subsets of held-out scenes and fixed seeds (models/eval/README.md, "CI guard"):
+- K = 2 beats K = 1 (issue 12), on exactly the evaluation's 1000 test worlds x seeds 1, 2, 3:
+  models/eval/EVAL.md measured +0.0039 [+0.0013, +0.0066] there with format 3's steps
+  (models/README.md §6 step 2); the test asserts half of that margin;
 - the elitist loop at the default K beats the paper's literal loop on the same weights;
-- the aggressive preset makes more progress than the conservative one, which collides less;
-- K = 2 is not worse than K = 1 beyond a small tolerance (the paper loop lost 0.02-0.06 PDMS
-  per extra round). K = 2 does not yet *beat* K = 1 measurably (models/eval/EVAL.md), so the
-  issue's "K = 2 beats K = 1" guard cannot be set from a positive margin yet.
-Thresholds are half of the margins measured on exactly this subset with the committed demo model
-(v3, README §17; printed by `pytest -s`). The v3 model's smoother first round narrowed the
-elitist loop's lead over the paper loop (+0.0096 here, +0.023 [+0.014, +0.032] on 1000 x 3 in
-models/eval/EVAL.md, against +0.084 and +0.062 for v2)."""
+- the aggressive preset makes more progress than the conservative one, which collides less.
+The last two thresholds are half of the margins measured on test worlds 0..199 with seed 11 and
+the committed demo model (printed by `pytest -s`): +0.0069, +0.1383 and +0.0700 with the steps
+(+0.0096, +0.1394 and +0.0575 without them, stop 24)."""
 import json
 import shutil
 
@@ -19,10 +18,12 @@ from harness import ROOT, Server
 SCENES = 200          # test-split worlds 0..199
 SEED = 11
 # measured on this subset with the committed demo model: see the module docstring
-ELITIST_MINUS_PAPER_PDMS = 0.5 * 0.0096
-AGGRESSIVE_MINUS_CONSERVATIVE_EP = 0.5 * 0.1394
-CONSERVATIVE_MINUS_AGGRESSIVE_NC = 0.5 * 0.0575
-K2_MINUS_K1_TOLERANCE = -0.01
+ELITIST_MINUS_PAPER_PDMS = 0.5 * 0.0069
+AGGRESSIVE_MINUS_CONSERVATIVE_EP = 0.5 * 0.1383
+CONSERVATIVE_MINUS_AGGRESSIVE_NC = 0.5 * 0.0700
+# the evaluation's subset and its measured K = 2 - K = 1 (models/eval/results.json)
+EVAL_SCENES, EVAL_SEEDS = 1000, (1, 2, 3)
+K2_MINUS_K1_PDMS = 0.5 * 0.0039
 
 
 def run(model, jobs, items):
@@ -41,8 +42,7 @@ def test_the_elitist_loop_and_the_presets_pay(tmp_path):
 
     items = ev.held_out(SCENES)
     worlds = [sc for sc, _ in items]
-    jobs = [(i, SEED, "balanced", k) for i in range(SCENES) for k in (1, 2)]
-    jobs += [(i, SEED, p, 2) for i in range(SCENES) for p in ("conservative", "aggressive")]
+    jobs = [(i, SEED, p, 2) for i in range(SCENES) for p in ("balanced", "conservative", "aggressive")]
     plans, info = run(None, jobs, items)              # the embedded default model (demo)
     assert info.name == "demo" and info.loop == "elitist"
     paper = tmp_path / "demo-paper"
@@ -58,11 +58,22 @@ def test_the_elitist_loop_and_the_presets_pay(tmp_path):
     d_paper = score(plans, "balanced", 2, "PDMS") - score(paper_plans, "balanced", 2, "PDMS")
     d_ep = score(plans, "aggressive", 2, "EP") - score(plans, "conservative", 2, "EP")
     d_nc = score(plans, "conservative", 2, "NC") - score(plans, "aggressive", 2, "NC")
-    d_k = score(plans, "balanced", 2, "PDMS") - score(plans, "balanced", 1, "PDMS")
     print(f"\nelitist - paper PDMS {d_paper.mean():+.4f}; aggressive - conservative EP {d_ep.mean():+.4f}; "
-          f"conservative - aggressive NC {d_nc.mean():+.4f}; K=2 - K=1 PDMS {d_k.mean():+.4f} "
-          f"({SCENES} scenes, seed {SEED})")
+          f"conservative - aggressive NC {d_nc.mean():+.4f} ({SCENES} scenes, seed {SEED})")
     assert d_paper.mean() > ELITIST_MINUS_PAPER_PDMS, d_paper.mean()
     assert d_ep.mean() > AGGRESSIVE_MINUS_CONSERVATIVE_EP, d_ep.mean()
     assert d_nc.mean() > CONSERVATIVE_MINUS_AGGRESSIVE_NC, d_nc.mean()
-    assert d_k.mean() > K2_MINUS_K1_TOLERANCE, d_k.mean()
+
+
+def test_k2_beats_k1_on_the_evaluation_subset():
+    from evadrive import evaluate as ev
+    items = ev.held_out(EVAL_SCENES)
+    jobs = [(i, s, "balanced", k) for i in range(EVAL_SCENES) for s in EVAL_SEEDS for k in (1, 2)]
+    plans, info = run(None, jobs, items)
+    assert info.name == "demo"
+    d = np.array([[ev._score1(sc, plans[(i, s, "balanced", 2)].trajectory)["PDMS"]
+                   - ev._score1(sc, plans[(i, s, "balanced", 1)].trajectory)["PDMS"] for s in EVAL_SEEDS]
+                  for i, (sc, _) in enumerate(items)])
+    mean, lo, hi = ev.paired_ci(d, np.zeros_like(d))
+    print(f"\nK=2 - K=1 PDMS {mean:+.4f} [{lo:+.4f}, {hi:+.4f}] ({EVAL_SCENES} scenes x seeds {EVAL_SEEDS})")
+    assert mean > K2_MINUS_K1_PDMS and lo > 0, (mean, lo, hi)
