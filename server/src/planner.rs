@@ -316,6 +316,8 @@ impl pb::planner_server::Planner for PlannerService {
             n_elite: d.n_elite as u32,
             tau_preference: d.tau_preference,
             model_version: d.version.clone(),
+            elite_step: d.elite_step,
+            offspring_step: d.offspring_step,
         }))
     }
 }

@@ -22,6 +22,7 @@ def test_model_info(server):
     assert info.name == "tiny" and info.objectives == ["NC", "DAC", "EP", "TTC", "C"]
     assert {p.name for p in info.presets} == set(PRESETS)
     assert info.backend.startswith("cpu") and info.max_iterations == 4
+    assert (info.format_version, info.elite_step, info.offspring_step) == (2, 0.0, 1.0)
 
 
 def test_embedded_default_model_needs_no_files():
@@ -38,6 +39,7 @@ def test_embedded_default_model_needs_no_files():
         from harness import ROOT
         assert info.model_version == content_version(ROOT / "models" / "demo")
         assert info.model_version != content_version(ROOT / "models" / "demo-v3")   # same weights
+        assert (info.format_version, info.elite_step, info.offspring_step) == (3, 0.15, 0.15)
         ego, hist, img = scene_arrays(demo_scenes(), 0)
         assert len(s.planner.Plan(request(ego, hist, img)).trajectory.poses) == 8
     finally:

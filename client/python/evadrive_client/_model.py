@@ -58,6 +58,8 @@ class ModelInfo:
     loop: str = ""                     # "elitist" or "paper" (models/README.md §6)
     n_elite: int = 0
     model_version: str = ""            # manifest version, else sha256-<16 hex> of the weights
+    elite_step: float = 0.0            # the loop's steps (models/README.md §6 step 2)
+    offspring_step: float = 1.0
     raw: Optional[pb.ModelInfoResponse] = field(repr=False, default=None)
 
 
@@ -128,7 +130,8 @@ def model_info_from_response(m: pb.ModelInfoResponse) -> ModelInfo:
         objectives=list(m.objectives), presets={p.name: list(p.weights) for p in m.presets},
         default_iterations=m.default_iterations, max_iterations=m.max_iterations,
         default_guidance=m.default_guidance, max_batch=m.max_batch, loop=m.loop,
-        n_elite=m.n_elite, model_version=m.model_version, raw=m)
+        n_elite=m.n_elite, model_version=m.model_version, elite_step=m.elite_step,
+        offspring_step=m.offspring_step, raw=m)
 
 
 def stream_result(r: pb.PlanStreamResponse) -> Union[Plan, PlannerError]:
