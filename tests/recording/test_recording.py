@@ -213,6 +213,24 @@ def test_a_full_writer_queue_drops_and_counts_never_blocks(tmp_path):
     assert len(rh.by_sequence(msgs, "/evadrive/request")) == written
 
 
+def test_files_rotate_within_a_chunk_of_the_size_limit(tmp_path):
+    """--record-max-bytes bounds a closed file, summary included: rotation counts the schemas
+    (the descriptor sets, about 50 KB here) that the summary section repeats at close, so a file
+    overshoots by at most one chunk (a quarter of the limit) and its indexes."""
+    limit = 150_000
+    s = Server("--record", tmp_path, "--record-max-bytes", str(limit))
+    try:
+        g = golden("tiny")
+        ego, hist, img = scene_arrays(g, 0)
+        for i in range(60):
+            s.planner.Plan(request(ego, hist, img, k=2, seed=i, request_id=f"r{i}"))
+    finally:
+        assert s.stop() == 0, s.logs()
+    sizes = [f.stat().st_size for f in sorted(tmp_path.glob("*.mcap"))]
+    assert len(sizes) >= 3, sizes
+    assert all(n <= limit + limit // 4 + 4096 for n in sizes), sizes
+
+
 def test_total_size_cap_deletes_the_oldest_files(tmp_path):
     """--record-max-total-bytes: the folder never grows past the cap (plus the file being
     written), the oldest files go first, and the deletions are counted."""

@@ -28,7 +28,8 @@ pub const CHUNK_BYTES: u64 = 1 << 20;
 
 /// The chunk size for files of at most `max_bytes`: [`CHUNK_BYTES`], but at most a quarter of
 /// the file (at least 4 KiB). A compressed chunk's size on disk is known only once it closes, so
-/// a file overshoots `--record-max-bytes` by up to one chunk.
+/// a file overshoots `--record-max-bytes` by up to one chunk (and the summary's indexes;
+/// rotation counts its repeated schemas, [`OpenFile::summary`]).
 pub fn chunk_bytes(max_bytes: u64) -> u64 {
     if max_bytes == 0 {
         CHUNK_BYTES
@@ -77,6 +78,9 @@ pub(super) struct Channels {
 pub(super) struct OpenFile {
     pub(super) mcap: mcap::Writer<Counting>,
     pub(super) size: Arc<std::sync::atomic::AtomicU64>,
+    /// Bytes `finish` will add at least: the summary section repeats every schema (the
+    /// descriptor sets, tens of KiB), so rotation by size counts them before they are written.
+    pub(super) summary: u64,
     pub(super) opened: Instant,
     pub(super) path: PathBuf,
     pub(super) ch: Channels,
@@ -121,6 +125,7 @@ impl OpenFile {
         let s_resp = mcap.add_schema("evadrive.v1.PlanResponse", "protobuf", &planner_fds)?;
         let s_err = mcap.add_schema("evadrive.v1.PlanError", "protobuf", &planner_fds)?;
         let s_scene = mcap.add_schema("foxglove.SceneUpdate", "protobuf", &fox_fds)?;
+        let summary = (3 * planner_fds.len() + fox_fds.len()) as u64;
         let none = BTreeMap::new();
         let ch = Channels {
             request: mcap.add_channel(s_req, TOPIC_REQUEST, "protobuf", &none)?,
@@ -154,6 +159,7 @@ impl OpenFile {
         Ok(OpenFile {
             mcap,
             size,
+            summary,
             opened: Instant::now(),
             path,
             ch,

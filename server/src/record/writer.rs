@@ -135,7 +135,9 @@ impl Writer {
 
     fn due(&self) -> bool {
         let Some(f) = &self.file else { return false };
-        let size = f.size.load(std::sync::atomic::Ordering::Relaxed);
+        // What is on disk plus what finish() will write, so the closed file is within one chunk
+        // of --record-max-bytes (one record per file when the schemas alone exceed it).
+        let size = f.size.load(std::sync::atomic::Ordering::Relaxed) + f.summary;
         (self.opts.max_bytes > 0 && size >= self.opts.max_bytes)
             || (!self.opts.max_age.is_zero() && f.opened.elapsed() >= self.opts.max_age)
     }
