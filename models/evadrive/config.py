@@ -14,7 +14,8 @@ FORMAT_VERSION = 2
 # Format 3 adds the elitist loop's steps (README §6 step 2); a manifest whose steps are the
 # format-2 loop's (elite_step 0, offspring_step 1) is still written as format 2, so an older
 # reader refuses only a model whose answers it would get wrong.
-FORMAT_VERSIONS = (2, 3)
+STEPPED_FORMAT_VERSION = 3
+FORMAT_VERSIONS = (FORMAT_VERSION, STEPPED_FORMAT_VERSION)
 STEP_FIELDS = ("elite_step", "offspring_step")
 LOOPS = ("elitist", "paper")
 OBJECTIVES = ("NC", "DAC", "EP", "TTC", "C")
@@ -95,7 +96,7 @@ class Config:
         return (self.elite_step, self.offspring_step) != (0.0, 1.0)
 
     def to_manifest(self) -> dict:
-        m = {"format": FORMAT, "format_version": 3 if self.stepped else FORMAT_VERSION}
+        m = {"format": FORMAT, "format_version": STEPPED_FORMAT_VERSION if self.stepped else FORMAT_VERSION}
         for f in dataclasses.fields(self):
             if f.name not in STEP_FIELDS or self.stepped:
                 m[f.name] = getattr(self, f.name)
@@ -114,7 +115,7 @@ class Config:
             raise ValueError(f"{source}: format_version {version!r}, this loader reads "
                              f"{' and '.join(map(str, FORMAT_VERSIONS))}")
         names = [f.name for f in dataclasses.fields(Config)]
-        if version == 2:          # format 2 has no steps: its loop is (0, 1)
+        if version == FORMAT_VERSION:          # format 2 has no steps: its loop is (0, 1)
             names = [n for n in names if n not in STEP_FIELDS]
         missing = [n for n in names if n not in m]
         if missing:
@@ -141,7 +142,7 @@ class Config:
         steps = (cfg.elite_step, cfg.offspring_step)
         if not all(isinstance(a, (int, float)) and 0.0 <= a <= 1.0 for a in steps):
             raise ValueError(f"{source}: elite_step and offspring_step must be in [0, 1]")
-        if version == 3 and not cfg.stepped:
+        if version == STEPPED_FORMAT_VERSION and not cfg.stepped:
             raise ValueError(f"{source}: format_version 3 with the format-2 steps (0, 1); write 2")
         if cfg.loop == "paper" and cfg.stepped:
             raise ValueError(f"{source}: the paper loop has no steps (elite_step 0, offspring_step 1)")

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from . import st_io
-from .config import CONFIGS, Config
+from .config import CONFIGS, STEPPED_FORMAT_VERSION, Config
 
 ACTOR_FILE, CRITIC_FILE, MANIFEST_FILE = "actor.safetensors", "critic.safetensors", "manifest.json"
 
@@ -58,7 +58,7 @@ def content_version(folder) -> str:
     h = hashlib.sha256((folder / ACTOR_FILE).read_bytes())
     h.update((folder / CRITIC_FILE).read_bytes())
     m = json.loads((folder / MANIFEST_FILE).read_text())
-    if m.get("format_version") == 3:
+    if m.get("format_version") == STEPPED_FORMAT_VERSION:
         h.update(struct.pack("<dd", float(m["elite_step"]), float(m["offspring_step"])))
     return "sha256-" + h.hexdigest()[:16]
 

@@ -7,7 +7,9 @@ use std::collections::BTreeMap;
 pub const FORMAT: &str = "evadrive-model";
 /// The format versions this engine reads: 3 adds the elitist loop's steps (models/README.md §6
 /// step 2); a format-2 manifest has none and runs with (`elite_step`, `offspring_step`) = (0, 1).
-pub const FORMAT_VERSIONS: [u64; 2] = [2, 3];
+pub const FORMAT_VERSIONS: [u64; 2] = [2, STEPPED_FORMAT_VERSION];
+/// The version whose manifests carry the steps.
+pub const STEPPED_FORMAT_VERSION: u64 = 3;
 /// Objective order of every reward vector (§5).
 pub const OBJECTIVES: [&str; 5] = ["NC", "DAC", "EP", "TTC", "C"];
 /// Number of objectives `O`.
@@ -213,7 +215,8 @@ impl Manifest {
 
     /// The steps the content version covers: format 3's, none in format 2.
     pub fn version_steps(&self) -> Option<[f64; 2]> {
-        (self.format_version == 3).then_some([self.elite_step, self.offspring_step])
+        (self.format_version == STEPPED_FORMAT_VERSION)
+            .then_some([self.elite_step, self.offspring_step])
     }
 
     /// Whether the steps differ from format 2's loop (0, 1).
@@ -232,10 +235,12 @@ impl Manifest {
             }
         }
         match (self.format_version, self.stepped()) {
-            (2, true) => {
+            (v, true) if v != STEPPED_FORMAT_VERSION => {
                 Err("elite_step/offspring_step other than (0, 1) need format_version 3".into())
             }
-            (3, false) => Err("format_version 3 with the format-2 steps (0, 1); write 2".into()),
+            (STEPPED_FORMAT_VERSION, false) => {
+                Err("format_version 3 with the format-2 steps (0, 1); write 2".into())
+            }
             _ if self.stepped() && self.loop_kind == Loop::Paper => {
                 Err("the paper loop has no steps (elite_step 0, offspring_step 1)".into())
             }
