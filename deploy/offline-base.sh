@@ -7,8 +7,9 @@
 #   PODMAN="podman --storage-driver vfs" deploy/offline-base.sh
 #
 # Like the official slim image: Debian's Essential set plus passwd (the Dockerfile's useradd),
-# without manuals, info pages, locales or docs (copyrights stay). Unlike it: no apt, and perl,
-# which mmdebstrap's merged-/usr step pulls in, is purged again (the image needs neither).
+# without manuals, info pages, locales or docs (copyrights stay), with its PATH. Unlike it: no
+# apt, and perl, which mmdebstrap's merged-/usr step pulls in, is purged again (the image needs
+# neither).
 # About 58 MB; 30 s. Needs mmdebstrap and root (or a user namespace).
 set -euo pipefail
 release=${DEBIAN_RELEASE:-bookworm}
@@ -22,5 +23,9 @@ mmdebstrap --quiet --variant=essential --include=passwd,usr-is-merged \
   --dpkgopt='path-include=/usr/share/doc/*/copyright' \
   --customize-hook='chroot "$1" dpkg --purge usrmerge libfile-find-rule-perl libnumber-compare-perl libtext-glob-perl perl libperl5.36 perl-modules-5.36 libgdbm-compat4 libgdbm6 >/dev/null' \
   "$release" "$tar"
-"${podman[@]}" import --change 'CMD ["bash"]' "$tar" "$tag" >/dev/null
+# The official image's PATH and CMD: without PATH in the image config, a runtime that adds no
+# default (podman kube play does not) cannot find `sh` or `sleep` by name (an initContainer's
+# command, a preStop hook).
+"${podman[@]}" import --change 'ENV PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin' \
+  --change 'CMD ["bash"]' "$tar" "$tag" >/dev/null
 echo "$tag"
