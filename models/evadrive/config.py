@@ -15,8 +15,13 @@ FORMAT_VERSION = 2
 # format-2 loop's (elite_step 0, offspring_step 1) is still written as format 2, so an older
 # reader refuses only a model whose answers it would get wrong.
 STEPPED_FORMAT_VERSION = 3
-FORMAT_VERSIONS = (FORMAT_VERSION, STEPPED_FORMAT_VERSION)
+# Format 4 adds the gather critic (README §5b, issue 34): the manifest's `critic` declares the
+# raster the image features carry and the points read around each pose. A pooled-critic model
+# is still written as format 2 or 3. A format-4 manifest always holds the steps.
+GATHER_FORMAT_VERSION = 4
+FORMAT_VERSIONS = (FORMAT_VERSION, STEPPED_FORMAT_VERSION, GATHER_FORMAT_VERSION)
 STEP_FIELDS = ("elite_step", "offspring_step")
+CRITIC_KINDS = ("gather",)
 LOOPS = ("elitist", "paper")
 OBJECTIVES = ("NC", "DAC", "EP", "TTC", "C")
 
@@ -77,6 +82,18 @@ class Config:
     max_iterations: int = 4
     default_guidance: int = 4
     presets: dict = field(default_factory=lambda: {k: list(v) for k, v in PRESETS.items()})
+    # README §5b (format 4): None is the paper's pooled critic; a dict declares the gather critic
+    # {"kind": "gather", "raster": {channels, rows, cols, patch, feature_offset, origin, cell},
+    #  "points": [[u, v], ...]}.
+    critic: dict = None
+
+    @property
+    def gather(self) -> bool:
+        return self.critic is not None
+
+    @property
+    def raster(self) -> dict:
+        return self.critic["raster"]
 
     @property
     def d_head(self) -> int:
@@ -95,11 +112,21 @@ class Config:
         """Whether the steps differ from the format-2 loop's (the manifest is format 3)."""
         return (self.elite_step, self.offspring_step) != (0.0, 1.0)
 
+    @property
+    def format_version(self) -> int:
+        if self.gather:
+            return GATHER_FORMAT_VERSION
+        return STEPPED_FORMAT_VERSION if self.stepped else FORMAT_VERSION
+
     def to_manifest(self) -> dict:
-        m = {"format": FORMAT, "format_version": STEPPED_FORMAT_VERSION if self.stepped else FORMAT_VERSION}
+        version = self.format_version
+        m = {"format": FORMAT, "format_version": version}
         for f in dataclasses.fields(self):
-            if f.name not in STEP_FIELDS or self.stepped:
-                m[f.name] = getattr(self, f.name)
+            if f.name in STEP_FIELDS and version == FORMAT_VERSION:
+                continue
+            if f.name == "critic" and version != GATHER_FORMAT_VERSION:
+                continue
+            m[f.name] = getattr(self, f.name)
         return m
 
     def to_json(self) -> str:
@@ -113,10 +140,12 @@ class Config:
         version = m.get("format_version")
         if version not in FORMAT_VERSIONS:
             raise ValueError(f"{source}: format_version {version!r}, this loader reads "
-                             f"{' and '.join(map(str, FORMAT_VERSIONS))}")
+                             f"{', '.join(map(str, FORMAT_VERSIONS[:-1]))} and {FORMAT_VERSIONS[-1]}")
         names = [f.name for f in dataclasses.fields(Config)]
         if version == FORMAT_VERSION:          # format 2 has no steps: its loop is (0, 1)
             names = [n for n in names if n not in STEP_FIELDS]
+        if version != GATHER_FORMAT_VERSION:   # formats 2 and 3: the pooled critic
+            names = [n for n in names if n != "critic"]
         missing = [n for n in names if n not in m]
         if missing:
             raise ValueError(f"{source}: missing field(s) {missing}")
@@ -146,6 +175,8 @@ class Config:
             raise ValueError(f"{source}: format_version 3 with the format-2 steps (0, 1); write 2")
         if cfg.loop == "paper" and cfg.stepped:
             raise ValueError(f"{source}: the paper loop has no steps (elite_step 0, offspring_step 1)")
+        if version == GATHER_FORMAT_VERSION:
+            check_gather(cfg, source)
         return dataclasses.replace(cfg, elite_step=float(cfg.elite_step),
                                    offspring_step=float(cfg.offspring_step))
 
@@ -160,8 +191,40 @@ class Config:
         Path(path).write_text(self.to_json())
 
 
+def check_gather(cfg: Config, source: str) -> None:
+    """README §5b's rules for a format-4 `critic`; raises ValueError naming the file."""
+    c = cfg.critic
+    if not isinstance(c, dict) or c.get("kind") not in CRITIC_KINDS:
+        raise ValueError(f"{source}: critic.kind must be one of {list(CRITIC_KINDS)}")
+    if set(c) != {"kind", "raster", "points"}:
+        raise ValueError(f"{source}: critic must have exactly kind, raster and points")
+    r = c["raster"]
+    keys = {"channels", "rows", "cols", "patch", "feature_offset", "origin", "cell"}
+    if not isinstance(r, dict) or set(r) != keys:
+        raise ValueError(f"{source}: critic.raster must have exactly {sorted(keys)}")
+    ints = [r["channels"], r["rows"], r["cols"], r["feature_offset"], *r["patch"]]
+    if len(r["patch"]) != 2 or not all(isinstance(v, int) and v >= 0 for v in ints) or min(ints[:3]) < 1 \
+            or min(r["patch"]) < 1:
+        raise ValueError(f"{source}: critic.raster channels, rows, cols, patch must be positive integers")
+    ph, pw = r["patch"]
+    if r["rows"] % ph or r["cols"] % pw or (r["rows"] // ph) * (r["cols"] // pw) != cfg.n_image_tokens:
+        raise ValueError(f"{source}: critic.raster: (rows / patch[0]) x (cols / patch[1]) patches must tile "
+                         f"the {cfg.n_image_tokens} image tokens")
+    if r["feature_offset"] + r["channels"] * ph * pw > cfg.d_image:
+        raise ValueError(f"{source}: critic.raster: feature_offset + channels x patch cells exceeds d_image "
+                         f"{cfg.d_image}")
+    finite = lambda v: isinstance(v, (int, float)) and math.isfinite(v)  # noqa: E731
+    if len(r["origin"]) != 2 or not all(map(finite, r["origin"])) or not (finite(r["cell"]) and r["cell"] > 0):
+        raise ValueError(f"{source}: critic.raster: origin must be two finite numbers and cell positive")
+    pts = c["points"]
+    if not (isinstance(pts, list) and 1 <= len(pts) <= 64 and all(len(p) == 2 and all(map(finite, p)) for p in pts)):
+        raise ValueError(f"{source}: critic.points must be 1 to 64 pairs of finite numbers")
+
+
 def paper_loop(manifest: dict) -> dict:
     """The same model under the paper's literal loop (README §6): no elites, no steps (format 2)."""
+    if "critic" in manifest:               # format 4 keeps its critic, with format 2's steps
+        return dict(manifest, loop="paper", n_elite=0, elite_step=0.0, offspring_step=1.0)
     m = {k: v for k, v in manifest.items() if k not in STEP_FIELDS}
     return dict(m, format_version=FORMAT_VERSION, loop="paper", n_elite=0)
 
@@ -182,5 +245,14 @@ DEMO = Config(name="demo", d_model=64, n_heads=4, d_ffn=128, n_candidates=20, n_
 HIGHWAY = dataclasses.replace(DEMO, name="highway", elite_step=0.0, offspring_step=1.0)
 # tiny's sizes with format 3's steps (README §6 step 2), distinct so a swap of the two shows.
 STEPPED = dataclasses.replace(TINY, name="stepped", elite_step=0.25, offspring_step=0.5)
-CONFIGS = {"tiny": TINY, "paper": PAPER, "demo": DEMO, "highway": HIGHWAY, "stepped": STEPPED}
-RANDOM_CONFIGS = ("tiny", "paper", "stepped")   # seeded random weights (make_models) and golden vectors
+# tiny's sizes with the gather critic (format 4, README §5b) and the steps: the last 12 of the
+# 20 image features of each of the 10 tokens hold a 2 x 2 patch of a 3-channel 10 x 4 raster
+# of 4 m cells (x 0..40 m, y -12..4 m); the points cover the box, one read behind and ahead.
+GATHERED = dataclasses.replace(STEPPED, name="gathered", critic={
+    "kind": "gather",
+    "raster": {"channels": 3, "rows": 10, "cols": 4, "patch": [2, 2], "feature_offset": 8,
+               "origin": [0.0, -12.0], "cell": 4.0},
+    "points": [[0.0, 0.0], [2.45, 1.0], [-2.45, -1.0], [8.0, 0.0]]})
+CONFIGS = {"tiny": TINY, "paper": PAPER, "demo": DEMO, "highway": HIGHWAY, "stepped": STEPPED,
+           "gathered": GATHERED}
+RANDOM_CONFIGS = ("tiny", "paper", "stepped", "gathered")   # seeded random weights (make_models) and golden vectors

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from . import st_io
-from .config import CONFIGS, STEPPED_FORMAT_VERSION, Config
+from .config import CONFIGS, GATHER_FORMAT_VERSION, STEPPED_FORMAT_VERSION, Config
 
 ACTOR_FILE, CRITIC_FILE, MANIFEST_FILE = "actor.safetensors", "critic.safetensors", "manifest.json"
 
@@ -50,16 +50,19 @@ def model_version(folder) -> str:
 
 def content_version(folder) -> str:
     """`sha256-` and the first 16 hex digits of SHA-256 over the folder's actor.safetensors then
-    critic.safetensors, then a format-3 manifest's elite_step and offspring_step as little-endian
-    float64: the identity of the weights and the loop, whatever the folder is called."""
+    critic.safetensors, then a format-3 or 4 manifest's elite_step and offspring_step as
+    little-endian float64, then a format-4 manifest's `critic` as canonical JSON (sorted keys,
+    no spaces): the identity of the weights and the loop, whatever the folder is called."""
     import hashlib
     import struct
     folder = Path(folder)
     h = hashlib.sha256((folder / ACTOR_FILE).read_bytes())
     h.update((folder / CRITIC_FILE).read_bytes())
     m = json.loads((folder / MANIFEST_FILE).read_text())
-    if m.get("format_version") == STEPPED_FORMAT_VERSION:
+    if m.get("format_version") in (STEPPED_FORMAT_VERSION, GATHER_FORMAT_VERSION):
         h.update(struct.pack("<dd", float(m["elite_step"]), float(m["offspring_step"])))
+    if m.get("format_version") == GATHER_FORMAT_VERSION:   # the critic's declaration, canonical JSON
+        h.update(json.dumps(m["critic"], sort_keys=True, separators=(",", ":")).encode())
     return "sha256-" + h.hexdigest()[:16]
 
 

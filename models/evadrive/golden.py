@@ -48,14 +48,14 @@ def make_scene(cfg: Config, s: int):
     return ego, history, image
 
 
-N_SCENES = {"tiny": 3, "paper": 3, "stepped": 3}
+N_SCENES = {"tiny": 3, "paper": 3, "stepped": 3, "gathered": 3}
 
 
 def make_cases(cfg: Config):
     """[(scene, K, M, preference float32 [5], seed)] covering K = 1..4, presets, random w, M."""
     g = _rng(cfg.name, "cases")
     presets = [np.array(v, dtype=np.float32) for v in PRESETS.values()]
-    if cfg.name in ("tiny", "stepped"):
+    if cfg.name in ("tiny", "stepped", "gathered"):
         guidance = [4, 1, 16, 4, 2, 7, 4, 16, 1, 3, 4, 5]
     else:
         guidance = [8, 1, 64, 8, 3, 8, 16, 8]

@@ -53,6 +53,16 @@ def _stack(arrays, dtype):
     return torch.from_numpy(np.stack([np.asarray(a, dtype=np.float64) for a in arrays])).to(dtype)
 
 
+def critic_scene(actor, traj, inputs, active=None):
+    """The gather critic's inputs (critic.Critic.forward's `scene`) for the candidates traj
+    [B, N, P, 3] of the scenes `active` of inputs (ego, history, image features); None for the
+    pooled critic, which reads A_hat alone."""
+    if not actor.cfg.gather:
+        return None
+    ego, history, image = inputs if active is None else (x[active] for x in inputs)
+    return traj, actor.poses.norm(traj), actor.poses.norm(history), ego, image
+
+
 @torch.inference_mode()
 def plan(actor, critic, requests: List[Request], dtype=torch.float64, trace: bool = True) -> List[Result]:
     """Run every request; actor/critic must already be in `dtype`.
@@ -69,10 +79,9 @@ def plan(actor, critic, requests: List[Request], dtype=torch.float64, trace: boo
     results = [Result() for _ in requests]
     elitist = cfg.loop == "elitist"
     wbar = np.stack([cfg.preference_bar(q.preference) for q in requests])
-    cache = actor.encode_scene(_stack([q.ego_status for q in requests], dtype),
-                               _stack([q.history for q in requests], dtype),
-                               _stack([q.image_features for q in requests], dtype),
-                               _stack(wbar, dtype))
+    inputs = (_stack([q.ego_status for q in requests], dtype), _stack([q.history for q in requests], dtype),
+              _stack([q.image_features for q in requests], dtype))
+    cache = actor.encode_scene(*inputs, _stack(wbar, dtype))
     vocab = actor.anchors.detach().to("cpu", torch.float64).numpy()
     anchors = [vocab] * len(requests)        # round t's anchors, per scene (metric, float64)
     parents = [None] * len(requests)         # (y1, candidates, rewards, E') of each slot's parent
@@ -81,7 +90,7 @@ def plan(actor, critic, requests: List[Request], dtype=torch.float64, trace: boo
         sub = cache if len(active) == len(requests) else cache.select(torch.tensor(active))
         eps = [rng.diffusion_noise(requests[s].seed, t, N, P) for s in active]
         y1, traj, a_hat = actor.propose(sub, _stack([anchors[s] for s in active], dtype), _stack(eps, dtype), t)
-        rewards = critic(a_hat, sub.wbar).to(torch.float64).numpy()
+        rewards = critic(a_hat, sub.wbar, critic_scene(actor, traj, inputs, active)).to(torch.float64).numpy()
         traj = traj.to(torch.float64).numpy()
         y1 = y1.to(torch.float64).numpy()
         for i, s in enumerate(active):

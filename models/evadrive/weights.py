@@ -25,7 +25,8 @@ GAINS = {
 # common mode; cancelling it keeps the logits centred (no saturated objective) and lets the
 # candidate-dependent part decide the rewards.
 ZERO_SUM_ROWS = ("mlp.0.weight", "mlp.2.weight")
-EMBEDDINGS = ("image_pos", "history_pos", "anchor_init.time_embed", "anchor_init.round_embed", "stage2.pose_pos")
+EMBEDDINGS = ("image_pos", "history_pos", "anchor_init.time_embed", "anchor_init.round_embed", "stage2.pose_pos",
+              "gather.time_embed")
 
 
 def tensor_rng(config: str, name: str) -> np.random.Generator:
@@ -62,7 +63,7 @@ def anchor_vocabulary(cfg: Config) -> np.ndarray:
 
 
 def init_tensor(cfg: Config, name: str, shape, kind: str) -> np.ndarray:
-    """kind: 'linear', 'bias', 'norm', 'embedding' or 'anchors'."""
+    """kind: 'linear', 'per_pose', 'bias', 'norm', 'embedding' or 'anchors'."""
     if kind == "anchors":
         return anchor_vocabulary(cfg)
     g = tensor_rng(cfg.name, name)
@@ -70,6 +71,8 @@ def init_tensor(cfg: Config, name: str, shape, kind: str) -> np.ndarray:
         w = g.standard_normal(shape) * (GAINS.get(name, 1.0) / np.sqrt(shape[1]))
         if name in ZERO_SUM_ROWS:
             w = w - w.mean(axis=1, keepdims=True)
+    elif kind == "per_pose":             # [P, out, in]: one Linear weight per pose (README §5b)
+        w = g.standard_normal(shape) / np.sqrt(shape[2])
     elif kind == "bias":
         w = g.standard_normal(shape) * 0.02
     elif kind == "norm":
@@ -88,6 +91,8 @@ def classify(module, name: str) -> str:
         return "anchors"
     if name in EMBEDDINGS:
         return "embedding"
+    if name == "gather.weight":
+        return "per_pose"
     owner, _, leaf = name.rpartition(".")
     m = module.get_submodule(owner)
     if isinstance(m, nn.LayerNorm):

@@ -33,14 +33,17 @@ def test_manifest_round_trip(name, tmp_path):
     cfg.write(tmp_path / "m.json")
     m = json.loads((tmp_path / "m.json").read_text())
     assert list(m)[:3] == ["format", "format_version", "name"]
-    # format 3 only where the loop's steps differ from format 2's (README §6 step 2)
-    assert m["format"] == "evadrive-model" and m["format_version"] == (3 if cfg.stepped else 2)
-    assert ("elite_step" in m) == cfg.stepped
+    # format 3 only where the loop's steps differ from format 2's (README §6 step 2); format 4
+    # exactly where the critic is the gather critic (§5b), and it always holds the steps
+    assert m["format"] == "evadrive-model"
+    assert m["format_version"] == (4 if cfg.gather else 3 if cfg.stepped else 2)
+    assert ("elite_step" in m) == (cfg.stepped or cfg.gather)
+    assert ("critic" in m) == cfg.gather
     assert Config.read(tmp_path / "m.json") == cfg
     assert (tmp_path / "m.json").read_text() == (config.Path(__file__).parents[1] / name / "manifest.json").read_text()
 
 
-@pytest.mark.parametrize("change,match", [({"format": "other"}, "format"), ({"format_version": 1}, "format_version 1, this loader reads 2 and 3"), ({"loop": "greedy"}, "loop"), ({"n_elite": 0}, "n_elite"),
+@pytest.mark.parametrize("change,match", [({"format": "other"}, "format"), ({"format_version": 1}, "format_version 1, this loader reads 2, 3 and 4"), ({"loop": "greedy"}, "loop"), ({"n_elite": 0}, "n_elite"),
                                           ({"tau": None, "__drop": "tau"}, "missing"), ({"extra": 1}, "unknown field")])
 def test_manifest_refusals(change, match):
     m = TINY.to_manifest()
