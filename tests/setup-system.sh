@@ -13,6 +13,9 @@ command -v cc >/dev/null 2>&1 || need+=(build-essential)
 # the base image where no registry is reachable.
 command -v podman >/dev/null 2>&1 || need+=(podman)
 command -v runc >/dev/null 2>&1 || need+=(runc)
+# `podman kube play` (tests/deploy/test_kube_play.py): the pod's pause process (a Recommends of
+# podman, which --no-install-recommends leaves out).
+[ -x /usr/libexec/podman/catatonit ] || need+=(catatonit)
 command -v mmdebstrap >/dev/null 2>&1 || need+=(mmdebstrap)
 command -v curl >/dev/null 2>&1 || need+=(curl)
 [ ${#need[@]} -eq 0 ] && exit 0

@@ -2,32 +2,29 @@
 
 The image is the Dockerfile's `prebuilt` target around the server this test run built
 (target/release/evadrive-server), on a debian:bookworm-slim stand-in made from Debian's archive
-by deploy/offline-base.sh (no registry is reachable here). Each container runs as the image's
-user, read-only, with every capability dropped, on the host network (the sandbox allows no
-other). Skips, saying why, only where podman cannot run; EVADRIVE_REQUIRE_CONTAINER=1 (CI)
+by deploy/offline-base.sh (no registry is reachable here); the session fixture `image`
+(conftest.py) builds it once for this module and test_kube_play.py. Each container runs as the
+image's user, read-only, with every capability dropped, on the host network (the sandbox allows
+no other). Skips, saying why, only where podman cannot run; EVADRIVE_REQUIRE_CONTAINER=1 (CI)
 turns that skip into a failure.
 """
 import json
 import os
 import shutil
 import subprocess
-import tempfile
 import time
 import urllib.parse
 import urllib.request
-from pathlib import Path
 
 import grpc
 import pytest
 import yaml
 
-from harness.paths import ALERTS, BINARY, COMPOSE, DEPLOY, ROOT
+from harness.paths import ALERTS, BINARY, COMPOSE, ROOT
 
 from harness import Server, free_port, health_pb2, health_pb2_grpc, planner_pb2, planner_pb2_grpc
 from harness.scenes import demo_scenes, request, scene_arrays
 
-IMAGE = "localhost/evadrive-server:test"
-BASE = "docker.io/library/debian:bookworm-slim"
 # vfs storage, runc, cgroupfs and explicit rlimits: what this sandbox (no overlayfs in a user
 # namespace, no CAP_SYS_RESOURCE, a hybrid cgroup layout crun rejects) lets podman use.
 PODMAN = ["podman", "--storage-driver", "vfs"]
@@ -41,37 +38,6 @@ def podman(*args, check=True, timeout=300):
     if check:
         assert out.returncode == 0, f"podman {' '.join(args)}: {out.stdout}{out.stderr}"
     return out
-
-
-def _podman_unusable():
-    if not shutil.which("podman"):
-        return "podman is not installed (tests/setup-system.sh installs it as root)"
-    out = subprocess.run([*PODMAN, "info"], capture_output=True, text=True)
-    if out.returncode != 0:
-        return f"podman cannot run here: {out.stderr.strip()[-300:]}"
-    return None
-
-
-@pytest.fixture(scope="module")
-def image():
-    why = _podman_unusable()
-    if why:
-        if os.environ.get("EVADRIVE_REQUIRE_CONTAINER") == "1":
-            pytest.fail(f"EVADRIVE_REQUIRE_CONTAINER=1 but {why}")
-        pytest.skip(why)
-    assert BINARY.exists(), "build first: cargo build --release"
-    if podman("image", "exists", BASE, check=False).returncode != 0:
-        env = {**os.environ, "PODMAN": " ".join(PODMAN)}
-        out = subprocess.run([str(DEPLOY / "offline-base.sh")], env=env, capture_output=True, text=True,
-                             timeout=600)
-        assert out.returncode == 0, out.stdout + out.stderr
-    with tempfile.TemporaryDirectory() as dist:
-        shutil.copy(BINARY, Path(dist) / "evadrive-server")
-        podman("build", "--isolation", "chroot", "--network", "host", "--pull=never", "--format", "docker",
-               "--build-context", f"dist={dist}", "--target", "prebuilt", "-f", str(DEPLOY / "Dockerfile"),
-               "-t", IMAGE, str(ROOT))
-    yield IMAGE
-    podman("rmi", "-f", IMAGE, check=False)
 
 
 class Container:
