@@ -236,13 +236,25 @@ PAPER = Config(name="paper", d_model=256, n_heads=8, d_ffn=1024, n_candidates=64
                n_history=4, n_image_tokens=256, d_image=512, d_ego=8, n_stage1_layers=2,
                n_decoder_layers=2, d_critic=256, default_guidance=8, loop="paper", n_elite=0)
 # Trained on the synthetic world (evadrive.train); sized for 2 CPU cores (README §13, §16).
-DEMO = Config(name="demo", d_model=64, n_heads=4, d_ffn=128, n_candidates=20, n_poses=8,
-              n_history=4, n_image_tokens=32, d_image=32, d_ego=8, n_stage1_layers=2,
-              n_decoder_layers=1, d_critic=64, default_guidance=4, n_elite=4,
-              elite_step=0.15, offspring_step=0.15)
+DEMO_COARSE = Config(name="demo", d_model=64, n_heads=4, d_ffn=128, n_candidates=20, n_poses=8,
+                     n_history=4, n_image_tokens=32, d_image=32, d_ego=8, n_stage1_layers=2,
+                     n_decoder_layers=1, d_critic=64, default_guidance=4, n_elite=4,
+                     elite_step=0.15, offspring_step=0.15)
+# The served demo (issue 34): the coarse demo's actor and the gather critic (README §5b) over
+# features.encode(fine=True): each of the 32 tokens appends its 8 m x 8 m patch of a 1 m raster
+# of 12 channels (drivable, route, the others' occupancy at the 8 pose times, static, lane
+# centres) to its 32 coarse features; 13 points: the ego box and four reads ahead for TTC.
+DEMO_CRITIC = {
+    "kind": "gather",
+    "raster": {"channels": 12, "rows": 64, "cols": 32, "patch": [8, 8], "feature_offset": 32,
+               "origin": [-8.0, -16.0], "cell": 1.0},
+    "points": [[u, v] for u in (-2.45, 0.0, 2.45) for v in (-1.0, 0.0, 1.0)]
+              + [[u, 0.0] for u in (5.0, 8.0, 12.0, 16.0)],
+}
+DEMO = dataclasses.replace(DEMO_COARSE, d_image=32 + 12 * 64, critic=DEMO_CRITIC)
 # The demo model fine-tuned on highway-env scenes (evadrive.train_highway, issue 18); same
 # shapes, format 2's loop (its closed-loop evaluation ran on it).
-HIGHWAY = dataclasses.replace(DEMO, name="highway", elite_step=0.0, offspring_step=1.0)
+HIGHWAY = dataclasses.replace(DEMO_COARSE, name="highway", elite_step=0.0, offspring_step=1.0)
 # tiny's sizes with format 3's steps (README §6 step 2), distinct so a swap of the two shows.
 STEPPED = dataclasses.replace(TINY, name="stepped", elite_step=0.25, offspring_step=0.5)
 # tiny's sizes with the gather critic (format 4, README §5b) and the steps: the last 12 of the
@@ -253,6 +265,6 @@ GATHERED = dataclasses.replace(STEPPED, name="gathered", critic={
     "raster": {"channels": 3, "rows": 10, "cols": 4, "patch": [2, 2], "feature_offset": 8,
                "origin": [0.0, -12.0], "cell": 4.0},
     "points": [[0.0, 0.0], [2.45, 1.0], [-2.45, -1.0], [8.0, 0.0]]})
-CONFIGS = {"tiny": TINY, "paper": PAPER, "demo": DEMO, "highway": HIGHWAY, "stepped": STEPPED,
+CONFIGS = {"tiny": TINY, "paper": PAPER, "demo": DEMO, "demo-coarse": DEMO_COARSE, "highway": HIGHWAY, "stepped": STEPPED,
            "gathered": GATHERED}
 RANDOM_CONFIGS = ("tiny", "paper", "stepped", "gathered")   # seeded random weights (make_models) and golden vectors

@@ -100,14 +100,17 @@ def custom_weights() -> list:
 def plan_all(addr: str, items, jobs, workers: int):
     """{job: Plan} for jobs (i, seed, preference, K); the preference is a preset name or CUSTOM."""
     from evadrive_client import Planner
+
+    from .features import for_model
     planner = Planner(addr, timeout=120.0)
+    d_image = planner.info().d_image          # a coarse model reads the fine features' first 32
 
     def call(job):
         i, seed, pref, k = job
         f = items[i][1]
         kw = {"weights": custom_weights()} if pref == CUSTOM else {"preset": pref}
-        return job, planner.plan(f["ego_status"], f["history"], f["image_features"], iterations=k,
-                                 seed=seed, candidates=True, **kw)
+        return job, planner.plan(f["ego_status"], f["history"], for_model(f["image_features"], d_image),
+                                 iterations=k, seed=seed, candidates=True, **kw)
 
     t0 = time.time()
     with ThreadPoolExecutor(workers) as pool:
@@ -118,14 +121,17 @@ def plan_all(addr: str, items, jobs, workers: int):
 def latency(addr: str, items, ks, n: int) -> dict:
     """Per-scene latency against K: n sequential single-scene calls per K (batch size 1), ms."""
     from evadrive_client import Planner
+
+    from .features import for_model
     planner = Planner(addr, timeout=120.0)
+    d_image = planner.info().d_image
     out = {}
     for k in ks:
         ms = []
         for i in range(n):
             f = items[i % len(items)][1]
             t0 = time.perf_counter()
-            planner.plan(f["ego_status"], f["history"], f["image_features"], preset="balanced",
+            planner.plan(f["ego_status"], f["history"], for_model(f["image_features"], d_image), preset="balanced",
                          iterations=k, seed=i)
             ms.append(1e3 * (time.perf_counter() - t0))
         out[k] = {"p50_ms": float(np.percentile(ms, 50)), "p90_ms": float(np.percentile(ms, 90)),

@@ -51,14 +51,15 @@ def _make_world(args):
     split, i = args
     from . import features
     sc = labelled.generate(split, i)
-    return sc, features.encode(sc)
+    return sc, features.encode(sc, fine=True)
 
 
 def held_out(n: int, split: str = "test", workers: int = 2, cache: Path = ROOT / "models" / ".cache"):
-    """World scenes 0..n-1 of `split` with their features (the first 100 of `test` are exactly
+    """World scenes 0..n-1 of `split` with their fine features (features.encode(fine=True); a
+    coarse model reads their first 32, `features.for_model`; the first 100 of `test` are exactly
     models/scenes/demo.safetensors), cached as a pickle."""
     import pickle
-    path = cache / f"eval_{split}_{n}.pkl"
+    path = cache / f"eval_fine_{split}_{n}.pkl"
     if path.is_file():
         return pickle.loads(path.read_bytes())
     from multiprocessing import Pool

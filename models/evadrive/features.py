@@ -92,7 +92,65 @@ def tokens(raster: np.ndarray) -> np.ndarray:
     return r.transpose(1, 3, 0, 2, 4).reshape(px * py, C * cx * cy).astype(np.float32)
 
 
-def encode(scene: Scene) -> dict:
+# --- the fine layer (issue 34, README §5b, §16) ----------------------------------------------
+# What a BEV backbone with an occupancy head would add: the map and the other vehicles'
+# predicted occupancy at each of the plan's pose times, at 1 m, over the same extent. Each token
+# keeps its 32 coarse features and appends its 8 m x 8 m patch of the fine raster (8 x 8 cells
+# of 1 m, channel-major), so the fine encoding extends the coarse one: its first 32 features
+# are `tokens(bev(scene))` exactly.
+FINE_CHANNELS = ("drivable", "route") + tuple(f"vehicles_t{p + 1}" for p in range(8)) + ("static", "lane_centres")
+FINE_RES = 1.0
+FINE_TIMES = tuple(0.5 * (p + 1) for p in range(8))        # the plan's pose times, s
+FINE_PATCH = (int(8 / FINE_RES), int(8 / FINE_RES))         # cells per token, along x and y
+D_FINE = D_FEATURE + len(FINE_CHANNELS) * FINE_PATCH[0] * FINE_PATCH[1]
+# README §5b's declaration of this layout is config.DEMO's `critic`; test_features checks they agree.
+
+
+def _fine_grid():
+    xs = np.arange(EXTENT[0][0], EXTENT[0][1], FINE_RES) + FINE_RES / 2
+    ys = np.arange(EXTENT[1][0], EXTENT[1][1], FINE_RES) + FINE_RES / 2
+    return np.stack(np.meshgrid(xs, ys, indexing="ij"), -1)
+
+
+_FINE_GRID = _fine_grid()
+
+
+def fine_bev(scene: Scene) -> np.ndarray:
+    """[12, 64, 32] raster of FINE_CHANNELS at 1 m (rows along x from the rear, columns along y
+    from the right)."""
+    g = _FINE_GRID
+    layers = list(scene.map_layers(g)) if hasattr(scene, "map_layers") else _map_layers(scene, g)
+    drivable, route, centres = layers[0], layers[1], layers[2]
+    movers = ~scene.agent_static
+    out = [drivable, route]
+    for t in FINE_TIMES:
+        out.append(_in_boxes(g, scene.agents_at(t)[movers], scene.agent_size[movers]))
+    out.append(_in_boxes(g, scene.agents[scene.agent_static, 0], scene.agent_size[scene.agent_static]))
+    out.append(centres)
+    return np.stack(out).astype(np.float32)
+
+
+def fine_tokens(raster: np.ndarray) -> np.ndarray:
+    """[C, H, W] fine raster -> [L, C ph pw]: token l = 4 ix + iy holds its patch, channel-major
+    (README §5b's layout with W / pw = 4)."""
+    C, H, W = raster.shape
+    ph, pw = FINE_PATCH
+    r = raster.reshape(C, H // ph, ph, W // pw, pw).transpose(1, 3, 0, 2, 4)
+    return r.reshape((H // ph) * (W // pw), C * ph * pw).astype(np.float32)
+
+
+def encode(scene: Scene, fine: bool = False) -> dict:
+    """The inputs of one scene; `fine` appends the fine layer (D_f = D_FINE, the gather demo)."""
+    image = tokens(bev(scene))
+    if fine:
+        image = np.concatenate([image, fine_tokens(fine_bev(scene))], 1)
     return {"ego_status": scene.ego_status.astype(np.float32),
             "history": scene.history.astype(np.float32),
-            "image_features": tokens(bev(scene))}
+            "image_features": image}
+
+
+def for_model(image_features: np.ndarray, d_image: int) -> np.ndarray:
+    """The first d_image features: a fine encoding serves a coarse model too (it extends it)."""
+    if image_features.shape[-1] < d_image:
+        raise ValueError(f"features of width {image_features.shape[-1]} for a model reading {d_image}")
+    return image_features[..., :d_image]

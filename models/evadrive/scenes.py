@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from . import features, labelled, st_io
+from .config import CONFIGS
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -25,7 +26,7 @@ def write(path, split: str = "test", n: int = 100, config: str = "demo") -> Path
     tensors = {}
     for s in range(n):
         sc = labelled.generate(split, s)
-        f = features.encode(sc)
+        f = features.encode(sc, fine=CONFIGS[config].gather)
         for k, v in f.items():
             tensors[f"scene.{s}.{k}"] = np.asarray(v, dtype="<f4")
         tensors[f"scene.{s}.world_index"] = np.array([s], dtype="<i8")

@@ -1,9 +1,10 @@
 """The committed demo model in one seeded command (README §17): APO from scratch, then a
 fine-tune of its best epoch with refinement rounds trained as half steps towards the expert,
 then one epoch that also trains the refinements' shape (train.shape_l1: accelerations and yaw
-rates, which the comfort score thresholds).
+rates, which the comfort score thresholds): the coarse demo (models/demo-v4). Stage 4
+(train_critic, issue 34) keeps its actor and trains the gather critic on the fine features.
 
-    python -m evadrive.train_demo [--out models/demo]      # about 60 minutes on 2 cores
+    python -m evadrive.train_demo [--out models/demo]      # about 80 minutes on 2 cores
 """
 from __future__ import annotations
 
@@ -12,10 +13,10 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from . import train
+from . import train, train_critic
 
 ROOT = Path(__file__).resolve().parent.parent
-COMMON = ["--config", "demo", "--train", "6000", "--val", "200", "--steps", "120", "--batch", "32",
+COMMON = ["--config", "demo-coarse", "--train", "6000", "--val", "200", "--steps", "120", "--batch", "32",
           "--threads", "1"]
 STAGE1 = ["--epochs", "30", "--stop-after", "19", "--lr", "1.5e-3", "--seed", "0"]
 STAGE2 = ["--epochs", "10", "--lr", "5e-4", "--seed", "1", "--refine-step", "0.5", "--refine-weight", "1.0"]
@@ -38,8 +39,10 @@ def main(argv=None):
         train.main(COMMON + STAGE2 + ["--init", str(stage1), "--out", str(stage2), "--log-dir", tmp])
         shutil.copy(Path(tmp) / "demo_log.csv", a.log_dir / "demo_finetune_log.csv")
         shutil.copy(Path(tmp) / "demo_curve.png", a.log_dir / "demo_finetune_curve.png")
-        train.main(COMMON + STAGE3 + ["--init", str(stage2), "--out", str(a.out), "--log-dir", tmp])
+        coarse = Path(tmp) / "coarse"
+        train.main(COMMON + STAGE3 + ["--init", str(stage2), "--out", str(coarse), "--log-dir", tmp])
         shutil.copy(Path(tmp) / "demo_log.csv", a.log_dir / "demo_shape_log.csv")
+        train_critic.main(["--init", str(coarse), "--out", str(a.out), "--log-dir", str(a.log_dir)])
 
 
 if __name__ == "__main__":

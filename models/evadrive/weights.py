@@ -20,11 +20,13 @@ GAINS = {
     "stage2.pose_embed.weight": 8.0,       #   candidates sharing a guidance anchor must differ
     "stage2.head.2.weight": 0.5,           # candidates in a plausible metric range
     "mlp.2.weight": 3.0,                   # critic logits spread so rewards span (0, 1)
+    "gather.out.weight": 0.5,              # the gather critic's addends (README §5b) shift the
+    "gather.traj.weight": 0.5,             #   hidden by about what mlp.0 does, no more
 }
 # Rows made zero-sum: the critic's inputs (a max-pool, then ReLU outputs) share a large positive
 # common mode; cancelling it keeps the logits centred (no saturated objective) and lets the
 # candidate-dependent part decide the rewards.
-ZERO_SUM_ROWS = ("mlp.0.weight", "mlp.2.weight")
+ZERO_SUM_ROWS = ("mlp.0.weight", "mlp.2.weight", "gather.out.weight", "gather.traj.weight")
 EMBEDDINGS = ("image_pos", "history_pos", "anchor_init.time_embed", "anchor_init.round_embed", "stage2.pose_pos",
               "gather.time_embed")
 

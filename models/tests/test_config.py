@@ -40,7 +40,8 @@ def test_manifest_round_trip(name, tmp_path):
     assert ("elite_step" in m) == (cfg.stepped or cfg.gather)
     assert ("critic" in m) == cfg.gather
     assert Config.read(tmp_path / "m.json") == cfg
-    assert (tmp_path / "m.json").read_text() == (config.Path(__file__).parents[1] / name / "manifest.json").read_text()
+    folder = {"demo-coarse": "demo-v4"}.get(name, name)     # the coarse demo ships as the previous one
+    assert (tmp_path / "m.json").read_text() == (config.Path(__file__).parents[1] / folder / "manifest.json").read_text()
 
 
 @pytest.mark.parametrize("change,match", [({"format": "other"}, "format"), ({"format_version": 1}, "format_version 1, this loader reads 2, 3 and 4"), ({"loop": "greedy"}, "loop"), ({"n_elite": 0}, "n_elite"),
@@ -71,6 +72,12 @@ def test_step_refusals(change, match):
 
 
 def test_paper_loop_of_a_stepped_manifest_reads_as_format_2():
-    m = config.paper_loop(config.DEMO.to_manifest())
+    m = config.paper_loop(config.DEMO_COARSE.to_manifest())
     cfg = Config.from_manifest(m)
     assert m["format_version"] == 2 and cfg.loop == "paper" and not cfg.stepped
+
+
+def test_paper_loop_of_a_gather_manifest_keeps_its_critic():
+    m = config.paper_loop(config.DEMO.to_manifest())
+    cfg = Config.from_manifest(m)
+    assert m["format_version"] == 4 and cfg.loop == "paper" and not cfg.stepped and cfg.critic == config.DEMO.critic

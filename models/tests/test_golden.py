@@ -15,14 +15,14 @@ def sha(path):
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-@pytest.mark.parametrize("name", ["tiny", "paper", "stepped"])
+@pytest.mark.parametrize("name", ["tiny", "paper", "stepped", "gathered"])
 def test_model_folders_regenerate_bit_identically(name, tmp_path):
     folder = make(name, tmp_path)
     for f in ("manifest.json", "actor.safetensors", "critic.safetensors"):
         assert sha(folder / f) == sha(MODELS / name / f), f"{name}/{f}: run python -m evadrive.make_models"
 
 
-@pytest.mark.parametrize("name", ["tiny", "paper", "stepped"])
+@pytest.mark.parametrize("name", ["tiny", "paper", "stepped", "gathered"])
 def test_golden_matches_fresh_computation(name):
     problems = golden.check(name)
     assert not problems, "\n".join(problems[:20])
@@ -47,6 +47,6 @@ def test_golden_layout():
 
 
 def test_near_ties_are_rare():
-    for name in ("tiny", "paper", "stepped"):
+    for name in ("tiny", "paper", "stepped", "gathered"):
         flagged, total, compared = golden.tie_summary(golden.read(MODELS / "golden" / f"{name}.safetensors")[0])
         assert flagged <= 0.25 * total and compared >= 0.75 * total, (name, flagged, total)
