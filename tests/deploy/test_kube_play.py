@@ -44,6 +44,7 @@ PODMAN = ["podman", "--storage-driver", "vfs", "--runtime", "runc", "--cgroup-ma
 BASE = "docker.io/library/debian:bookworm-slim"
 BUSYBOX = "docker.io/library/busybox:1.37"
 MODEL_IMAGE = "localhost/evadrive-model-paper:test"
+CATATONIT = "/usr/libexec/podman/catatonit"
 # `kube play` has no --ulimit: the rlimits go through containers.conf. The sandbox refuses
 # podman's default ones (raising nofile/nproc needs CAP_SYS_RESOURCE outside it).
 CONTAINERS_CONF = '[containers]\ndefault_ulimits = ["nofile=10000:10000", "nproc=1000:1000"]\n'
@@ -112,6 +113,13 @@ class Podman:
 
 @pytest.fixture(scope="module")
 def podman(image, tmp_path_factory):
+    # Podman runs (the `image` fixture skips or fails where it does not, conftest.py); a pod also
+    # needs its pause process, podman's catatonit (Debian package catatonit).
+    if not os.path.exists(CATATONIT):
+        why = f"podman runs but cannot play a pod: no {CATATONIT} (tests/setup-system.sh installs catatonit)"
+        if os.environ.get("EVADRIVE_REQUIRE_CONTAINER") == "1":
+            pytest.fail(f"EVADRIVE_REQUIRE_CONTAINER=1 but {why}")
+        pytest.skip(why)
     conf = tmp_path_factory.mktemp("podman") / "containers.conf"
     conf.write_text(CONTAINERS_CONF)
     return Podman(conf)
@@ -374,6 +382,8 @@ def test_runs_read_only_as_the_manifests_user(pod):
     fields = dict(line.split(":\t", 1) for line in status.splitlines() if ":\t" in line)
     assert fields["Uid"].split() == [str(want["runAsUser"])] * 4, fields["Uid"]
     assert fields["Gid"].split() == [str(want["runAsGroup"])] * 4, fields["Gid"]
+    if "fsGroup" in pod.pod_spec.get("securityContext", {}):
+        assert str(pod.pod_spec["securityContext"]["fsGroup"]) in fields["Groups"].split(), fields["Groups"]
     for cap in ("CapInh", "CapEff", "CapPrm", "CapBnd", "CapAmb"):
         assert int(fields[cap], 16) == 0, (cap, fields[cap])
     # allowPrivilegeEscalation: false is no_new_privs; seccompProfile RuntimeDefault a filter.
