@@ -105,6 +105,40 @@ pub struct Args {
     /// that stream (backpressure on it alone), so one stream cannot fill the queue.
     #[arg(long, env = "EVADRIVE_MAX_STREAM_INFLIGHT", default_value_t = 32)]
     pub max_stream_inflight: usize,
+    /// Most open connections on each listener (gRPC, --http-addr, metrics); one more is
+    /// accepted and closed at once, counted in evadrive_refused_connections_total{listener}
+    /// and logged. 2048: three full listeners (6144 descriptors) stay well under a container's
+    /// usual limit of 10 000 open files, with room for the model, recordings and the engine,
+    /// while one replica behind a load balancer rarely sees more than a few hundred callers.
+    #[arg(long, env = "EVADRIVE_MAX_CONNECTIONS", default_value_t = 2048,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_connections: u64,
+    /// Seconds a caller has to send a request's headers on every listener: HTTP/1 from the
+    /// accept or the head's first byte, gRPC (HTTP/2) the connection preface from the accept;
+    /// then the connection is closed. 10: headers are a few hundred bytes, so a real client
+    /// sends them in one round trip; HAProxy's documented `timeout http-request` is 10 s
+    /// (nginx's client_header_timeout default, 60 s, leaves a slowloris six times as long).
+    #[arg(long, env = "EVADRIVE_HEADER_TIMEOUT_S", default_value_t = 10,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub header_timeout_s: u64,
+    /// Longest wait, in seconds, for the next piece of a request body (nginx's
+    /// client_body_timeout semantics: between reads, not for the whole body, so a large body
+    /// on a slow link still arrives): HTTP/1 answers 408 and closes, a gRPC call fails
+    /// (PlanStream and reflection, bidirectional streams whose callers may pause, are
+    /// exempt). 30: a stalled upload is seen within half a minute, while a TCP retransmit
+    /// backoff on a lossy link (a few seconds) stays far inside it.
+    #[arg(long, env = "EVADRIVE_BODY_TIMEOUT_S", default_value_t = 30,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub body_timeout_s: u64,
+    /// Seconds a keep-alive connection may stay with no request in flight before it is
+    /// closed (HTTP/1 between requests; gRPC without a call, HTTP/2 pings aside). 75: above
+    /// the 60 s idle timeout of common load balancers (AWS ALB's default, nginx's upstream
+    /// keepalive_timeout), so the balancer, not the server, closes its pooled connections and
+    /// never sends a request onto one being closed; nginx's own keepalive_timeout is 75 too.
+    /// Behind a balancer that keeps connections longer (GCP's: 600 s), set it above that.
+    #[arg(long, env = "EVADRIVE_IDLE_TIMEOUT_S", default_value_t = 75,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub idle_timeout_s: u64,
     /// Most concurrent HTTP/2 streams per connection.
     #[arg(long, env = "EVADRIVE_MAX_CONCURRENT_STREAMS", default_value_t = 256)]
     pub max_concurrent_streams: u32,
@@ -192,4 +226,17 @@ pub struct Args {
     /// service; hidden from --help.
     #[arg(long, hide = true)]
     pub inject_device_fault_at_batch: Option<u64>,
+}
+
+impl Args {
+    /// The slow-client limits every listener applies (`listen.rs`).
+    pub fn listen_limits(&self) -> crate::listen::Limits {
+        use std::time::Duration;
+        crate::listen::Limits {
+            max_connections: usize::try_from(self.max_connections).unwrap_or(usize::MAX),
+            header_timeout: Duration::from_secs(self.header_timeout_s),
+            body_timeout: Duration::from_secs(self.body_timeout_s),
+            idle_timeout: Duration::from_secs(self.idle_timeout_s),
+        }
+    }
 }

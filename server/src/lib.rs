@@ -9,6 +9,7 @@ pub mod errors;
 pub mod health;
 pub mod kserve;
 pub mod kserve_http;
+pub mod listen;
 pub mod metrics;
 pub mod model;
 pub mod planner;
@@ -237,7 +238,11 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         }
         builder = builder.tls_config(tls)?;
     }
+    // Per call: counted in flight on its connection (the idle limit), its body within
+    // --body-timeout-s (listen.rs).
+    let limits_listen = args.listen_limits();
     let router = builder
+        .layer(listen::GrpcConnLayer::new(limits_listen, &metrics))
         .add_service(health_svc)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)
@@ -250,7 +255,13 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
             auth.clone(),
         ));
 
-    let metrics_listener = tokio::net::TcpListener::bind(args.metrics_addr).await?;
+    let metrics_listener = listen::Acceptor::new(
+        tokio::net::TcpListener::bind(args.metrics_addr).await?,
+        "metrics",
+        listen::Proto::Http1,
+        limits_listen,
+        &metrics,
+    );
     let metrics_for_http = metrics.clone();
     let queue_for_http = queue.clone();
     let health_routes = health::routes(health.flag());
@@ -271,9 +282,8 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
                 }
             }),
         );
-        if let Err(e) = axum::serve(metrics_listener, app).await {
-            tracing::error!(error = %e, "metrics server stopped");
-        }
+        // Serves until the process exits (scrapes and probes answer while draining).
+        listen::serve_http1(metrics_listener, app, None, std::future::pending()).await;
     });
 
     // KServe v2 HTTP/JSON (--http-addr): the same core, token and TLS as gRPC.
@@ -292,12 +302,25 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
                 auth: auth.clone(),
                 max_body_bytes: limits.max_kserve_message_bytes,
             });
-            Some((tokio::net::TcpListener::bind(addr).await?, app, tls))
+            let l = listen::Acceptor::new(
+                tokio::net::TcpListener::bind(addr).await?,
+                "http",
+                listen::Proto::Http1,
+                limits_listen,
+                &metrics,
+            );
+            Some((l, app, tls))
         }
         None => None,
     };
 
-    let listener = tokio::net::TcpListener::bind(args.addr).await?;
+    let listener = listen::Acceptor::new(
+        tokio::net::TcpListener::bind(args.addr).await?,
+        "grpc",
+        listen::Proto::Http2,
+        limits_listen,
+        &metrics,
+    );
     match &http {
         Some((l, ..)) => {
             tracing::info!(addr = %listener.local_addr()?, metrics = %args.metrics_addr,
@@ -352,9 +375,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
             let stopped = async move {
                 let _ = stop.wait_for(|&s| s).await;
             };
-            if let Err(e) = kserve_http::serve(l, app, tls, stopped).await {
-                tracing::error!(error = %e, "HTTP server stopped");
-            }
+            kserve_http::serve(l, app, tls, stopped).await;
         })
     });
     let drain_core = core.clone();
@@ -366,7 +387,8 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         tokio::time::sleep(Duration::from_millis(200)).await;
     };
     let serve = router.serve_with_incoming_shutdown(
-        tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)),
+        // Connections under --max-connections, their reads within the header and idle limits.
+        listener.into_stream(),
         shutdown,
     );
     tokio::select! {

@@ -20,6 +20,13 @@ pub struct Metrics {
     pub recorded: IntCounter,
     pub record_dropped: IntCounterVec,
     pub record_deleted: IntCounter,
+    /// Open connections per listener (`grpc`, `http`, `metrics`), at most --max-connections.
+    pub open_connections: IntGaugeVec,
+    /// Connections closed at accept because the listener was at --max-connections.
+    pub refused_connections: IntCounterVec,
+    /// Connections closed by a slow-client limit: `header` (--header-timeout-s), `body`
+    /// (--body-timeout-s), `idle` (--idle-timeout-s).
+    pub connection_timeouts: IntCounterVec,
 }
 
 const LATENCY_BUCKETS: &[f64] = &[
@@ -145,6 +152,28 @@ impl Metrics {
         build_info
             .with_label_values(&[env!("CARGO_PKG_VERSION")])
             .set(1);
+        let open_connections = gauge(
+            "evadrive_open_connections",
+            "Open connections per listener (grpc, http, metrics); at most --max-connections.",
+            &["listener"],
+        );
+        let refused_connections = counter(
+            "evadrive_refused_connections_total",
+            "Connections closed at accept because the listener had --max-connections open.",
+            &["listener"],
+        );
+        let connection_timeouts = counter(
+            "evadrive_connection_timeouts_total",
+            "Connections closed by a slow-client limit (limit: header, body, idle).",
+            &["listener", "limit"],
+        );
+        for listener in crate::listen::LISTENERS {
+            open_connections.with_label_values(&[listener]);
+            refused_connections.with_label_values(&[listener]);
+            for limit in ["header", "body", "idle"] {
+                connection_timeouts.with_label_values(&[listener, limit]);
+            }
+        }
         // process_resident_memory_bytes, process_cpu_seconds_total, process_open_fds, ...:
         // what a soak test (loadtest --mode paced) and a memory alert watch.
         #[cfg(target_os = "linux")]
@@ -169,6 +198,9 @@ impl Metrics {
             recorded,
             record_dropped,
             record_deleted,
+            open_connections,
+            refused_connections,
+            connection_timeouts,
         }
     }
 

@@ -1,6 +1,5 @@
 //! Serving the HTTP port: plain TCP or TLS (each handshake on its own task), with graceful
-//! shutdown.
-use std::net::SocketAddr;
+//! shutdown, through `listen.rs` (connection cap, header, body and idle limits).
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -34,93 +33,12 @@ pub fn tls_acceptor(
 
 /// Serves `app` on `listener` (TLS when `tls` is given, each handshake within its timeout)
 /// until `shutdown` resolves; then stops accepting and lets the requests in flight finish.
+/// Every connection is under the listener's cap and slow-client limits (`listen.rs`).
 pub async fn serve(
-    listener: tokio::net::TcpListener,
+    listener: crate::listen::Acceptor,
     app: Router,
     tls: Option<(tokio_rustls::TlsAcceptor, Duration)>,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
-) -> std::io::Result<()> {
-    use axum::serve::ListenerExt;
-    match tls {
-        None => {
-            let listener = listener.tap_io(|s| {
-                let _ = s.set_nodelay(true);
-            });
-            axum::serve(listener, app)
-                .with_graceful_shutdown(shutdown)
-                .await
-        }
-        Some((acceptor, timeout)) => {
-            axum::serve(TlsListener::start(listener, acceptor, timeout), app)
-                .with_graceful_shutdown(shutdown)
-                .await
-        }
-    }
-}
-
-/// TCP connections whose TLS handshake finished, each handshake on its own task so a slow one
-/// holds up no other.
-struct TlsListener {
-    ready: tokio::sync::mpsc::Receiver<(
-        tokio_rustls::server::TlsStream<tokio::net::TcpStream>,
-        SocketAddr,
-    )>,
-    local: SocketAddr,
-}
-
-impl TlsListener {
-    fn start(
-        listener: tokio::net::TcpListener,
-        acceptor: tokio_rustls::TlsAcceptor,
-        timeout: Duration,
-    ) -> Self {
-        let local = listener
-            .local_addr()
-            .unwrap_or_else(|_| SocketAddr::from(([0, 0, 0, 0], 0)));
-        let (tx, ready) = tokio::sync::mpsc::channel(64);
-        tokio::spawn(async move {
-            loop {
-                let (tcp, addr) = tokio::select! {
-                    // The server stopped (graceful shutdown dropped the listener).
-                    () = tx.closed() => return,
-                    r = listener.accept() => match r {
-                        Ok(c) => c,
-                        Err(e) => {
-                            tracing::warn!(error = %e, "HTTP accept failed");
-                            tokio::time::sleep(Duration::from_millis(50)).await;
-                            continue;
-                        }
-                    },
-                };
-                let _ = tcp.set_nodelay(true);
-                let (acceptor, tx) = (acceptor.clone(), tx.clone());
-                tokio::spawn(async move {
-                    match tokio::time::timeout(timeout, acceptor.accept(tcp)).await {
-                        Ok(Ok(tls)) => {
-                            let _ = tx.send((tls, addr)).await;
-                        }
-                        Ok(Err(e)) => tracing::debug!(%addr, error = %e, "TLS handshake failed"),
-                        Err(_) => tracing::debug!(%addr, "TLS handshake timed out"),
-                    }
-                });
-            }
-        });
-        TlsListener { ready, local }
-    }
-}
-
-impl axum::serve::Listener for TlsListener {
-    type Io = tokio_rustls::server::TlsStream<tokio::net::TcpStream>;
-    type Addr = SocketAddr;
-
-    async fn accept(&mut self) -> (Self::Io, Self::Addr) {
-        match self.ready.recv().await {
-            Some(c) => c,
-            None => std::future::pending().await,
-        }
-    }
-
-    fn local_addr(&self) -> std::io::Result<SocketAddr> {
-        Ok(self.local)
-    }
+) {
+    crate::listen::serve_http1(listener, app, tls, shutdown).await
 }
