@@ -395,8 +395,10 @@ def test_runs_read_only_as_the_manifests_user(pod):
         assert touch.returncode != 0 and "Read-only file system" in touch.stderr, (path, touch)
 
 
-def _requests(pod, n, k):
+def _requests(pod, n, k=None):
+    """n requests for the pod's model, at k iterations (default: the model's most)."""
     info = pod.planner.ModelInfo(planner_pb2.ModelInfoRequest(), timeout=10)
+    k = k or info.max_iterations
     dims = {"d_ego": info.d_ego, "n_history": info.n_history, "n_image_tokens": info.n_image_tokens,
             "d_image": info.d_image}
     rng = np.random.default_rng(7)
@@ -418,6 +420,18 @@ def test_plans_through_the_port_the_service_names(pod):
 
         client = tc.InferenceServerClient(f"127.0.0.1:{pod.ports['grpc']}")
         assert client.is_server_ready() and client.is_model_ready("evadrive")
+
+
+def _scrape(pod):
+    port = ADDR.match(next(e["value"] for e in pod.played["env"] if e["name"] == "EVADRIVE_METRICS_ADDR")).group(2)
+    with urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5) as r:
+        return r.read().decode()
+
+
+def _sum(metrics, name):
+    """The sum of a metric's series (over its labels)."""
+    return sum(float(line.rsplit(" ", 1)[1]) for line in metrics.splitlines()
+               if line.startswith(name) and line[len(name)] in " {")
 
 
 class Load:
@@ -476,7 +490,7 @@ def _log_time(logs, message):
 
 def test_drains_on_stop_with_calls_in_flight_answered(pod):
     grace = pod.pod_spec.get("terminationGracePeriodSeconds", 30)
-    info, reqs = _requests(pod, 64, 4)
+    info, reqs = _requests(pod, 64)
     # Calls back to back, half a batch (EVADRIVE_MAX_BATCH 32) in flight at any time, from before
     # the preStop to the exit: the pod serves while its preStop runs (endpoints and clients
     # forget it meanwhile), then SIGTERM comes with calls in flight.
@@ -490,6 +504,20 @@ def test_drains_on_stop_with_calls_in_flight_answered(pod):
     else:
         time.sleep(0.5)
     assert not load.stop.is_set(), [c for c in load.calls if c.get("code") not in (None, grpc.StatusCode.OK)][:3]
+    # The grace period covers the drain of a full queue at this pod's speed (deploy/README.md:
+    # grace >= preStop + (max-queue / max-batch) x batch time at the highest iteration count):
+    # compute seconds per scene from the pod's own metrics (batches at the model's most
+    # iterations, all but the few K=2 calls before), times the queue.
+    metrics = _scrape(pod)
+    per_scene = _sum(metrics, "evadrive_compute_duration_seconds_sum") / _sum(metrics, "evadrive_batch_size_sum")
+    env = {e["name"]: e.get("value") for e in pod.container["env"]}
+    max_queue = int(env.get("EVADRIVE_MAX_QUEUE") or 256)
+    pre_stop_s = int(pre_stop[-1]) if pre_stop and pre_stop[0] == "sleep" else 0
+    full_drain = max_queue * per_scene
+    print(f"\n{pod.case}: {per_scene * 1e3:.1f} ms of compute per K={info.max_iterations} scene: a full queue ({max_queue}) drains "
+          f"in {full_drain:.1f} s; preStop {pre_stop_s} s; terminationGracePeriodSeconds {grace}")
+    assert grace >= pre_stop_s + full_drain, \
+        f"terminationGracePeriodSeconds {grace} < preStop {pre_stop_s} s + a full queue's drain {full_drain:.1f} s"
     # The kubelet's stop: SIGTERM, the grace period left after the preStop, then SIGKILL.
     left = max(1, grace - round(time.monotonic() - t0))
     stop_s = time.monotonic()

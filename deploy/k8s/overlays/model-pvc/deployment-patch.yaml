@@ -5,6 +5,12 @@ metadata:
 spec:
   template:
     spec:
+      # The paper model computes a K=4 scene in ~0.21 s on 2 cores (tests/deploy/test_kube_play.py
+      # measures it in this pod): a full queue (--max-queue 256, 8 batches of 32) drains in ~55 s,
+      # past the base's 30 s, and SIGKILL would drop admitted requests. 5 s preStop + that drain,
+      # with room for slower cores (deploy/README.md: grace >= 5 s + (max-queue / max-batch) x
+      # batch time).
+      terminationGracePeriodSeconds: 120
       containers:
         - name: server
           env:
