@@ -18,8 +18,8 @@ Skips, saying why, only where podman cannot run; EVADRIVE_REQUIRE_CONTAINER=1 (C
 skip into a failure (conftest.require_podman, through the `image` fixture).
 """
 import copy
-from collections import Counter
 import json
+import math
 import os
 import re
 import shutil
@@ -27,6 +27,7 @@ import subprocess
 import threading
 import time
 import urllib.request
+from collections import Counter
 from datetime import datetime
 
 import grpc
@@ -75,6 +76,9 @@ STAND_INS = {
             "#22397, fixed in 5.1) and plays no terminationGracePeriodSeconds (stop timeout 10 s; "
             "added in 4.7): the test stops the pod as the kubelet does, SIGTERM and the grace left "
             "after the preStop (`podman pod stop -t`), then `kube down` removes it",
+    "emptyDir": "an emptyDir is renamed evadrive-test-<name> (mounts alike): podman 4.3 makes it a "
+                "named volume of that name, which outlives the pod, and the test removes it after; "
+                "renamed, that cannot be a volume of the host's",
     "configmap": "ConfigMap evadrive-model made from models/tiny with the overlay's own command "
                  "(kubectl create configmap --from-file, offline with --dry-run=client) and played "
                  "in the same file",
@@ -130,8 +134,13 @@ def model_image(podman, tmp_path_factory):
     """The Dockerfile's `model` target with models/paper (context: just that folder)."""
     ctx = tmp_path_factory.mktemp("model-context")
     shutil.copytree(ROOT / "models" / "paper", ctx / "models" / "paper")
-    standin = podman("image", "exists", BUSYBOX, check=False).returncode != 0
-    if standin:
+    def image_id(ref):
+        out = podman("image", "inspect", "--format", "{{.Id}}", ref, check=False)
+        return out.stdout.strip() if out.returncode == 0 else None
+
+    busybox = image_id(BUSYBOX)
+    standin = busybox is None or busybox == image_id(BASE)  # or one an interrupted run left
+    if busybox is None:
         podman("tag", BASE, BUSYBOX)
     try:
         podman("build", "--isolation", "chroot", "--network", "host", "--pull=never", "--format", "docker",
@@ -209,6 +218,18 @@ def configmap_from(folder, name, namespace):
     return yaml.safe_load(out.stdout)
 
 
+QUANTITY = re.compile(r"([0-9.]+)(m|k|M|G|T|Ki|Mi|Gi|Ti)?")
+UNITS = {None: 1, "m": 1e-3, "k": 1e3, "M": 1e6, "G": 1e9, "T": 1e12, "Ki": 2**10, "Mi": 2**20, "Gi": 2**30,
+         "Ti": 2**40}
+
+
+def quantity(q):
+    """A Kubernetes resource quantity ("2", "500m", "1Gi") as a number."""
+    m = QUANTITY.fullmatch(str(q))
+    assert m, q
+    return float(m.group(1)) * UNITS[m.group(2)]
+
+
 def effective_security(pod_spec, c):
     out = {k: v for k, v in pod_spec.get("securityContext", {}).items()
            if k in ("runAsNonRoot", "runAsUser", "runAsGroup", "seccompProfile")}
@@ -259,7 +280,13 @@ class Pod:
                 self.stand_ins.append("pvc")
                 self.volumes.append(v["persistentVolumeClaim"]["claimName"])
             elif "emptyDir" in v:
-                self.volumes.append(v["name"])  # podman 4.3 makes it a volume of that name
+                self.stand_ins.append("emptyDir")
+                old_name, v["name"] = v["name"], f"evadrive-test-{v['name']}"
+                for c in every:
+                    for m in c.get("volumeMounts", []):
+                        if m["name"] == old_name:
+                            m["name"] = v["name"]
+                self.volumes.append(v["name"])
         if "initContainers" in spec:
             self.stand_ins.append("model-image")
         if "lifecycle" in self.container:
@@ -362,10 +389,10 @@ def test_starts_and_becomes_ready_through_its_probes(pod):
     assert st["State"]["Running"] and st["HostConfig"]["NetworkMode"] == "host"
     # The manifest's resources are the container's cgroup limits; EVADRIVE_THREADS follows limits.cpu.
     limits = pod.container["resources"]["limits"]
-    assert st["HostConfig"]["NanoCpus"] == int(float(limits["cpu"]) * 1e9), st["HostConfig"]["NanoCpus"]
-    assert st["HostConfig"]["Memory"] == int(limits["memory"].removesuffix("Gi")) * 2**30
+    assert st["HostConfig"]["NanoCpus"] == round(quantity(limits["cpu"]) * 1e9), st["HostConfig"]["NanoCpus"]
+    assert st["HostConfig"]["Memory"] == quantity(limits["memory"]), st["HostConfig"]["Memory"]
     env = dict(e.split("=", 1) for e in st["Config"]["Env"])
-    assert env["EVADRIVE_THREADS"] == limits["cpu"], env["EVADRIVE_THREADS"]
+    assert env["EVADRIVE_THREADS"] == str(math.ceil(quantity(limits["cpu"]))), env["EVADRIVE_THREADS"]
     if "initContainers" in pod.pod_spec:
         # The initContainer ran to completion first: the model folder is in the emptyDir.
         model = next(e["value"] for e in pod.container["env"] if e["name"] == "EVADRIVE_MODEL")
