@@ -10,9 +10,12 @@ Podman plays most of the pod as written: the securityContext (runAsUser/runAsGro
 readOnlyRootFilesystem, capabilities, allowPrivilegeEscalation, seccompProfile), resources
 (the cgroup CPU and memory limits), env (resourceFieldRef included), ConfigMap, PVC and emptyDir
 volumes, initContainers. What it cannot play here, and what the test does instead, is listed in
-STAND_INS and applied where the code says so; each test prints the ones its pod needed. The
-cluster objects beside the Deployment (Namespace, Service, HPA, PDB, NetworkPolicy) have no
-podman counterpart: the Service is read for its ports, the rest is checked by test_k8s.py.
+STAND_INS and applied where the code says so; each test prints the ones its pod needed. Fields
+with no meaning for one pod on one host (strategy, revisionHistoryLimit,
+topologySpreadConstraints, automountServiceAccountToken, enableServiceLinks, the namespace)
+podman ignores, and so does the test. The cluster objects beside the Deployment (Namespace,
+Service, HPA, PDB, NetworkPolicy) have no podman counterpart: the Service is read for its
+ports, the rest is checked by test_k8s.py.
 
 Skips, saying why, only where podman cannot run; EVADRIVE_REQUIRE_CONTAINER=1 (CI) turns that
 skip into a failure (conftest.require_podman, through the `image` fixture).
