@@ -68,16 +68,16 @@ STAND_INS = {
                      "test, not be restarted",
     "image": "images set to the ones this run built (what `kustomize edit set image` does for a "
              "cluster); imagePullPolicy IfNotPresent then pulls nothing",
-    "grpc-probes": "podman 4.3 ignores `grpc:` probes (it turns only exec/httpGet/tcpSocket "
-                   "liveness probes into a healthcheck): the test runs the startupProbe, then the "
+    "grpc-probes": "podman 4.3 ignores `grpc:` probes (an exec livenessProbe becomes a healthcheck, a "
+                   "grpc one nothing, and an exec readinessProbe nothing either): the test runs the startupProbe, then the "
                    "readinessProbe, as the kubelet does (grpc.health.v1 Check of the probe's service "
                    "on its port, from the node, within timeoutSeconds), polled faster than "
                    f"periodSeconds, the startup budget capped at {STARTUP_BUDGET_S} s",
     "preStop": "podman runs no lifecycle hooks: the test runs the preStop exec command in the "
                "container (podman exec) and checks the pod serves meanwhile, then stops it",
-    "stop": "podman 4.3's `kube down` kills the containers at once (SIGKILL, no grace: podman issue "
-            "#22397, fixed in 5.1) and plays no terminationGracePeriodSeconds (stop timeout 10 s; "
-            "added in 4.7): the test stops the pod as the kubelet does, SIGTERM and the grace left "
+    "stop": "podman 4.3's `kube down` kills the containers at once (no SIGTERM handler runs: podman "
+            "issue #22397, fixed by PR #22398 in 2024) and plays no terminationGracePeriodSeconds "
+            "(stop timeout 10 s; PR #19914 added it later): the test stops the pod as the kubelet does, SIGTERM and the grace left "
             "after the preStop (`podman pod stop -t`), then `kube down` removes it",
     "emptyDir": "an emptyDir is renamed evadrive-test-<name> (mounts alike): podman 4.3 makes it a "
                 "named volume of that name, which outlives the pod, and the test removes it after; "
