@@ -69,16 +69,17 @@ STAND_INS = {
     "image": "images set to the ones this run built (what `kustomize edit set image` does for a "
              "cluster); imagePullPolicy IfNotPresent then pulls nothing",
     "grpc-probes": "podman 4.3 ignores `grpc:` probes (an exec livenessProbe becomes a healthcheck, a "
-                   "grpc one nothing, and an exec readinessProbe nothing either): the test runs the startupProbe, then the "
-                   "readinessProbe, as the kubelet does (grpc.health.v1 Check of the probe's service "
-                   "on its port, from the node, within timeoutSeconds), polled faster than "
-                   f"periodSeconds, the startup budget capped at {STARTUP_BUDGET_S} s",
+                   "grpc one nothing, and an exec readinessProbe nothing either): the test runs the "
+                   "startupProbe, then the readinessProbe, as the kubelet does (grpc.health.v1 Check "
+                   "of the probe's service on its port, from the node, within timeoutSeconds), "
+                   f"polled faster than periodSeconds, the startup budget capped at {STARTUP_BUDGET_S} s",
     "preStop": "podman runs no lifecycle hooks: the test runs the preStop exec command in the "
                "container (podman exec) and checks the pod serves meanwhile, then stops it",
     "stop": "podman 4.3's `kube down` kills the containers at once (no SIGTERM handler runs: podman "
             "issue #22397, fixed by PR #22398 in 2024) and plays no terminationGracePeriodSeconds "
-            "(stop timeout 10 s; PR #19914 added it later): the test stops the pod as the kubelet does, SIGTERM and the grace left "
-            "after the preStop (`podman pod stop -t`), then `kube down` removes it",
+            "(stop timeout 10 s; PR #19914 added it later): the test stops the pod as the kubelet "
+            "does, SIGTERM and the grace left after the preStop (`podman pod stop -t`), then "
+            "`kube down` removes it",
     "emptyDir": "an emptyDir is renamed evadrive-test-<name> (mounts alike): podman 4.3 makes it a "
                 "named volume of that name, which outlives the pod, and the test removes it after; "
                 "renamed, that cannot be a volume of the host's",
@@ -544,8 +545,8 @@ def test_drains_on_stop_with_calls_in_flight_answered(pod):
     max_queue = int(env.get("EVADRIVE_MAX_QUEUE") or 256)
     pre_stop_s = int(pre_stop[-1]) if pre_stop and pre_stop[0] == "sleep" else 0
     full_drain = max_queue * per_scene
-    print(f"\n{pod.case}: {per_scene * 1e3:.1f} ms of compute per K={info.max_iterations} scene: a full queue ({max_queue}) drains "
-          f"in {full_drain:.1f} s; preStop {pre_stop_s} s; terminationGracePeriodSeconds {grace}")
+    print(f"\n{pod.case}: {per_scene * 1e3:.1f} ms of compute per K={info.max_iterations} scene: a full queue "
+          f"({max_queue}) drains in {full_drain:.1f} s; preStop {pre_stop_s} s; terminationGracePeriodSeconds {grace}")
     assert grace >= pre_stop_s + full_drain, \
         f"terminationGracePeriodSeconds {grace} < preStop {pre_stop_s} s + a full queue's drain {full_drain:.1f} s"
     # The kubelet's stop: SIGTERM, the grace period left after the preStop, then SIGKILL.
