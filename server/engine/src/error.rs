@@ -97,8 +97,11 @@ impl PlanError {
     }
 }
 
-/// `2 and 3`.
+/// `2, 3 and 4`.
 fn versions(v: &[u64]) -> String {
     let v: Vec<String> = v.iter().map(u64::to_string).collect();
-    v.join(" and ")
+    match v.split_last() {
+        Some((last, rest)) if !rest.is_empty() => format!("{} and {last}", rest.join(", ")),
+        _ => v.join(""),
+    }
 }

@@ -9,6 +9,7 @@ pub mod backend;
 pub mod engine;
 pub mod engine_backend;
 pub mod error;
+pub mod gather;
 pub mod loop_params;
 pub mod manifest;
 pub mod multi_round;

@@ -6,10 +6,17 @@ use std::collections::BTreeMap;
 /// The only format this engine reads.
 pub const FORMAT: &str = "evadrive-model";
 /// The format versions this engine reads: 3 adds the elitist loop's steps (models/README.md §6
-/// step 2); a format-2 manifest has none and runs with (`elite_step`, `offspring_step`) = (0, 1).
-pub const FORMAT_VERSIONS: [u64; 2] = [2, STEPPED_FORMAT_VERSION];
+/// step 2); a format-2 manifest has none and runs with (`elite_step`, `offspring_step`) = (0, 1);
+/// 4 adds the gather critic (§5b) and always holds the steps ((0, 1) allowed).
+pub const FORMAT_VERSIONS: [u64; 3] = [2, STEPPED_FORMAT_VERSION, GATHER_FORMAT_VERSION];
 /// The version whose manifests carry the steps.
 pub const STEPPED_FORMAT_VERSION: u64 = 3;
+/// The version whose manifests declare the gather critic (models/README.md §5b).
+pub const GATHER_FORMAT_VERSION: u64 = 4;
+/// The critic kinds a format-4 manifest may declare.
+pub const CRITIC_KINDS: [&str; 1] = ["gather"];
+/// The most points a gather critic may read around each pose.
+pub const MAX_GATHER_POINTS: usize = 64;
 /// Objective order of every reward vector (§5).
 pub const OBJECTIVES: [&str; 5] = ["NC", "DAC", "EP", "TTC", "C"];
 /// Number of objectives `O`.
@@ -87,6 +94,246 @@ pub struct Manifest {
     /// [`content_version`] of the weight files, so every loaded model has one.
     #[serde(default)]
     pub version: String,
+    /// Format 4's `critic` declaration as written (checked by [`Manifest::check`]).
+    #[serde(default, rename = "critic")]
+    pub critic_json: Option<serde_json::Value>,
+    /// The gather critic (models/README.md §5b) a format-4 manifest declares, parsed from
+    /// `critic` by [`Manifest::check`]; `None`: the pooled critic of §5 alone.
+    #[serde(skip)]
+    pub gather: Option<Gather>,
+}
+
+/// The gather critic's declaration (models/README.md §5b): the raster the image tokens carry
+/// and the points read around each candidate pose.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gather {
+    /// `C`.
+    pub channels: usize,
+    /// `H`.
+    pub rows: usize,
+    /// `W`.
+    pub cols: usize,
+    /// `[ph, pw]`: each token holds one `ph x pw` patch of every channel.
+    pub patch: [usize; 2],
+    /// `f0`: the first image feature of the raster.
+    pub feature_offset: usize,
+    /// `[x0, y0]`, metres: the corner of cell (0, 0).
+    pub origin: [f64; 2],
+    /// `c`, metres: the side of a cell.
+    pub cell: f64,
+    /// `[u_q, v_q]`, metres: along the heading and to its left.
+    pub points: Vec<[f64; 2]>,
+    /// The declaration as canonical JSON (sorted keys, no spaces, Python's number spelling),
+    /// which the content version covers.
+    pub canonical: String,
+}
+
+impl Gather {
+    /// `Q`.
+    pub fn q(&self) -> usize {
+        self.points.len()
+    }
+
+    /// `Q C`, the width of one pose's reads.
+    pub fn width(&self) -> usize {
+        self.points.len() * self.channels
+    }
+
+    /// Parses and checks a `critic` declaration against the model's `L` and `D_f` (Python's
+    /// `config.check_gather`, message for message).
+    pub fn parse(c: &serde_json::Value, n_tokens: usize, d_image: usize) -> Result<Gather, String> {
+        use serde_json::Value;
+        let kind = c.get("kind").and_then(Value::as_str);
+        let Some(obj) = c
+            .as_object()
+            .filter(|_| kind.is_some_and(|k| CRITIC_KINDS.contains(&k)))
+        else {
+            return Err(format!("critic.kind must be one of {CRITIC_KINDS:?}"));
+        };
+        let mut keys: Vec<&str> = obj.keys().map(String::as_str).collect();
+        keys.sort_unstable();
+        if keys != ["kind", "points", "raster"] {
+            return Err("critic must have exactly kind, raster and points".into());
+        }
+        let raster_keys = [
+            "cell",
+            "channels",
+            "cols",
+            "feature_offset",
+            "origin",
+            "patch",
+            "rows",
+        ];
+        let r = match c["raster"].as_object() {
+            Some(r)
+                if {
+                    let mut k: Vec<&str> = r.keys().map(String::as_str).collect();
+                    k.sort_unstable();
+                    k == raster_keys
+                } =>
+            {
+                r
+            }
+            _ => return Err(format!("critic.raster must have exactly {raster_keys:?}")),
+        };
+        let int = |v: &Value| v.as_u64().and_then(|v| usize::try_from(v).ok());
+        let patch = r["patch"]
+            .as_array()
+            .map(|p| p.iter().map(int).collect::<Vec<_>>());
+        let ints = (
+            int(&r["channels"]),
+            int(&r["rows"]),
+            int(&r["cols"]),
+            int(&r["feature_offset"]),
+        );
+        let (
+            Some(channels),
+            Some(rows),
+            Some(cols),
+            Some(feature_offset),
+            Some([Some(ph), Some(pw)]),
+        ) = (
+            ints.0,
+            ints.1,
+            ints.2,
+            ints.3,
+            patch
+                .as_deref()
+                .map(|p| <[Option<usize>; 2]>::try_from(p).ok())
+                .unwrap_or(None),
+        )
+        else {
+            return Err(
+                "critic.raster channels, rows, cols, patch must be positive integers".into(),
+            );
+        };
+        if channels == 0 || rows == 0 || cols == 0 || ph == 0 || pw == 0 {
+            return Err(
+                "critic.raster channels, rows, cols, patch must be positive integers".into(),
+            );
+        }
+        if rows % ph != 0 || cols % pw != 0 || (rows / ph).checked_mul(cols / pw) != Some(n_tokens)
+        {
+            return Err(format!(
+                "critic.raster: (rows / patch[0]) x (cols / patch[1]) patches must tile the \
+                 {n_tokens} image tokens"
+            ));
+        }
+        let cells = channels
+            .checked_mul(ph)
+            .and_then(|v| v.checked_mul(pw))
+            .and_then(|v| v.checked_add(feature_offset));
+        if cells.is_none_or(|v| v > d_image) {
+            return Err(format!(
+                "critic.raster: feature_offset + channels x patch cells exceeds d_image {d_image}"
+            ));
+        }
+        let finite = |v: &Value| v.as_f64().filter(|v| v.is_finite());
+        let pair = |v: &Value| -> Option<[f64; 2]> {
+            match v.as_array()?.as_slice() {
+                [a, b] => Some([finite(a)?, finite(b)?]),
+                _ => None,
+            }
+        };
+        let (Some(origin), Some(cell)) =
+            (pair(&r["origin"]), finite(&r["cell"]).filter(|c| *c > 0.0))
+        else {
+            return Err(
+                "critic.raster: origin must be two finite numbers and cell positive".into(),
+            );
+        };
+        let points: Option<Vec<[f64; 2]>> = c["points"]
+            .as_array()
+            .filter(|p| (1..=MAX_GATHER_POINTS).contains(&p.len()))
+            .and_then(|p| p.iter().map(pair).collect());
+        let Some(points) = points else {
+            return Err(format!(
+                "critic.points must be 1 to {MAX_GATHER_POINTS} pairs of finite numbers"
+            ));
+        };
+        Ok(Gather {
+            channels,
+            rows,
+            cols,
+            patch: [ph, pw],
+            feature_offset,
+            origin,
+            cell,
+            points,
+            canonical: canonical_json(c),
+        })
+    }
+}
+
+/// `json.dumps(v, sort_keys=True, separators=(",", ":"))` as Python writes it: keys sorted,
+/// no spaces, integers as integers and floats in Python's `repr` (shortest round trip; `1e+16`,
+/// `1e-05`, `4.0`).
+pub fn canonical_json(v: &serde_json::Value) -> String {
+    use serde_json::Value;
+    match v {
+        Value::Null => "null".into(),
+        Value::Bool(b) => b.to_string(),
+        Value::Number(n) => match (n.as_u64(), n.as_i64(), n.as_f64()) {
+            (Some(u), _, _) => u.to_string(),
+            (None, Some(i), _) => i.to_string(),
+            (None, None, Some(f)) => python_float(f),
+            _ => n.to_string(),
+        },
+        Value::String(s) => Value::String(s.clone()).to_string(),
+        Value::Array(a) => {
+            let items: Vec<String> = a.iter().map(canonical_json).collect();
+            format!("[{}]", items.join(","))
+        }
+        Value::Object(o) => {
+            let mut keys: Vec<&String> = o.keys().collect();
+            keys.sort_unstable();
+            let items: Vec<String> = keys
+                .into_iter()
+                .map(|k| format!("{}:{}", Value::String(k.clone()), canonical_json(&o[k])))
+                .collect();
+            format!("{{{}}}", items.join(","))
+        }
+    }
+}
+
+/// Python's `repr(float)`: the shortest digits that round-trip, fixed notation for decimal
+/// exponents -4..16, else `d.ddde+XX`.
+fn python_float(f: f64) -> String {
+    if f.is_nan() {
+        return "NaN".into();
+    }
+    if f.is_infinite() {
+        return if f > 0.0 { "Infinity" } else { "-Infinity" }.into();
+    }
+    // `{:e}` writes the shortest round-trip digits: `-1.2345e-7`, `4e0`.
+    let e = format!("{f:e}");
+    let (mantissa, exp) = e.split_once('e').expect("exponent");
+    let exp: i32 = exp.parse().expect("integer exponent");
+    let (sign, mantissa) = match mantissa.strip_prefix('-') {
+        Some(m) => ("-", m),
+        None => ("", mantissa),
+    };
+    let digits: String = mantissa.chars().filter(|c| *c != '.').collect();
+    if (-4..16).contains(&exp) {
+        let n = digits.len() as i32;
+        let body = if exp < 0 {
+            format!("0.{}{digits}", "0".repeat((-exp - 1) as usize))
+        } else if exp + 1 >= n {
+            format!("{digits}{}.0", "0".repeat((exp + 1 - n) as usize))
+        } else {
+            let (a, b) = digits.split_at((exp + 1) as usize);
+            format!("{a}.{b}")
+        };
+        format!("{sign}{body}")
+    } else {
+        let m = if digits.len() > 1 {
+            format!("{}.{}", &digits[..1], &digits[1..])
+        } else {
+            digits
+        };
+        let es = if exp < 0 { "-" } else { "+" };
+        format!("{sign}{m}e{es}{:02}", exp.abs())
+    }
 }
 
 fn one() -> f64 {
@@ -97,14 +344,23 @@ fn one() -> f64 {
 pub const MAX_VERSION_LEN: usize = 128;
 
 /// `sha256-` and the first 16 hex digits of SHA-256 over `actor.safetensors` then
-/// `critic.safetensors`, then, for a format-3 manifest, its `elite_step` and `offspring_step` as
-/// little-endian float64 (models/README.md §8): equal weights and loop, equal version, whatever
-/// the folder is called.
-pub fn content_version(actor: &[u8], critic: &[u8], steps: Option<[f64; 2]>) -> String {
+/// `critic.safetensors`, then, for a format-3 or 4 manifest, its `elite_step` and
+/// `offspring_step` as little-endian float64, then for a format-4 manifest its `critic` as
+/// canonical JSON ([`canonical_json`]) (models/README.md §8, Python's `export.content_version`):
+/// equal weights and loop, equal version, whatever the folder is called.
+pub fn content_version(
+    actor: &[u8],
+    critic: &[u8],
+    steps: Option<[f64; 2]>,
+    critic_declaration: Option<&str>,
+) -> String {
     use sha2::{Digest, Sha256};
     let mut h = Sha256::new().chain_update(actor).chain_update(critic);
     for v in steps.into_iter().flatten() {
         h.update(v.to_le_bytes());
+    }
+    if let Some(c) = critic_declaration {
+        h.update(c.as_bytes());
     }
     let digest = h.finalize();
     let hex: String = digest[..8].iter().map(|b| format!("{b:02x}")).collect();
@@ -184,6 +440,7 @@ impl Manifest {
             return Err("tau_preference must be positive".into());
         }
         self.check_steps()?;
+        self.check_critic()?;
         match self.loop_kind {
             Loop::Paper if self.n_elite != 0 => {
                 return Err(format!(
@@ -213,10 +470,29 @@ impl Manifest {
         Ok(())
     }
 
-    /// The steps the content version covers: format 3's, none in format 2.
+    /// The steps the content version covers: format 3's and 4's, none in format 2.
     pub fn version_steps(&self) -> Option<[f64; 2]> {
-        (self.format_version == STEPPED_FORMAT_VERSION)
-            .then_some([self.elite_step, self.offspring_step])
+        matches!(
+            self.format_version,
+            STEPPED_FORMAT_VERSION | GATHER_FORMAT_VERSION
+        )
+        .then_some([self.elite_step, self.offspring_step])
+    }
+
+    /// The critic declaration the content version covers: format 4's, canonical JSON.
+    pub fn version_critic(&self) -> Option<&str> {
+        self.gather.as_ref().map(|g| g.canonical.as_str())
+    }
+
+    /// Format 4 declares the gather critic (parsed into `gather`); formats 2 and 3 have none.
+    fn check_critic(&self) -> Result<(), String> {
+        match (&self.critic_json, self.format_version) {
+            (None, GATHER_FORMAT_VERSION) => Err("missing field critic (format_version 4)".into()),
+            (Some(_), v) if v != GATHER_FORMAT_VERSION => {
+                Err("unknown field critic (only format_version 4 declares one)".into())
+            }
+            _ => Ok(()),
+        }
     }
 
     /// Whether the steps differ from format 2's loop (0, 1).
@@ -224,7 +500,7 @@ impl Manifest {
         (self.elite_step, self.offspring_step) != (0.0, 1.0)
     }
 
-    /// The steps are fractions, only format 3 may move them, and only the elitist loop has them.
+    /// The steps are fractions, only formats 3 and 4 may move them, and only the elitist loop has them.
     fn check_steps(&self) -> Result<(), String> {
         for (name, v) in [
             ("elite_step", self.elite_step),
@@ -235,8 +511,8 @@ impl Manifest {
             }
         }
         match (self.format_version, self.stepped()) {
-            (v, true) if v != STEPPED_FORMAT_VERSION => {
-                Err("elite_step/offspring_step other than (0, 1) need format_version 3".into())
+            (v, true) if v != STEPPED_FORMAT_VERSION && v != GATHER_FORMAT_VERSION => {
+                Err("elite_step/offspring_step other than (0, 1) need format_version 3 or 4".into())
             }
             (STEPPED_FORMAT_VERSION, false) => {
                 Err("format_version 3 with the format-2 steps (0, 1); write 2".into())

@@ -2,7 +2,7 @@
 //! safetensors, checked tensor by tensor against the shapes the manifest implies.
 
 use crate::error::LoadError;
-use crate::manifest::{Manifest, FORMAT, FORMAT_VERSIONS, O};
+use crate::manifest::{Gather, Manifest, FORMAT, FORMAT_VERSIONS, GATHER_FORMAT_VERSION, O};
 use safetensors::{Dtype, SafeTensors};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -21,6 +21,8 @@ pub struct Tensor {
 /// A verified model: every tensor present, float32, of the expected shape, finite.
 #[derive(Debug, Clone)]
 pub struct Model {
+    /// The folder it was read from (only names files in errors).
+    pub folder: PathBuf,
     pub manifest: Manifest,
     pub actor: BTreeMap<String, Tensor>,
     pub critic: BTreeMap<String, Tensor>,
@@ -58,12 +60,14 @@ impl Model {
         let mut manifest = read_manifest(&folder.join(MANIFEST_FILE), manifest)?;
         if manifest.version.is_empty() {
             let steps = manifest.version_steps();
-            manifest.version = crate::manifest::content_version(actor, critic, steps);
+            let declared = manifest.version_critic();
+            manifest.version = crate::manifest::content_version(actor, critic, steps, declared);
         }
         let (actor_shapes, critic_shapes) = expected_tensors(&manifest);
         let actor = read_tensors(&folder.join(ACTOR_FILE), actor, &actor_shapes)?;
         let critic = read_tensors(&folder.join(CRITIC_FILE), critic, &critic_shapes)?;
         Ok(Model {
+            folder: folder.into(),
             manifest,
             actor,
             critic,
@@ -107,8 +111,20 @@ fn read_manifest(file: &Path, bytes: &[u8]) -> Result<Manifest, LoadError> {
             expected: &FORMAT_VERSIONS,
         });
     }
-    let manifest: Manifest = serde_json::from_value(value).map_err(|e| bad(e.to_string()))?;
+    if version == Some(GATHER_FORMAT_VERSION) {
+        // Format 4 always writes the steps; serde's defaults are format 2's.
+        for field in ["elite_step", "offspring_step"] {
+            if value.get(field).is_none() {
+                return Err(bad(format!("missing field {field} (format_version 4)")));
+            }
+        }
+    }
+    let mut manifest: Manifest = serde_json::from_value(value).map_err(|e| bad(e.to_string()))?;
     manifest.check().map_err(bad)?;
+    if let Some(c) = &manifest.critic_json {
+        let g = Gather::parse(c, manifest.n_image_tokens, manifest.d_image).map_err(bad)?;
+        manifest.gather = Some(g);
+    }
     Ok(manifest)
 }
 
@@ -257,5 +273,15 @@ pub fn expected_tensors(
     linear(&mut c, "mlp.0", d, m.d_critic);
     linear(&mut c, "mlp.2", m.d_critic, O);
     linear(&mut c, "pref_embed", O, m.d_critic);
+    if let Some(g) = &m.gather {
+        // §5b: the gather branch, beside §5's tensors.
+        let dc = m.d_critic;
+        put(&mut c, "gather.weight".into(), vec![p, dc, g.width()]);
+        linear(&mut c, "gather.pose_embed", 3, dc);
+        put(&mut c, "gather.time_embed".into(), vec![p, dc]);
+        linear(&mut c, "gather.mlp", dc, dc);
+        linear(&mut c, "gather.out", dc, dc);
+        linear(&mut c, "gather.traj", 3 * p + 3 * mh + m.d_ego, dc);
+    }
     (a, c)
 }

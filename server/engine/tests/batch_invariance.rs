@@ -78,6 +78,12 @@ fn stepped_cpu() {
     cpu("stepped");
 }
 
+/// Format 4's gather critic (README §5b): each scene's raster stays its own.
+#[test]
+fn gathered_cpu() {
+    cpu("gathered");
+}
+
 #[cfg(feature = "wgpu")]
 mod wgpu {
     use super::*;

@@ -112,6 +112,14 @@ fn golden_tiny() {
     }
 }
 
+/// Format 4's gather critic (README §5b): the branch runs in float32 in the bf16 mode.
+#[test]
+fn golden_gathered() {
+    for isa in kernels() {
+        golden("gathered", isa);
+    }
+}
+
 #[test]
 fn golden_paper() {
     for isa in kernels() {
@@ -245,6 +253,7 @@ fn batch_invariance_and_determinism() {
     for isa in kernels() {
         invariance("tiny", isa);
         invariance("paper", isa);
+        invariance("gathered", isa);
     }
 }
 

@@ -9,6 +9,11 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// A fresh copy of models/tiny in a temporary folder.
 fn tiny_copy() -> PathBuf {
+    model_copy("tiny")
+}
+
+/// A fresh copy of models/`config` in a temporary folder.
+fn model_copy(config: &str) -> PathBuf {
     static N: AtomicUsize = AtomicUsize::new(0);
     let dir = std::env::temp_dir().join(format!(
         "evadrive-loader-{}-{}",
@@ -18,7 +23,7 @@ fn tiny_copy() -> PathBuf {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     for f in ["manifest.json", "actor.safetensors", "critic.safetensors"] {
-        std::fs::copy(common::model_dir("tiny").join(f), dir.join(f)).unwrap();
+        std::fs::copy(common::model_dir(config).join(f), dir.join(f)).unwrap();
     }
     dir
 }
@@ -92,7 +97,7 @@ fn unknown_format_and_version() {
             e,
             LoadError::Version {
                 found: 1,
-                expected: [2, 3],
+                expected: [2, 3, 4],
                 ..
             }
         ),
@@ -100,7 +105,7 @@ fn unknown_format_and_version() {
     );
     let msg = e.to_string();
     assert!(
-        msg.contains("manifest.json: format_version 1, this engine reads 2 and 3"),
+        msg.contains("manifest.json: format_version 1, this engine reads 2, 3 and 4"),
         "{msg}"
     );
 
@@ -346,4 +351,208 @@ fn manifest_sizes_are_bounded() {
             "{field}: {msg}"
         );
     }
+}
+
+/// models/gathered's content version as Python's `evadrive.export.content_version` computes it
+/// (regenerate: `cd models && ../.venv/bin/python -c "from evadrive.export import
+/// content_version; print(content_version('gathered'))"`): the weights, the steps and the
+/// critic's declaration as canonical JSON.
+const GATHERED_CONTENT_VERSION: &str = "sha256-643018522443fe4f";
+
+#[test]
+fn gathered_loads_with_pythons_content_version() {
+    let m = Model::load(common::model_dir("gathered")).expect("gathered loads");
+    assert_eq!(m.manifest.version, GATHERED_CONTENT_VERSION);
+    let g = m.manifest.gather.as_ref().expect("the gather critic");
+    assert_eq!((g.channels, g.rows, g.cols, g.patch), (3, 10, 4, [2, 2]));
+    assert_eq!((g.feature_offset, g.origin, g.cell), (8, [0.0, -12.0], 4.0));
+    assert_eq!(g.points.len(), 4);
+    assert_eq!(m.critic["gather.weight"].shape, vec![6, 24, 12]);
+    assert_eq!(
+        m.critic["gather.traj.weight"].shape,
+        vec![24, 3 * 6 + 3 * 3 + 8]
+    );
+    // The declaration counts: another cell size is another version (and so are other steps).
+    let dir = model_copy("gathered");
+    edit_manifest(&dir, |m| m["critic"]["raster"]["cell"] = 4.5.into());
+    let other = Model::load(&dir).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    assert_ne!(other.manifest.version, GATHERED_CONTENT_VERSION);
+    // Key order and spacing do not: the version hashes canonical JSON.
+    let dir = model_copy("gathered");
+    let text = std::fs::read_to_string(dir.join("manifest.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    std::fs::write(dir.join("manifest.json"), v.to_string()).unwrap();
+    let same = Model::load(&dir).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    assert_eq!(same.manifest.version, GATHERED_CONTENT_VERSION);
+}
+
+#[test]
+fn canonical_json_spells_numbers_as_python() {
+    // json.dumps([...], separators=(",", ":")) of the same numbers.
+    let v: serde_json::Value = serde_json::from_str(
+        "[1e16, 1e-5, 0.0001, 123456789012345680.0, 1.5, -0.0, 2.45, 1e22, 5e-324, \
+         0.30000000000000004, 1234567890123456.0, 12345678901234567.0, -12.0, 3, \
+         1.7976931348623157e308, {\"b\": 1, \"a\": [2.0]}]",
+    )
+    .unwrap();
+    assert_eq!(
+        evadrive_engine::manifest::canonical_json(&v),
+        "[1e+16,1e-05,0.0001,1.2345678901234568e+17,1.5,-0.0,2.45,1e+22,5e-324,\
+         0.30000000000000004,1234567890123456.0,1.2345678901234568e+16,-12.0,3,\
+         1.7976931348623157e+308,{\"a\":[2.0],\"b\":1}]"
+    );
+}
+
+/// Python's `config.check_gather` refusals, each naming the manifest.
+#[test]
+fn gather_declaration_refusals() {
+    let load = |edit: &dyn Fn(&mut serde_json::Value)| {
+        let dir = model_copy("gathered");
+        edit_manifest(&dir, edit);
+        let r = Model::load(&dir);
+        let _ = std::fs::remove_dir_all(&dir);
+        r
+    };
+    let bad = |edit: &dyn Fn(&mut serde_json::Value), want: &str| {
+        let e = load(edit).expect_err(want);
+        let msg = e.to_string();
+        assert!(
+            matches!(e, LoadError::Manifest { .. })
+                && msg.contains("manifest.json")
+                && msg.contains(want),
+            "{want}: {msg}"
+        );
+    };
+    bad(
+        &|m| m["critic"]["kind"] = "attend".into(),
+        "critic.kind must be one of",
+    );
+    bad(
+        &|m| m["critic"]["extra"] = 1.into(),
+        "critic must have exactly kind, raster and points",
+    );
+    bad(
+        &|m| {
+            m["critic"].as_object_mut().unwrap().remove("points");
+        },
+        "critic must have exactly kind, raster and points",
+    );
+    bad(
+        &|m| {
+            m["critic"]["raster"]
+                .as_object_mut()
+                .unwrap()
+                .remove("cell");
+        },
+        "critic.raster must have exactly",
+    );
+    for (field, value) in [
+        ("channels", serde_json::json!(0)),
+        ("rows", serde_json::json!(10.0)),
+        ("cols", serde_json::json!(-4)),
+        ("patch", serde_json::json!([2])),
+        ("patch", serde_json::json!([2, 0])),
+        ("feature_offset", serde_json::json!("8")),
+    ] {
+        bad(
+            &|m| m["critic"]["raster"][field] = value.clone(),
+            "critic.raster channels, rows, cols, patch must be positive integers",
+        );
+    }
+    bad(
+        &|m| m["critic"]["raster"]["rows"] = 12.into(),
+        "patches must tile the 10 image tokens",
+    );
+    bad(
+        &|m| m["critic"]["raster"]["patch"] = serde_json::json!([2, 4]),
+        "patches must tile the 10 image tokens",
+    );
+    bad(
+        &|m| m["critic"]["raster"]["feature_offset"] = 9.into(),
+        "exceeds d_image 20",
+    );
+    for (field, value) in [
+        ("origin", serde_json::json!([0.0])),
+        ("origin", serde_json::json!([0.0, "x"])),
+        ("cell", serde_json::json!(0.0)),
+        ("cell", serde_json::json!(-4.0)),
+    ] {
+        bad(
+            &|m| m["critic"]["raster"][field] = value.clone(),
+            "origin must be two finite numbers and cell positive",
+        );
+    }
+    for points in [
+        serde_json::json!([]),
+        serde_json::json!([[0.0, 0.0, 1.0]]),
+        serde_json::json!([[0.0, null]]),
+        serde_json::json!(vec![[0.0, 0.0]; 65]),
+    ] {
+        bad(
+            &|m| m["critic"]["points"] = points.clone(),
+            "critic.points must be 1 to 64 pairs of finite numbers",
+        );
+    }
+    // Format 4 holds the critic and the steps; formats 2 and 3 hold no critic.
+    bad(
+        &|m| {
+            m.as_object_mut().unwrap().remove("critic");
+        },
+        "missing field critic",
+    );
+    for step in ["elite_step", "offspring_step"] {
+        bad(
+            &|m| {
+                m.as_object_mut().unwrap().remove(step);
+            },
+            &format!("missing field {step}"),
+        );
+    }
+    bad(&|m| m["format_version"] = 3.into(), "unknown field critic");
+    // Format 4 with format 2's steps (0, 1) is allowed.
+    let m = load(&|m| {
+        m["elite_step"] = 0.0.into();
+        m["offspring_step"] = 1.0.into();
+    })
+    .expect("format 4 with the steps (0, 1)");
+    assert!(!m.manifest.stepped());
+}
+
+#[test]
+fn gather_tensors_are_checked() {
+    let dir = model_copy("gathered");
+    rewrite(&dir, "critic.safetensors", |t| {
+        t.retain(|e| e.0 != "gather.time_embed")
+    });
+    let e = refuse(&dir);
+    assert!(
+        matches!(&e, LoadError::MissingTensor { tensor, .. } if tensor == "gather.time_embed")
+            && e.to_string().contains("critic.safetensors"),
+        "{e}"
+    );
+    // A pooled-critic model with a gather tensor: extra.
+    let dir = tiny_copy();
+    rewrite(&dir, "critic.safetensors", |t| {
+        t.push(("gather.mlp.bias".into(), Dtype::F32, vec![24], vec![0; 96]))
+    });
+    let e = refuse(&dir);
+    assert!(
+        matches!(&e, LoadError::ExtraTensor { tensor, .. } if tensor == "gather.mlp.bias"),
+        "{e}"
+    );
+    // gather.weight's last axis is Q C: one more point is a wrong shape.
+    let dir = model_copy("gathered");
+    edit_manifest(&dir, |m| {
+        m["critic"]["points"]
+            .as_array_mut()
+            .unwrap()
+            .push(serde_json::json!([1.0, 1.0]))
+    });
+    let e = refuse(&dir);
+    assert!(
+        matches!(&e, LoadError::Shape { tensor, .. } if tensor == "gather.weight"),
+        "{e}"
+    );
 }

@@ -2,7 +2,8 @@
 //! (tests/common/golden_check.rs), and the wgpu paths also against the CPU backend's discrete
 //! choices. Paths: the CPU backend; wgpu through the host loop (`plan_stepwise`); wgpu's device
 //! loop (`plan`). Cases: every golden case (tiny covers K = 1..4 in one mixed batch, and so does
-//! stepped, tiny's sizes with format 3's steps of README §6 step 2); paper on
+//! stepped, tiny's sizes with format 3's steps of README §6 step 2, and gathered, stepped with
+//! format 4's gather critic of README §5b); paper on
 //! wgpu is one K = 2 scene (lavapipe runs the paper size slowly).
 
 mod common;
@@ -30,7 +31,7 @@ fn engine_on(config: &str, path: Path) -> Option<Engine> {
 fn cases(config: &str, path: Path) -> Vec<usize> {
     let golden = Golden::open(config);
     let all: Vec<usize> = (0..golden.meta_usize("n_cases")).collect();
-    if config == "tiny" || config == "stepped" {
+    if config == "tiny" || config == "stepped" || config == "gathered" {
         let ks: Vec<usize> = all.iter().map(|&c| golden.request(c).iterations).collect();
         assert!(
             (1..=4).all(|k| ks.contains(&k)),
@@ -129,4 +130,5 @@ parity_tests! {
     stepped_cpu: "stepped", Path::Cpu;
     stepped_wgpu_host_loop: "stepped", Path::WgpuHostLoop;
     stepped_wgpu_device_loop: "stepped", Path::WgpuDeviceLoop;
+    gathered_cpu: "gathered", Path::Cpu;
 }

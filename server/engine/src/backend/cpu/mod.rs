@@ -94,7 +94,7 @@ impl CpuBackend {
             anchor_init: AnchorInit::load(&a, &c),
             stage1: Stage1::load(&a, &c, m.n_stage1_layers),
             stage2: Stage2::load(&a, &c, m.n_decoder_layers, m.diffusion.step as f64),
-            critic: Critic::load(&critic_getter(model), &c, m.d_critic),
+            critic: Critic::load(&critic_getter(model), &c, m.d_critic, m.gather.as_ref()),
             c,
         }
     }
@@ -120,7 +120,14 @@ impl CpuBackend {
             &noise[span],
             (&scene.cross_kv.0, &scene.cross_kv.1),
         );
-        let rewards = self.critic.forward(c, &a_hat, &scene.critic_pref);
+        // The critic scores the network's own rows, before the loop's step-2 splice (§5b).
+        let rewards = self.critic.forward(
+            c,
+            &a_hat,
+            &scene.critic_pref,
+            &t_pred,
+            scene.critic_gather.as_ref(),
+        );
         BlockOut {
             y1,
             t_pred,

@@ -5,7 +5,7 @@
 use super::anchor_init::AnchorInit;
 use super::attention::transpose_keys;
 use super::config::Config;
-use super::critic::Critic;
+use super::critic::{Critic, GatherScene};
 use super::kernels::Linear;
 use super::stage1::Stage1;
 use super::stage2::Stage2;
@@ -25,6 +25,8 @@ pub struct CpuScene {
     pub anchor_pref: Vec<f32>,
     /// The critic's `pref_embed(wbar)`, `[d_critic]`.
     pub critic_pref: Vec<f32>,
+    /// The gather critic's raster and `f_n` tail (§5b); `None` for the pooled critic.
+    pub critic_gather: Option<GatherScene>,
 }
 
 #[derive(Debug, Clone)]
@@ -108,5 +110,6 @@ pub fn encode(
         anchor_bias: anchor_init.scene_bias(s.ego_status),
         anchor_pref: anchor_init.scene_pref(&s.wbar),
         critic_pref: critic.scene_pref(&s.wbar),
+        critic_gather: critic.scene_gather(c, s.image_features, s.history, s.ego_status),
     }
 }

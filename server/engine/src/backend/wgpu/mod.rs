@@ -129,6 +129,12 @@ impl WgpuBackend {
         policy: AdapterPolicy,
         chunk: Option<usize>,
     ) -> Result<WgpuBackend, GpuError> {
+        if model.manifest.gather.is_some() {
+            return Err(GpuError(format!(
+                "{}: the wgpu backend cannot run the gather critic (format_version 4, models/README.md §5b) yet; use the CPU backend",
+                model.folder.join(crate::weights::MANIFEST_FILE).display()
+            )));
+        }
         let gpu = Gpu::new(policy)?;
         let dims = Dims::new(&model.manifest);
         let adapter = context::describe(&gpu.info);

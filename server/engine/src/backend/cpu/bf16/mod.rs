@@ -4,6 +4,8 @@
 //! product rounds its activations to bfloat16 (round to nearest even), multiplies on the
 //! processor's matrix units and accumulates in float32. Biases, residual sums, softmax, layer
 //! norm, the critic's sigmoid and the Pareto step stay float32 or wider (they never come here).
+//! The gather critic's branch (format 4, models/README.md §5b: its reads, per-pose products and
+//! layers) also stays float32 in this mode: its layers are built outside the bf16 packing.
 //!
 //! Kernels, chosen at run time ([`select`]):
 //! - [`Isa::Amx`]: AMX-BF16 tiles, `tdpbf16ps` on 32 x 32 output blocks (four accumulator tiles),
