@@ -2,7 +2,7 @@
 //! one struct the loop and both backends read. Each adds only what is its own (the CPU its
 //! block of candidates, the loop the anchor vocabulary).
 
-use crate::manifest::{Loop, Manifest};
+use crate::manifest::{Gather, Loop, Manifest};
 
 #[derive(Debug, Clone)]
 pub struct Shape {
@@ -50,6 +50,8 @@ pub struct Shape {
     /// Pose normalisation (models/README.md §2), metric.
     pub pose_offset: [f64; 3],
     pub pose_scale: [f64; 3],
+    /// The gather critic's declaration (format 4, models/README.md §5b); `None`: pooled only.
+    pub gather: Option<Gather>,
 }
 
 impl Shape {
@@ -79,7 +81,16 @@ impl Shape {
             offspring_step: m.offspring_step as f32,
             pose_offset: m.pose_offset,
             pose_scale: m.pose_scale,
+            gather: m.gather.clone(),
         }
+    }
+
+    /// The width of a gather-read row on the device: `Q C` reads, the pose's 3 normalised
+    /// coordinates, zeros to a whole number of vec4s (0 without the gather critic).
+    pub fn gather_row(&self) -> usize {
+        self.gather
+            .as_ref()
+            .map_or(0, |g| (g.width() + 3).next_multiple_of(4))
     }
 
     pub fn elitist(&self) -> bool {

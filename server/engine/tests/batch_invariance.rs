@@ -124,6 +124,13 @@ mod wgpu {
         wgpu_paths("stepped");
     }
 
+    /// Format 4's gather critic (README §5b): each job's reads come from its own scene's
+    /// raster, on both loops.
+    #[test]
+    fn gathered_wgpu() {
+        wgpu_paths("gathered");
+    }
+
     fn wgpu_paths(config: &str) {
         let Some(engine) = common::wgpu_engine(config) else {
             return;

@@ -131,4 +131,6 @@ parity_tests! {
     stepped_wgpu_host_loop: "stepped", Path::WgpuHostLoop;
     stepped_wgpu_device_loop: "stepped", Path::WgpuDeviceLoop;
     gathered_cpu: "gathered", Path::Cpu;
+    gathered_wgpu_host_loop: "gathered", Path::WgpuHostLoop;
+    gathered_wgpu_device_loop: "gathered", Path::WgpuDeviceLoop;
 }

@@ -503,3 +503,81 @@ fn pareto_ranks_crowding_final_with_duplicates() {
         );
     }
 }
+
+/// The gather critic's reads (README §5b) against the host's (`evadrive_engine::gather`, which
+/// the CPU backend runs): poses inside the raster, on its cell centres and edges, just outside
+/// (partial taps), far away and at every heading; jobs mapped to scenes out of order; the
+/// normalised-pose columns and the zero padding of each row.
+#[test]
+fn gather_reads() {
+    let Some(lab) = lab() else { return };
+    let model = evadrive_engine::Model::load(common::model_dir("gathered")).unwrap();
+    let d = evadrive_engine::shape::Shape::new(&model.manifest);
+    let g = d.gather.clone().unwrap();
+    let consts = evadrive_engine::gather::GatherConsts::new(&g);
+    let mut rng = Rng(0x9a7e);
+    let scenes = 3;
+    let image = rng.vec(scenes * d.l * d.df);
+    let rowmap = [2u32, 0, 1, 2];
+    let rows = rowmap.len() * d.n * d.p;
+    let (x0, y0, c) = (g.origin[0] as f32, g.origin[1] as f32, g.cell as f32);
+    let (h, w) = (g.rows as f32 * c, g.cols as f32 * c);
+    let t_off = 5;
+    let mut traj = vec![0.0f32; t_off];
+    for r in 0..rows {
+        let pose = match r % 6 {
+            // Anywhere over the raster and a cell beyond each side.
+            0 | 1 => [
+                x0 - c + rng.next().abs() * (h + 2.0 * c),
+                y0 - c + rng.next().abs() * (w + 2.0 * c),
+            ],
+            // Cell centres and edges.
+            2 => [
+                x0 + c * (r % 11) as f32 * 0.5,
+                y0 + c * (r % 5) as f32 * 0.5,
+            ],
+            // Just outside the first and last cells.
+            3 => [x0 - 0.3 * c, y0 + w + 0.3 * c],
+            // Far away.
+            4 => [1e7 * rng.next(), -1e7 * rng.next()],
+            _ => [x0 + rng.next() * 3.0 * h, y0 + rng.next() * 3.0 * w],
+        };
+        traj.extend([pose[0], pose[1], rng.next() * std::f32::consts::PI]);
+    }
+    let (got, norms) = lab.gather(&d, (&traj, t_off), &image, &rowmap);
+    let ld = d.gather_row();
+    let k = g.width();
+    let rasters: Vec<Vec<f32>> = (0..scenes)
+        .map(|s| {
+            evadrive_engine::gather::raster(&g, d.df, &image[s * d.l * d.df..(s + 1) * d.l * d.df])
+        })
+        .collect();
+    let mut want = vec![0.0f32; k];
+    let mut nonzero = 0;
+    for r in 0..rows {
+        let pose = &traj[t_off + r * 3..t_off + r * 3 + 3];
+        let scene = rowmap[r / (d.n * d.p)] as usize;
+        evadrive_engine::gather::reads(&consts, &rasters[scene], pose, &mut want);
+        let row = &got[r * ld..(r + 1) * ld];
+        let want64: Vec<f64> = want.iter().map(|&v| v as f64).collect();
+        // sin/cos on the device may differ from the host's in the last bits.
+        close(
+            &row[..k],
+            &want64,
+            2e-5,
+            &format!("row {r} reads at {pose:?}"),
+        );
+        nonzero += want.iter().filter(|v| **v != 0.0).count();
+        for cc in 0..3 {
+            let n = 2.0 * (pose[cc] as f64 + d.pose_offset[cc]) / d.pose_scale[cc] - 1.0;
+            for (what, v) in [("row", row[k + cc]), ("norms", norms[r * 3 + cc])] {
+                assert!(
+                    (v as f64 - n).abs() <= 1e-6 * n.abs().max(1.0),
+                    "row {r} {what} norm {cc}: {v} vs {n}"
+                );
+            }
+        }
+        assert!(row[k + 3..].iter().all(|v| *v == 0.0), "row {r} padding");
+    }
+    assert!(nonzero > rows, "the poses must read the raster");
+}

@@ -31,20 +31,3 @@ fn wgpu_forced_and_auto_choice() {
         ),
     }
 }
-
-/// The wgpu backend cannot run the gather critic yet (format 4, models/README.md §5b): it
-/// refuses the model at load, naming the file and why, and `Auto` takes the CPU.
-#[test]
-fn wgpu_refuses_the_gather_critic() {
-    let dir = common::model_dir("gathered");
-    let e = Engine::load(&dir, BackendKind::WgpuSoftware)
-        .err()
-        .expect("wgpu refuses a gather model");
-    let msg = e.to_string();
-    assert!(
-        msg.contains("manifest.json") && msg.contains("gather critic"),
-        "{msg}"
-    );
-    let auto = Engine::load(&dir, BackendKind::Auto).unwrap();
-    assert_eq!(auto.backend_name(), "cpu-faer");
-}

@@ -3,8 +3,9 @@
 //! other, and as the loop chooses them (narrow heads on the 8-wide tile), with
 //! every prologue and epilogue the loop uses (layer norms, write-through, the pose head's Z,
 //! anchor init's folded first layer, the max-pool, the decode, the FFN's split-K slices); and
-//! the vec4 loads of A and B give the bits of scalar loads. Its own test binary: the tile and
-//! load overrides are process-wide.
+//! the vec4 loads of A and B give the bits of scalar loads; then the same for gathered (the
+//! gather critic's per-pose products on strided rows, the accumulating critic products). Its
+//! own test binary: the tile and load overrides are process-wide.
 #![cfg(feature = "wgpu")]
 
 mod common;
@@ -20,7 +21,13 @@ fn tile_kernels_agree_end_to_end() {
     if common::wgpu_engine("tiny").is_none() {
         return;
     }
-    let model = Model::load(common::model_dir("tiny")).unwrap();
+    for config in ["tiny", "gathered"] {
+        tiles_agree(config);
+    }
+}
+
+fn tiles_agree(config: &str) {
+    let model = Model::load(common::model_dir(config)).unwrap();
     let m = model.manifest.clone();
     let params = LoopParams::new(&model);
     let reqs: Vec<SceneRequest> = [(4, 3), (2, 16), (1, 1), (3, 8)]
@@ -43,14 +50,23 @@ fn tile_kernels_agree_end_to_end() {
     let large = plan(Some(128));
     let narrow = plan(Some(8));
     let chosen = plan(None);
-    assert!(small == large, "64 vs 128 tile kernels differ end to end");
-    assert!(narrow == small, "8 vs 64 tile kernels differ end to end");
+    assert!(
+        small == large,
+        "{config}: 64 vs 128 tile kernels differ end to end"
+    );
+    assert!(
+        narrow == small,
+        "{config}: 8 vs 64 tile kernels differ end to end"
+    );
     assert!(
         chosen == small,
-        "the chosen tiles vs the 64 tile differ end to end"
+        "{config}: the chosen tiles vs the 64 tile differ end to end"
     );
     force_scalar_loads(true);
     let scalar = plan(None);
     force_scalar_loads(false);
-    assert!(scalar == chosen, "scalar vs vec4 loads differ end to end");
+    assert!(
+        scalar == chosen,
+        "{config}: scalar vs vec4 loads differ end to end"
+    );
 }

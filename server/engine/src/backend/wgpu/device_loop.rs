@@ -234,7 +234,7 @@ fn plan_sorted(
                     p.ego.put(&r.ego_status);
                     p.hist.put(&r.history);
                     let wbar = preference::normalise(&r.preference);
-                    let pref = net.cond.scene(&wbar);
+                    let pref = net.cond.scene(&wbar, &r.history, &r.ego_status);
                     p.cpref.put(&pref.critic);
                     p.rowmap.put(&[i as u32]);
                     let mut info = vec![r.iterations as u32, r.guidance as u32];

@@ -178,7 +178,40 @@ pub struct SpliceParams {
     pub offspring_step: f32,
 }
 
+/// `kernels/gather.wgsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+pub struct GatherParams {
+    /// Invocations: rows x points.
+    pub n: u32,
+    pub q: u32,
+    pub c: u32,
+    pub h: u32,
+    pub w: u32,
+    pub ph: u32,
+    pub pw: u32,
+    pub f0: u32,
+    pub df: u32,
+    /// Floats per output row (`Shape::gather_row`).
+    pub ld: u32,
+    /// The first float of `T_pred` in its buffer.
+    pub t_off: u32,
+    /// Rows per job (`N P`): `rowmap[r / map_div]` is a row's scene.
+    pub map_div: u32,
+    /// The points `[Q, 2]` at this float of the weights buffer.
+    pub pts_off: u32,
+    /// Floats of one scene's image features (`L D_f`).
+    pub img_len: u32,
+    pub _p0: u32,
+    pub _p1: u32,
+    /// `(x0, y0, cell, 0)`.
+    pub grid: [f32; 4],
+    pub off: [f32; 4],
+    pub scale: [f32; 4],
+}
+
 impl KernelParams for GemmParams {}
+impl KernelParams for GatherParams {}
 impl KernelParams for AttentionParams {}
 impl KernelParams for LayerNormParams {}
 impl KernelParams for PointwiseParams {}
@@ -229,6 +262,7 @@ mod tests {
             "pointwise" => include_str!("kernels/pointwise.wgsl"),
             "pareto" => include_str!("kernels/pareto.wgsl"),
             "splice" => include_str!("kernels/splice.wgsl"),
+            "gather" => include_str!("kernels/gather.wgsl"),
             _ => unreachable!(),
         };
         // Rust fields (an array of 4 floats is one WGSL vec4).
@@ -238,5 +272,6 @@ mod tests {
         check::<PointwiseParams>("pointwise", k("pointwise"), 10);
         check::<ParetoParams>("pareto", k("pareto"), 16);
         check::<SpliceParams>("splice", k("splice"), 12);
+        check::<GatherParams>("gather", k("gather"), 19);
     }
 }

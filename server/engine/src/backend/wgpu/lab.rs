@@ -322,6 +322,53 @@ impl KernelLab {
         self.run(rec, &ob, shape.rows * d)
     }
 
+    /// The gather critic's reads (`kernels/gather.wgsl`) of `jobs` jobs' poses `traj [jobs N P, 3]`
+    /// (metric, from float `t_off`), job `j` reading scene `rowmap[j]` of `image [scenes, L, D_f]`:
+    /// (rows `[jobs N P, Shape::gather_row]`, normalised poses `[jobs N P, 3]`).
+    pub fn gather(
+        &self,
+        d: &crate::shape::Shape,
+        traj: (&[f32], usize),
+        image: &[f32],
+        rowmap: &[u32],
+    ) -> (Vec<f32>, Vec<f32>) {
+        let g = d.gather.as_ref().expect("a gather model");
+        let jobs = rowmap.len();
+        let rows = jobs * d.n * d.p;
+        let points: Vec<f32> = g.points.iter().flat_map(|q| q.map(|v| v as f32)).collect();
+        let (tb, ib, wb, mb) = (
+            self.buffer(traj.0),
+            self.buffer(image),
+            self.buffer(&points),
+            self.buffer(rowmap),
+        );
+        // NaN-filled outputs: every float the kernel owns must be written.
+        let rb = self.buffer(&vec![f32::NAN; rows * d.gather_row()]);
+        let nb = self.buffer(&vec![f32::NAN; rows * 3]);
+        let mut rec = OpRecorder::default();
+        ops::gather(
+            &mut rec,
+            d,
+            g,
+            jobs,
+            (&tb, traj.1),
+            &ib,
+            &wb,
+            0,
+            &mb,
+            &rb,
+            &nb,
+        );
+        let out = self.read(
+            rec,
+            &[
+                (&rb, 0, (rows * d.gather_row() * 4) as u64),
+                (&nb, 0, (rows * 3 * 4) as u64),
+            ],
+        );
+        (f32s(&out[0]), f32s(&out[1]))
+    }
+
     /// `v[c, j] = max_p a[c, p, j]`.
     pub fn maxpool(&self, a: &[f32], poses: usize, d: usize) -> Vec<f32> {
         let ab = self.buffer(a);

@@ -129,12 +129,6 @@ impl WgpuBackend {
         policy: AdapterPolicy,
         chunk: Option<usize>,
     ) -> Result<WgpuBackend, GpuError> {
-        if model.manifest.gather.is_some() {
-            return Err(GpuError(format!(
-                "{}: the wgpu backend cannot run the gather critic (format_version 4, models/README.md §5b) yet; use the CPU backend",
-                model.folder.join(crate::weights::MANIFEST_FILE).display()
-            )));
-        }
         let gpu = Gpu::new(policy)?;
         let dims = Dims::new(&model.manifest);
         let adapter = context::describe(&gpu.info);
@@ -300,8 +294,10 @@ impl Backend for WgpuBackend {
                 .iter()
                 .flat_map(|s| s.image_features.iter().copied())
                 .collect();
-            let prefs: Vec<cond::ScenePref> =
-                chunk.iter().map(|s| net.cond.scene(&s.wbar)).collect();
+            let prefs: Vec<cond::ScenePref> = chunk
+                .iter()
+                .map(|s| net.cond.scene(&s.wbar, s.history, s.ego_status))
+                .collect();
             let cpref: Vec<f32> = prefs
                 .iter()
                 .flat_map(|p| p.critic.iter().copied())
@@ -446,5 +442,5 @@ fn record_round(
     anchor_init::record(rec, net, set, jobs, ct_off, anchors);
     stage1::record(rec, net, set, jobs, eps_off, out.y1);
     stage2::record(rec, net, set, jobs, out.cand);
-    critic::record(rec, net, set, jobs, out.rewards);
+    critic::record(rec, net, set, jobs, out.cand, out.rewards);
 }

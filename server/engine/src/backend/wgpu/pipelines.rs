@@ -18,9 +18,10 @@ pub enum Kernel {
     MaxPool,
     Pareto,
     Splice,
+    Gather,
 }
 
-const ALL: [Kernel; 12] = [
+const ALL: [Kernel; 13] = [
     Kernel::Gemm,
     Kernel::Gemm128,
     Kernel::GemmSmall,
@@ -33,6 +34,7 @@ const ALL: [Kernel; 12] = [
     Kernel::MaxPool,
     Kernel::Pareto,
     Kernel::Splice,
+    Kernel::Gather,
 ];
 
 /// A kernel's module source: `kernels/prelude.wgsl` (binding 0 and `load_params`, which every
@@ -70,6 +72,7 @@ impl Kernel {
             Kernel::MaxPool => (shader!("pointwise.wgsl"), "maxpool"),
             Kernel::Pareto => (shader!("pareto.wgsl"), "main"),
             Kernel::Splice => (shader!("splice.wgsl"), "main"),
+            Kernel::Gather => (shader!("gather.wgsl"), "main"),
         }
     }
 }

@@ -75,6 +75,13 @@ pub struct Set {
     pub cand: wgpu::Buffer,
     /// The critic's hidden layer.
     pub critic_hidden: wgpu::Buffer,
+    /// The gather critic (§5b): the reads and normalised pose of each row, `[R, gather_row]`,
+    /// the normalised poses `[R, 3]`, the branch's two hidden layers `[R, d_critic]` (one
+    /// float where the model has no gather critic).
+    pub gather_rows: wgpu::Buffer,
+    pub gather_norm: wgpu::Buffer,
+    pub gather_e: wgpu::Buffer,
+    pub gather_m: wgpu::Buffer,
     pub rewards: wgpu::Buffer,
     // The device loop: Gumbel noise, per-scene settings, Pareto outputs and round history.
     pub gumbel: wgpu::Buffer,
@@ -127,6 +134,11 @@ pub fn per_scene(d: &Dims) -> Vec<(&'static str, usize)> {
         ("Gumbel noise", d.k_max * d.n * d.n),
         ("round history and noise", d.k_max * rows * 3),
         ("Pareto outputs", d.k_max * out_len(d.n)),
+        ("gather-critic reads", rows * d.gather_row()),
+        (
+            "gather-critic hidden layers",
+            if d.gather.is_some() { rows * d.dc } else { 0 },
+        ),
     ]
 }
 
@@ -195,6 +207,10 @@ impl Set {
             y1: buf(rows * 3),
             cand: buf(rows * 3),
             critic_hidden: buf(cap * d.n * d.dc),
+            gather_rows: buf(rows * d.gather_row()),
+            gather_norm: buf(if d.gather.is_some() { rows * 3 } else { 0 }),
+            gather_e: buf(if d.gather.is_some() { rows * d.dc } else { 0 }),
+            gather_m: buf(if d.gather.is_some() { rows * d.dc } else { 0 }),
             rewards: buf(cap * d.n * 5),
             gumbel: buf(cap * d.k_max * d.n * d.n),
             info: buf(cap * INFO),

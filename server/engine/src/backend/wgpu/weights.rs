@@ -74,6 +74,25 @@ pub struct DevWeights {
     pub head2: Lin,
     pub critic0: Lin,
     pub critic2: Lin,
+    /// The gather critic's branch (format 4, models/README.md §5b).
+    pub gather: Option<GatherW>,
+}
+
+/// The gather branch on the device.
+#[derive(Debug, Clone)]
+pub struct GatherW {
+    /// Per pose `p`: `[gather.weight[p] | gather.pose_embed.weight]` over a read row
+    /// (`Shape::gather_row`: reads, normalised pose, zero padding), bias
+    /// `gather.pose_embed.bias + gather.time_embed[p]` (float64, rounded once).
+    pub pose: Vec<Lin>,
+    pub mlp: Lin,
+    pub out: Lin,
+    /// The first `3 P` input columns of `gather.traj` (the candidate's normalised poses), with
+    /// its bias; the history and ego columns go into the per-scene vector on the host
+    /// (`cond::Conditioning::scene`).
+    pub traj: Lin,
+    /// The points `[Q, 2]`, float32.
+    pub points: u32,
 }
 
 struct Blob {
@@ -257,6 +276,45 @@ impl DevWeights {
                     crate::manifest::O,
                 )
             },
+            gather: m.gather.as_ref().map(|g| {
+                let c = |n: &str| model.critic(n);
+                let (dc, k) = (m.d_critic, g.width());
+                let row = (k + 3).next_multiple_of(4);
+                let (w, pe_w, pe_b, te) = (
+                    c("gather.weight"),
+                    c("gather.pose_embed.weight"),
+                    c("gather.pose_embed.bias"),
+                    c("gather.time_embed"),
+                );
+                let pose = (0..p)
+                    .map(|pi| {
+                        let mut wcat = vec![0.0f32; dc * row];
+                        for j in 0..dc {
+                            let src = &w[(pi * dc + j) * k..(pi * dc + j + 1) * k];
+                            wcat[j * row..j * row + k].copy_from_slice(src);
+                            wcat[j * row + k..j * row + k + 3]
+                                .copy_from_slice(&pe_w[j * 3..j * 3 + 3]);
+                        }
+                        let b: Vec<f32> = (0..dc)
+                            .map(|j| (pe_b[j] as f64 + te[pi * dc + j] as f64) as f32)
+                            .collect();
+                        bl.lin(&wcat, &b, row, dc)
+                    })
+                    .collect();
+                let tw = c("gather.traj.weight");
+                let width = 3 * p + 3 * m.n_history + m.d_ego;
+                let traj_w: Vec<f32> = (0..dc)
+                    .flat_map(|j| tw[j * width..j * width + 3 * p].iter().copied())
+                    .collect();
+                let points: Vec<f32> = g.points.iter().flat_map(|q| q.map(|v| v as f32)).collect();
+                GatherW {
+                    pose,
+                    mlp: bl.lin(c("gather.mlp.weight"), c("gather.mlp.bias"), dc, dc),
+                    out: bl.lin(c("gather.out.weight"), c("gather.out.bias"), dc, dc),
+                    traj: bl.lin(&traj_w, c("gather.traj.bias"), 3 * p, dc),
+                    points: bl.push(&points),
+                }
+            }),
             buf: gpu.device.create_buffer(&wgpu::BufferDescriptor {
                 label: None,
                 size: 4,

@@ -4,6 +4,7 @@
 
 mod attention;
 mod elementwise;
+mod gather;
 mod gemm;
 
 pub use attention::{
@@ -11,6 +12,7 @@ pub use attention::{
     ATTN_SCORES,
 };
 pub use elementwise::{layer_norm, pointwise};
+pub use gather::gather;
 pub use gemm::{
     force_gemm_tile, force_scalar_loads, gemm, gemm_full, gemm_pro, gemm_tile, split_k, Extra, Mat,
     Prologue, ZOut, ACCUMULATE, RELU, SIGMOID,
