@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The project's test command: builds the workspace, then runs the model contract tests (Python),
 # the Rust tests, and the service tests that drive the real server binary over loopback
-# (tests/api, tests/model, tests/tools, tests/recording, tests/deploy; tests/harness is their package).
+# (tests/api, tests/model, tests/tools, tests/recording, tests/readme, tests/deploy; tests/harness is
+# their package).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # What the tests need from Debian, installed when missing (as root, or through sudo): python3-venv
@@ -20,5 +21,6 @@ cargo build --release --workspace --all-targets
 .venv/bin/python -m pytest -q models/tests
 cargo test --workspace --release
 .venv/bin/python -m pytest -q tests/api tests/model
-.venv/bin/python -m pytest -q tests/tools tests/recording
+# tests/readme: the README's commands as written, on its fixed ports (50051, 9090, 8000), serially.
+.venv/bin/python -m pytest -q tests/tools tests/recording tests/readme
 .venv/bin/python -m pytest -q tests/deploy

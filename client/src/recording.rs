@@ -52,10 +52,14 @@ pub fn read_recording(path: &Path) -> Result<Recording> {
         )
         .with_context(|| format!("{} is not an MCAP file", file.display()))?
         {
-            if let Ok(mcap::records::Record::Metadata(m)) = r {
-                if m.name == "evadrive" {
-                    rec.metadata.extend(m.metadata);
+            match r {
+                Ok(mcap::records::Record::Metadata(m)) if m.name == "evadrive" => {
+                    rec.metadata.extend(m.metadata)
                 }
+                Ok(_) => {}
+                // A file still being written (or cut short) ends in a partial record; the reader
+                // would report it again and again.
+                Err(_) => break,
             }
         }
         let mut by_seq: BTreeMap<u32, Recorded> = BTreeMap::new();

@@ -27,7 +27,10 @@ pub enum Arrivals {
 #[command(
     name = "evadrive-loadtest",
     version,
-    about = "Load generator for the EvaDrive planning service"
+    about = "Load generator for the EvaDrive planning service",
+    // A flag given twice takes its last value, so a script (tests/readme) can shorten a
+    // command it copies by appending `--duration 1`.
+    args_override_self = true
 )]
 pub struct Args {
     /// gRPC address of the server. Only loopback unless --allow-remote.

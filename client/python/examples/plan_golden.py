@@ -1,9 +1,14 @@
-"""Plans the first default scene (models/golden/<model>.safetensors; the demo model's held-out
-scenes will replace them) with the Python client and prints the answer.
+"""Plans one scene of the served model's default scene set with the Python client and prints
+the answer. The set is found as `evadrive-client` finds it (client/src/scenes.rs), by the model
+name ModelInfo reports: `$EVADRIVE_SCENES/<model>.safetensors`, else
+`models/scenes/<model>.safetensors` (the demo model's held-out scenes), else
+`models/golden/<model>.safetensors` (the golden scenes of `tiny` and `paper`).
 
     .venv/bin/python client/python/examples/plan_golden.py --addr 127.0.0.1:50051
 """
 import argparse
+import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,8 +25,14 @@ a = ap.parse_args()
 
 with Planner(a.addr) as p:
     info = p.info()
-    golden = Path(__file__).resolve().parents[3] / "models" / "golden" / f"{info.name}.safetensors"
-    t = load_file(str(golden))
+    models = Path(__file__).resolve().parents[3] / "models"
+    dirs = [Path(os.environ["EVADRIVE_SCENES"])] if os.environ.get("EVADRIVE_SCENES") else [
+        models / "scenes", models / "golden"]
+    found = [d / f"{info.name}.safetensors" for d in dirs if (d / f"{info.name}.safetensors").is_file()]
+    if not found:
+        sys.exit(f"no default scenes for model {info.name!r} in {', '.join(map(str, dirs))} "
+                 "(set EVADRIVE_SCENES to a folder with <model>.safetensors)")
+    t = load_file(str(found[0]))
     s = f"scene.{a.scene}"
     plan = p.plan(t[f"{s}.ego_status"], t[f"{s}.history"], t[f"{s}.image_features"],
                   preset="aggressive", iterations=a.iterations, seed=a.seed)
