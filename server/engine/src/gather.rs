@@ -3,8 +3,8 @@
 
 use crate::manifest::Gather;
 
-/// The reads' constants in float32: `[x0, y0]`, `1 / c`... kept as the declaration's values
-/// rounded once, so every backend reads the same numbers.
+/// The reads' constants in float32 (origin, cell, points: the declaration's values rounded
+/// once, as the wgpu kernel receives them), so both backends read the same numbers.
 #[derive(Debug, Clone)]
 pub struct GatherConsts {
     pub channels: usize,

@@ -150,9 +150,7 @@ impl Gather {
         else {
             return Err(format!("critic.kind must be one of {CRITIC_KINDS:?}"));
         };
-        let mut keys: Vec<&str> = obj.keys().map(String::as_str).collect();
-        keys.sort_unstable();
-        if keys != ["kind", "points", "raster"] {
+        if sorted_keys(obj) != ["kind", "points", "raster"] {
             return Err("critic must have exactly kind, raster and points".into());
         }
         let raster_keys = [
@@ -164,54 +162,35 @@ impl Gather {
             "patch",
             "rows",
         ];
-        let r = match c["raster"].as_object() {
-            Some(r)
-                if {
-                    let mut k: Vec<&str> = r.keys().map(String::as_str).collect();
-                    k.sort_unstable();
-                    k == raster_keys
-                } =>
-            {
-                r
-            }
-            _ => return Err(format!("critic.raster must have exactly {raster_keys:?}")),
-        };
-        let int = |v: &Value| v.as_u64().and_then(|v| usize::try_from(v).ok());
-        let patch = r["patch"]
-            .as_array()
-            .map(|p| p.iter().map(int).collect::<Vec<_>>());
-        let ints = (
-            int(&r["channels"]),
-            int(&r["rows"]),
-            int(&r["cols"]),
-            int(&r["feature_offset"]),
-        );
-        let (
-            Some(channels),
-            Some(rows),
-            Some(cols),
-            Some(feature_offset),
-            Some([Some(ph), Some(pw)]),
-        ) = (
-            ints.0,
-            ints.1,
-            ints.2,
-            ints.3,
-            patch
-                .as_deref()
-                .map(|p| <[Option<usize>; 2]>::try_from(p).ok())
-                .unwrap_or(None),
-        )
-        else {
-            return Err(
-                "critic.raster channels, rows, cols, patch must be positive integers".into(),
-            );
-        };
-        if channels == 0 || rows == 0 || cols == 0 || ph == 0 || pw == 0 {
-            return Err(
-                "critic.raster channels, rows, cols, patch must be positive integers".into(),
-            );
+        fn sorted_keys(o: &serde_json::Map<String, serde_json::Value>) -> Vec<&str> {
+            let mut k: Vec<&str> = o.keys().map(String::as_str).collect();
+            k.sort_unstable();
+            k
         }
+        let Some(r) = c["raster"]
+            .as_object()
+            .filter(|r| sorted_keys(r) == raster_keys)
+        else {
+            return Err(format!("critic.raster must have exactly {raster_keys:?}"));
+        };
+        // channels, rows, cols and the patch at least 1, feature_offset at least 0.
+        let int = |v: &Value| v.as_u64().and_then(|v| usize::try_from(v).ok());
+        let positive = |v: &Value| int(v).filter(|&v| v >= 1);
+        let patch = match r["patch"].as_array().map(Vec::as_slice) {
+            Some([a, b]) => positive(a).zip(positive(b)),
+            _ => None,
+        };
+        let (Some(channels), Some(rows), Some(cols), Some(feature_offset), Some((ph, pw))) = (
+            positive(&r["channels"]),
+            positive(&r["rows"]),
+            positive(&r["cols"]),
+            int(&r["feature_offset"]),
+            patch,
+        ) else {
+            return Err(
+                "critic.raster channels, rows, cols, patch must be positive integers".into(),
+            );
+        };
         if rows % ph != 0 || cols % pw != 0 || (rows / ph).checked_mul(cols / pw) != Some(n_tokens)
         {
             return Err(format!(
