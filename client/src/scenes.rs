@@ -169,7 +169,7 @@ mod tests {
         let demo = default_scenes(&default_scene_dir("demo"), "demo").unwrap();
         assert_eq!(demo.len(), 100);
         let img = demo[0].scene.image_features.as_ref().unwrap();
-        assert_eq!((img.tokens, img.channels), (32, 32));
+        assert_eq!((img.tokens, img.channels), (32, 800));
         assert_eq!(demo[0].scene.history.len(), 12);
         assert!(default_scene_dir("tiny").ends_with("golden"));
         let err = default_scenes(&golden(), "nope").unwrap_err().to_string();

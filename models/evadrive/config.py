@@ -251,7 +251,10 @@ DEMO_CRITIC = {
     "points": [[u, v] for u in (-2.45, 0.0, 2.45) for v in (-1.0, 0.0, 1.0)]
               + [[u, 0.0] for u in (5.0, 8.0, 12.0, 16.0)],
 }
-DEMO = dataclasses.replace(DEMO_COARSE, d_image=32 + 12 * 64, critic=DEMO_CRITIC)
+# Format 2's steps (0, 1): with a critic that rates each candidate's own poses, a short step's
+# interpolated rewards only blur what it rated (models/eval/README.md, chosen on validation).
+DEMO = dataclasses.replace(DEMO_COARSE, d_image=32 + 12 * 64, critic=DEMO_CRITIC, elite_step=0.0,
+                           offspring_step=1.0)
 # The demo model fine-tuned on highway-env scenes (evadrive.train_highway, issue 18); same
 # shapes, format 2's loop (its closed-loop evaluation ran on it).
 HIGHWAY = dataclasses.replace(DEMO_COARSE, name="highway", elite_step=0.0, offspring_step=1.0)

@@ -21,7 +21,7 @@ def test_scene_file_matches_the_world():
     assert meta["config"] == "demo" and meta["split"] == "test" and len(rows) == int(meta["n_scenes"])
     for s in (0, 5):
         sc = labelled.generate(meta["split"], int(rows[s]["world_index"][0]))
-        f = features.encode(sc)
+        f = features.encode(sc, fine=True)          # the served demo reads the fine features
         for k in ("ego_status", "history", "image_features"):
             np.testing.assert_array_equal(rows[s][k], f[k])
         np.testing.assert_allclose(rows[s]["expert"], sc.expert, atol=1e-5)

@@ -128,7 +128,8 @@ fn golden_paper() {
 }
 
 /// The 100 held-out demo scenes (models/scenes/demo.safetensors), preset `balanced`, the
-/// manifest's default K and M.
+/// manifest's default K and M. The scenes carry the fine features (models/README.md §16); a
+/// coarse model reads each token's first `d_image` of them.
 fn held_out(m: &evadrive_engine::Manifest) -> Vec<SceneRequest> {
     use safetensors::SafeTensors;
     let bytes = std::fs::read(common::repo().join("models/scenes/demo.safetensors")).unwrap();
@@ -146,7 +147,13 @@ fn held_out(m: &evadrive_engine::Manifest) -> Vec<SceneRequest> {
         .map(|s| SceneRequest {
             ego_status: f32s(&format!("scene.{s}.ego_status")),
             history: f32s(&format!("scene.{s}.history")),
-            image_features: f32s(&format!("scene.{s}.image_features")),
+            image_features: {
+                let all = f32s(&format!("scene.{s}.image_features"));
+                let width = all.len() / m.n_image_tokens;
+                all.chunks_exact(width)
+                    .flat_map(|token| token[..m.d_image].to_vec())
+                    .collect()
+            },
             preference: w,
             iterations: m.default_iterations,
             guidance: m.default_guidance,
@@ -156,14 +163,21 @@ fn held_out(m: &evadrive_engine::Manifest) -> Vec<SceneRequest> {
 }
 
 /// How often bf16 answers float32's plan (and its index, and the same final front) on the
-/// held-out scenes.
+/// held-out scenes: the served gather demo (its gather branch runs in f32; measured 98/100
+/// plans within 0.25 m, index 96/100) and the coarse demo-v4 (98/100, index 94/100).
 #[test]
 fn held_out_agreement_with_f32() {
-    let f32_engine = Engine::load(common::model_dir("demo"), BackendKind::Cpu).unwrap();
+    for model in ["demo", "demo-v4"] {
+        agreement(model, 95);
+    }
+}
+
+fn agreement(model: &str, min_close: usize) {
+    let f32_engine = Engine::load(common::model_dir(model), BackendKind::Cpu).unwrap();
     let reqs = held_out(f32_engine.manifest());
     let want = f32_engine.plan_requests(&reqs).unwrap();
     for isa in kernels() {
-        let got = engine("demo", isa).plan_requests(&reqs).unwrap();
+        let got = engine(model, isa).plan_requests(&reqs).unwrap();
         let finals = got
             .iter()
             .zip(&want)
@@ -201,14 +215,14 @@ fn held_out_agreement_with_f32() {
             })
             .count();
         eprintln!(
-            "demo held-out, bf16 {}: final index as float32's in {finals}/100 scenes, last front \
+            "{model} held-out, bf16 {}: final index as float32's in {finals}/100 scenes, last front \
              in {fronts}/100; worst trajectory relative error where the index agrees {worst_traj:.1e}; \
              answer within 0.25 m of float32's in {close}/100",
             isa.label()
         );
         assert!(
-            close >= 95,
-            "{}: answer within 0.25 m of float32's in {close}/100",
+            close >= min_close,
+            "{model} {}: answer within 0.25 m of float32's in {close}/100",
             isa.label()
         );
     }
