@@ -51,7 +51,7 @@ def test_the_readme_curl_lines_work_as_written():
         assert meta["name"] == "evadrive" and meta["inputs"][0]["name"] == "ego_status"
         # The same request over gRPC.
         sent = json.loads(re.search(r"<<EOF\n(.*?)\nEOF", script, re.S).group(1)
-                          .replace("$(printf '0,%.0s' {1..1023})0", ",".join(["0"] * 1024)))
+                          .replace("$(printf '0,%.0s' {1..25599})0", ",".join(["0"] * 25600)))
         tensors = [(i["name"], np.array(i["data"], {"FP32": np.float32, "INT32": np.int32}[i["datatype"]])
                     .reshape(i["shape"]), i["datatype"]) for i in sent["inputs"]]
         want = grpc_answer(s, tensors)
