@@ -144,6 +144,8 @@ def run_episode(name: str, seed: int, driver: str = "model", planner=None, k: in
     speeds, plan_ms, encode_ms, step_ms, frames = [v0], [], [], [], []
     period = PERIOD
     misses, progress, offroad, goal = 0, 0.0, False, False
+    # a gather model (README §5b) reads the fine features; the highway model the coarse ones
+    fine = driver in ("model", "demo") and planner.info().d_image == features.D_FINE
     t_ep = time.perf_counter()
     for step in range(n_steps):
         t = step * period
@@ -154,7 +156,7 @@ def run_episode(name: str, seed: int, driver: str = "model", planner=None, k: in
         tangent = np.array([np.cos(hr), np.sin(hr)])
         action = np.zeros(2)
         if driver in ("model", "demo"):
-            f = features.encode(scene)
+            f = features.encode(scene, fine=fine)
             t1 = time.perf_counter()
             plan = planner.plan(f["ego_status"], f["history"], f["image_features"], iterations=k,
                                 seed=int(seed) * 1000 + step, preset=preset)
