@@ -1,13 +1,14 @@
 """The loop's measured claims, guarded in CI through the real server on the demo model, over
 fixed subsets of held-out scenes and fixed seeds (models/eval/README.md, "CI guard"):
-- K = 2 beats K = 1 (issue 12), on exactly the evaluation's 1000 test worlds x seeds 1, 2, 3:
-  models/eval/EVAL.md measured +0.0039 [+0.0013, +0.0066] there with format 3's steps
-  (models/README.md §6 step 2); the test asserts half of that margin;
+- the gather critic picks well and K = 2 beats K = 1 (issues 12, 34), on exactly the
+  evaluation's 1000 test worlds x seeds 1, 2, 3: models/eval/EVAL.md measured PDMS 0.935 at
+  K = 2 (issue 34's target 0.92; the pooled critic's demo-v4 0.854) and K = 2 - K = 1
+  +0.0036 [+0.0012, +0.0062] there; the test asserts the target and half of that margin;
 - the elitist loop at the default K beats the paper's literal loop on the same weights;
 - the aggressive preset makes more progress than the conservative one, which collides less.
 The last two thresholds are half of the margins measured on test worlds 0..199 with seed 11 and
-the committed demo model (printed by `pytest -s`): +0.0069, +0.1383 and +0.0700 with the steps
-(+0.0096, +0.1394 and +0.0575 without them, stop 24)."""
+the committed demo model (printed by `pytest -s`): +0.0673, +0.0302 and +0.0075 (the coarse
+demo-v4 with its steps: +0.0069, +0.1383 and +0.0700)."""
 import json
 import shutil
 
@@ -18,12 +19,13 @@ from harness import ROOT, Server
 SCENES = 200          # test-split worlds 0..199
 SEED = 11
 # measured on this subset with the committed demo model: see the module docstring
-ELITIST_MINUS_PAPER_PDMS = 0.5 * 0.0069
-AGGRESSIVE_MINUS_CONSERVATIVE_EP = 0.5 * 0.1383
-CONSERVATIVE_MINUS_AGGRESSIVE_NC = 0.5 * 0.0700
+ELITIST_MINUS_PAPER_PDMS = 0.5 * 0.0673
+AGGRESSIVE_MINUS_CONSERVATIVE_EP = 0.5 * 0.0302
+CONSERVATIVE_MINUS_AGGRESSIVE_NC = 0.5 * 0.0075
 # the evaluation's subset and its measured K = 2 - K = 1 (models/eval/results.json)
 EVAL_SCENES, EVAL_SEEDS = 1000, (1, 2, 3)
-K2_MINUS_K1_PDMS = 0.5 * 0.0039
+K2_MINUS_K1_PDMS = 0.5 * 0.0036
+PDMS_AT_K2 = 0.92            # issue 34's target for the critic's pick (measured 0.935)
 
 
 def run(model, jobs, items):
@@ -75,5 +77,9 @@ def test_k2_beats_k1_on_the_evaluation_subset():
                    - ev._score1(sc, plans[(i, s, "balanced", 1)].trajectory)["PDMS"] for s in EVAL_SEEDS]
                   for i, (sc, _) in enumerate(items)])
     mean, lo, hi = ev.paired_ci(d, np.zeros_like(d))
-    print(f"\nK=2 - K=1 PDMS {mean:+.4f} [{lo:+.4f}, {hi:+.4f}] ({EVAL_SCENES} scenes x seeds {EVAL_SEEDS})")
+    k2 = np.mean([ev._score1(sc, plans[(i, s, "balanced", 2)].trajectory)["PDMS"]
+                  for i, (sc, _) in enumerate(items) for s in EVAL_SEEDS])
+    print(f"\nK=2 PDMS {k2:.4f}; K=2 - K=1 PDMS {mean:+.4f} [{lo:+.4f}, {hi:+.4f}] "
+          f"({EVAL_SCENES} scenes x seeds {EVAL_SEEDS})")
+    assert k2 > PDMS_AT_K2, k2
     assert mean > K2_MINUS_K1_PDMS and lo > 0, (mean, lo, hi)
