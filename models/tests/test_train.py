@@ -8,7 +8,7 @@ from evadrive import export, train
 
 
 def test_train_then_finetune(tmp_path):
-    common = ["--config", "demo", "--train", "24", "--val", "6", "--steps", "2", "--batch", "6",
+    common = ["--config", "demo-coarse", "--train", "24", "--val", "6", "--steps", "2", "--batch", "6",
               "--cycle", "1", "--threads", "1", "--workers", "1", "--cache", str(tmp_path / "cache")]
     out, logs = tmp_path / "m", tmp_path / "logs"
     train.main(common + ["--epochs", "3", "--stop-after", "2", "--out", str(out), "--log-dir", str(logs)])
@@ -66,3 +66,29 @@ def test_dagger_cache_is_named_by_the_driving_models_weights(tmp_path):
     assert key[0] == key[1] and key[0] != key[2]
     assert export.content_version(a) in key[0].name
     assert train.cache_path("train", 6000, tmp_path, "highway") != key[0]    # IDM/MOBIL-driven scenes
+
+
+def test_train_critic_keeps_the_actor_and_trains_the_gather_critic(tmp_path):
+    """Stage 4 at toy size (README §17): the coarse actor widened with zero columns, the
+    critic trained on both passes' loop candidates, a format-4 model that loads."""
+    import numpy as np
+    from conftest import MODELS
+    from evadrive import train_critic
+    out, logs = tmp_path / "m", tmp_path / "logs"
+    train_critic.main(["--init", str(MODELS / "demo-v4"), "--out", str(out), "--train", "8", "--val", "4",
+                       "--epochs", "1", "--epochs2", "1", "--cache", str(tmp_path / "cache"),
+                       "--log-dir", str(logs)])
+    actor, critic, cfg = export.load(out)
+    coarse, pooled, _ = export.load(MODELS / "demo-v4")
+    assert cfg.gather and cfg.format_version == 4 and cfg.d_image == 800
+    for k, v in coarse.state_dict().items():
+        w = actor.state_dict()[k]
+        if k == "image_proj.weight":
+            assert torch.equal(w[:, :32], v) and not w[:, 32:].any()
+        else:
+            assert torch.equal(w, v), k
+    assert not torch.equal(critic.state_dict()["mlp.0.weight"], pooled.state_dict()["mlp.0.weight"])
+    rows = list(csv.DictReader(open(logs / "demo_critic_log.csv")))
+    assert [r["pass"] for r in rows] == ["pass1", "pass2"]
+    assert all(np.isfinite(float(r["auc_r1_NC"])) or r["auc_r1_NC"] == "nan" for r in rows)
+    assert (logs / "demo_critic_curve.png").is_file()
