@@ -240,3 +240,34 @@ impl Args {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    #[test]
+    fn slow_client_limits_have_their_defaults_and_refuse_zero() {
+        let l = super::Args::parse_from(["evadrive-server"]).listen_limits();
+        let secs = |d: std::time::Duration| d.as_secs();
+        assert_eq!(
+            (
+                l.max_connections,
+                secs(l.header_timeout),
+                secs(l.body_timeout),
+                secs(l.idle_timeout)
+            ),
+            (2048, 10, 30, 75)
+        );
+        for flag in [
+            "--max-connections",
+            "--header-timeout-s",
+            "--body-timeout-s",
+            "--idle-timeout-s",
+        ] {
+            assert!(
+                super::Args::try_parse_from(["evadrive-server", flag, "0"]).is_err(),
+                "{flag} 0 must be refused"
+            );
+        }
+    }
+}
