@@ -33,13 +33,15 @@ def test_embedded_default_model_needs_no_files():
     try:
         info = s.planner.ModelInfo(planner_pb2.ModelInfoRequest())
         assert info.name == "demo" and info.n_poses == 8 and info.n_candidates == 20
-        # a format-3 manifest: its version covers the weights and the loop's steps, computed
-        # alike by the server and the Python package (models/README.md §8)
+        # a format-4 manifest (the gather critic): its version covers the weights, the loop's
+        # steps and the critic's declaration, computed alike by the server and the Python
+        # package (models/README.md §8)
         from evadrive.export import content_version
         from harness import ROOT
         assert info.model_version == content_version(ROOT / "models" / "demo")
-        assert info.model_version != content_version(ROOT / "models" / "demo-v3")   # same weights
-        assert (info.format_version, info.elite_step, info.offspring_step) == (3, 0.15, 0.15)
+        assert info.model_version != content_version(ROOT / "models" / "demo-v4")
+        assert (info.format_version, info.elite_step, info.offspring_step) == (4, 0.0, 1.0)
+        assert (info.n_image_tokens, info.d_image) == (32, 800)
         ego, hist, img = scene_arrays(demo_scenes(), 0)
         assert len(s.planner.Plan(request(ego, hist, img)).trajectory.poses) == 8
     finally:
