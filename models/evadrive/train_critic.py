@@ -17,14 +17,13 @@ import argparse
 import csv
 import dataclasses
 import math
-import pickle
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from . import export, features, labelled, scorer
+from . import export, scorer
 from .actor import Actor
 from .config import CONFIGS, PRESETS
 from .critic import Critic
@@ -37,25 +36,10 @@ K_TRAIN = 4
 LIST_T = 0.05
 
 
-def _world(args):
-    split, i = args
-    sc = labelled.generate(split, i)
-    return sc, features.encode(sc, fine=True)
-
-
 def worlds(split: str, n: int, cache: Path, workers: int = 2):
-    """World scenes 0..n-1 of split with their fine features, cached as a pickle."""
-    path = cache / f"fine_{split}_{n}_v1.pkl"
-    if path.is_file():
-        return pickle.loads(path.read_bytes())
-    from multiprocessing import Pool
-    with Pool(workers) as pool:
-        out = pool.map(_world, [(split, i) for i in range(n)], chunksize=8)
-    cache.mkdir(parents=True, exist_ok=True)
-    part = path.with_name(path.name + ".part")
-    part.write_bytes(pickle.dumps(out))
-    part.replace(path)
-    return out
+    """World scenes 0..n-1 of split with their fine features (the evaluation's cache)."""
+    from .evaluate import held_out
+    return held_out(n, split, workers, cache)
 
 
 def preferences(n: int, seed: int) -> np.ndarray:
