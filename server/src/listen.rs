@@ -48,8 +48,8 @@ use crate::metrics::Metrics;
 
 type BoxError = Box<dyn std::error::Error + Send + Sync>;
 
-/// The `listener` label values.
-pub const LISTENERS: [&str; 3] = ["grpc", "http", "metrics"];
+/// The `listener` label values (the metrics own them, so metrics.rs needs nothing of this file).
+pub use crate::metrics::LISTENERS;
 
 /// The slow-client limits of one listener.
 #[derive(Clone, Copy, Debug)]

@@ -4,6 +4,9 @@ use prometheus::{
     IntGaugeVec, Opts, Registry, TextEncoder,
 };
 
+/// The `listener` label values of the connection metrics (listen.rs serves one of each).
+pub const LISTENERS: [&str; 3] = ["grpc", "http", "metrics"];
+
 pub struct Metrics {
     pub registry: Registry,
     pub request_duration: HistogramVec,
@@ -167,7 +170,7 @@ impl Metrics {
             "Connections closed by a slow-client limit (limit: header, body, idle).",
             &["listener", "limit"],
         );
-        for listener in crate::listen::LISTENERS {
+        for listener in LISTENERS {
             open_connections.with_label_values(&[listener]);
             refused_connections.with_label_values(&[listener]);
             for limit in ["header", "body", "idle"] {

@@ -53,7 +53,13 @@ fn args() -> Args {
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
-        let v = it.next().unwrap_or_else(|| panic!("{flag} needs a value"));
+        if flag == "--help" || flag == "-h" {
+            print!("{USAGE}");
+            std::process::exit(0);
+        }
+        let v = it
+            .next()
+            .unwrap_or_else(|| usage_error(&format!("{flag} needs a value")));
         match flag.as_str() {
             "--model" => a.model = v,
             "--batches" => a.batches = list(&v),
@@ -69,10 +75,24 @@ fn args() -> Args {
                     .map(|x| x.parse().expect("f32 or bf16"))
                     .collect()
             }
-            f => panic!("unknown flag {f}"),
+            f => usage_error(&format!("unknown flag {f}")),
         }
     }
     a
+}
+
+const USAGE: &str =
+    "engine-bench: per-scene planning time of the CPU backend, its GFLOP/s and its \
+share of faer's GEMM rate measured in the same run
+
+usage: engine-bench [--model DIR (models/paper)] [--batches 1,8,32] [--iterations 1,2,3,4]
+                    [--min-time 0.5] [--sweeps 2] [--precision f32,bf16] [--json OUT]
+                    [--torch TORCH.json ...] [--markdown BENCH.md]
+";
+
+fn usage_error(msg: &str) -> ! {
+    eprint!("engine-bench: {msg}\n\n{USAGE}");
+    std::process::exit(2)
 }
 
 fn cpu_model() -> String {

@@ -50,6 +50,19 @@ fn time_it(min_time: f64, mut f: impl FnMut()) -> f64 {
     best
 }
 
+const USAGE: &str = "gpu-bench: per-scene planning time of the wgpu backend against the adapter's \
+GEMM rate (and the CPU backend with --cpu)
+
+usage: gpu-bench [--model DIR (models/paper)] [--batches 1,8,32,64,128,256] [--iterations 1,2,3,4]
+                 [--min-time 1.0] [--markdown OUT] [--cpu] [--host | --host-compute]
+                 [--allow-software]
+";
+
+fn usage_error(msg: &str) -> ! {
+    eprint!("gpu-bench: {msg}\n\n{USAGE}");
+    std::process::exit(2)
+}
+
 fn main() {
     let (mut model_dir, mut batches, mut ks) = (
         "models/paper".to_string(),
@@ -62,6 +75,10 @@ fn main() {
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
         match flag.as_str() {
+            "--help" | "-h" => {
+                print!("{USAGE}");
+                std::process::exit(0);
+            }
             "--cpu" => cpu = true,
             "--host" => host = Some(false),
             "--host-compute" => host = Some(true),
@@ -74,14 +91,16 @@ fn main() {
         ) {
             continue;
         }
-        let v = it.next().unwrap_or_else(|| panic!("{flag} needs a value"));
+        let v = it
+            .next()
+            .unwrap_or_else(|| usage_error(&format!("{flag} needs a value")));
         match flag.as_str() {
             "--model" => model_dir = v,
             "--batches" => batches = list(&v),
             "--iterations" => ks = list(&v),
             "--min-time" => min_time = v.parse().unwrap(),
             "--markdown" => markdown = Some(v),
-            f => panic!("unknown flag {f}"),
+            f => usage_error(&format!("unknown flag {f}")),
         }
     }
     let model = Model::load(&model_dir).expect("model");
