@@ -90,5 +90,7 @@ def test_train_critic_keeps_the_actor_and_trains_the_gather_critic(tmp_path):
     assert not torch.equal(critic.state_dict()["mlp.0.weight"], pooled.state_dict()["mlp.0.weight"])
     rows = list(csv.DictReader(open(logs / "demo_critic_log.csv")))
     assert [r["pass"] for r in rows] == ["pass1", "pass2"]
-    assert all(np.isfinite(float(r["auc_r1_NC"])) or r["auc_r1_NC"] == "nan" for r in rows)
+    for r in rows:              # an AUC, or NaN where a toy validation set has one class only
+        auc = float(r["auc_r1_NC"])
+        assert np.isnan(auc) or 0.0 <= auc <= 1.0, auc
     assert (logs / "demo_critic_curve.png").is_file()
