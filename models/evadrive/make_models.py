@@ -1,38 +1,5 @@
-"""`python -m evadrive.make_models [--out models]` regenerates models/tiny, models/paper and
-models/stepped.
-
-Weights come from numpy generators seeded per tensor name (weights.py), never from torch, so
-the folders are bit-identical on every run.
-"""
-from __future__ import annotations
-
-import argparse
-from pathlib import Path
-
-from .config import CONFIGS, RANDOM_CONFIGS
-from .export import save_state
-from .weights import random_state
-
-ROOT = Path(__file__).resolve().parent.parent   # the models/ folder
-
-
-def make(name: str, out: Path) -> Path:
-    from .actor import Actor
-    from .critic import Critic
-    cfg = CONFIGS[name]
-    folder = out / name
-    save_state(random_state(Actor(cfg), cfg), random_state(Critic(cfg), cfg), cfg, folder)
-    return folder
-
-
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--out", type=Path, default=ROOT)
-    ap.add_argument("configs", nargs="*", default=list(RANDOM_CONFIGS))
-    args = ap.parse_args(argv)
-    for name in args.configs:
-        print(make(name, args.out))
-
+"""`python -m evadrive.make_models`: the random-weight models (evadrive.golden.make_models)."""
+from evadrive.golden.make_models import main
 
 if __name__ == "__main__":
     main()

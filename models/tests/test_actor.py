@@ -4,10 +4,10 @@ import pytest
 
 import torch  # noqa: E402  (a required dependency: missing it must fail, not skip)
 
-from evadrive.actor import Actor  # noqa: E402
-from evadrive.config import PAPER, TINY  # noqa: E402
-from evadrive.critic import Critic  # noqa: E402
-from evadrive.export import load  # noqa: E402
+from evadrive.contract.actor import Actor  # noqa: E402
+from evadrive.contract.config import PAPER, TINY  # noqa: E402
+from evadrive.contract.critic import Critic  # noqa: E402
+from evadrive.contract.export import load  # noqa: E402
 from conftest import MODELS  # noqa: E402
 
 

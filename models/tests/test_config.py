@@ -4,8 +4,8 @@ import json
 import numpy as np
 import pytest
 
-from evadrive import config
-from evadrive.config import CONFIGS, PAPER, TINY, Config
+from evadrive.contract import config
+from evadrive.contract.config import CONFIGS, PAPER, TINY, Config
 
 
 def test_sizes():

@@ -7,9 +7,11 @@ import numpy as np
 import pytest
 import torch
 
-from evadrive import critic as critic_mod
-from evadrive import export, features, labelled
-from evadrive.config import CONFIGS, Config
+from evadrive.contract import critic as critic_mod
+from evadrive.contract import export
+from evadrive.world import features
+from evadrive.world import labelled
+from evadrive.contract.config import CONFIGS, Config
 from conftest import MODELS
 
 

@@ -7,10 +7,14 @@ import numpy as np
 import torch  # noqa: E402  (a required dependency: missing it must fail, not skip)
 import scipy  # noqa: E402,F401  (required, see models/requirements.txt)
 
-from evadrive import export, features, labelled, scenes, scorer  # noqa: E402
-from evadrive.config import DEMO, PRESETS  # noqa: E402
-from evadrive.planner import Request, plan  # noqa: E402
-from evadrive.expert import constant_velocity  # noqa: E402
+from evadrive.contract import export  # noqa: E402
+from evadrive.world import features
+from evadrive.world import labelled
+from evadrive.world import scenes
+from evadrive.world import scorer
+from evadrive.contract.config import DEMO, PRESETS  # noqa: E402
+from evadrive.contract.planner import Request, plan  # noqa: E402
+from evadrive.world.expert import constant_velocity  # noqa: E402
 
 MODELS = Path(__file__).resolve().parents[1]
 N_SCENES = 100          # all held-out scenes (~4 s)

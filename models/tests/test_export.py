@@ -7,9 +7,10 @@ import pytest
 
 import torch  # noqa: E402  (a required dependency: missing it must fail, not skip)
 
-from evadrive import export, st_io  # noqa: E402
-from evadrive.export import ModelFormatError, load, save  # noqa: E402
-from evadrive.readme import README, render  # noqa: E402
+from evadrive.contract import export  # noqa: E402
+from evadrive.contract import st_io
+from evadrive.contract.export import ModelFormatError, load, save  # noqa: E402
+from evadrive.golden.readme import README, render  # noqa: E402
 from conftest import MODELS  # noqa: E402
 
 
@@ -123,7 +124,7 @@ def test_content_version_covers_the_steps_of_a_format_3_manifest(tmp_path):
     a format-2 manifest's version is its weights' alone (every earlier version stands)."""
     import json
     import shutil
-    from evadrive.export import content_version
+    from evadrive.contract.export import content_version
     a, b = tmp_path / "a", tmp_path / "b"
     shutil.copytree(MODELS / "stepped", a)
     shutil.copytree(MODELS / "stepped", b)

@@ -6,8 +6,8 @@ import pytest
 
 import torch  # noqa: E402  (a required dependency: missing it must fail, not skip)
 
-from evadrive import golden  # noqa: E402
-from evadrive.make_models import make  # noqa: E402
+from evadrive.golden import vectors as golden  # noqa: E402
+from evadrive.golden.make_models import make  # noqa: E402
 from conftest import MODELS  # noqa: E402
 
 

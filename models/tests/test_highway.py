@@ -9,7 +9,12 @@ import pytest
 
 pytest.importorskip("highway_env")
 
-from evadrive import closed_loop, features, highway, reproducible  # noqa: E402
+from evadrive.highway import closed_loop  # noqa: E402
+from evadrive.world import features
+from evadrive.highway import adapter, episode
+from evadrive.highway import env as highway
+from evadrive.train import reproducible
+from evadrive.world.world import TIME_GRID
 
 
 def test_frame_round_trip_and_mirror():
@@ -26,7 +31,7 @@ def test_frame_round_trip_and_mirror():
 def test_scene_shapes(name):
     env = highway.make_env(name)
     env.reset(seed=closed_loop.EVAL_SEED0)
-    ad = highway.Adapter(env, name)
+    ad = adapter.Adapter(env, name)
     ad.reset()
     f = features.encode(ad.scene())
     assert f["ego_status"].shape == (8,) and f["history"].shape == (4, 3) and f["image_features"].shape == (32, 32)
@@ -60,7 +65,7 @@ def test_highway_raster_puts_the_road_where_the_simulator_has_it():
     env = highway.make_env("highway")
     env.reset(seed=closed_loop.EVAL_SEED0)
     lane = env.unwrapped.vehicle.lane_index[2]    # 0 is the leftmost of the 4 lanes (4 m wide)
-    ad = highway.Adapter(env, "highway")
+    ad = adapter.Adapter(env, "highway")
     ad.reset()
     raster = features.bev(ad.scene())            # [C, x, y], y from the right (-16 m) to the left
     drivable = raster[0].mean(0)
@@ -81,10 +86,11 @@ def test_training_scenes_carry_the_simulators_own_future():
     """highway_data: an agent's recorded future 1 s after one scene is where the next scene (1 s
     later, same episode) finds some agent now, to float precision; and the futures are not
     constant-velocity lines (some agents accelerate or turn: second differences are not 0)."""
-    from evadrive import highway_data, scorer
+    from evadrive.highway import data as highway_data
+    from evadrive.world import scorer
     scenes = highway_data.episode("train", 0)            # a highway episode, IDM/MOBIL ego
     assert len(scenes) >= 10 and highway_data.EVERY == 5 and highway.POLICY_HZ == 5
-    i1 = int(np.searchsorted(highway.world.TIME_GRID, 1.0))
+    i1 = int(np.searchsorted(TIME_GRID, 1.0))
     matched, moved, total = 0, 0, 0
     for a, b in zip(scenes[:-1], scenes[1:]):
         fut = _world(a, a.agents[:, i1])                  # [A, 3] at +1 s, highway-env frame
@@ -108,7 +114,8 @@ def test_dagger_scenes_are_the_models_own_states():
     """highway_data with a model (DAgger): the model drives, so the ego's states are not the
     IDM/MOBIL ego's of the same seed; each scene still carries the expert's label and the inputs
     inference would see, and the model's own plan from the first scene is what drove it."""
-    from evadrive import highway_data, scorer
+    from evadrive.highway import data as highway_data
+    from evadrive.world import scorer
     from conftest import MODELS
     j = 1                                                 # a merge episode, seed 2 000 001
     own = highway_data.episode("dagger", j, str(MODELS / "highway"))
@@ -131,23 +138,23 @@ def _plan(speeds):
 
 def test_tracker_follows_the_plans_speed_previewed():
     fr = highway.Frame(0.0, 0.0, 0.0)
-    tr = closed_loop.Tracker()
+    tr = episode.Tracker()
     tr.set_plan(fr.to_world(_plan([20.0] * 8)), 0.0)
     assert tr.action(fr, 10.0, 0.0)[0] > 0.5                  # too slow: accelerate
-    tr = closed_loop.Tracker()
+    tr = episode.Tracker()
     tr.set_plan(fr.to_world(_plan([10.0] * 8)), 0.0)
     assert tr.action(fr, 20.0, 0.0)[0] < -0.5                 # too fast: brake
     # a plan that starts above the current speed but slows down within its first second:
     # the preview brakes (following the first half second alone would accelerate, and again
     # at the next plan: the closed loop's runaway)
-    tr = closed_loop.Tracker()
+    tr = episode.Tracker()
     tr.set_plan(fr.to_world(_plan([31.0, 24.0] + [20.0] * 6)), 0.0)
     assert tr.action(fr, 30.0, 0.0)[0] < 0.0
     # a plan that brakes at 4 m/s^2 from the current speed is executed at that rate, not at half
     # of it (the previous reference, the mean speed over the next second, rear-ended slower leads)
-    tr = closed_loop.Tracker()
+    tr = episode.Tracker()
     tr.set_plan(fr.to_world(_plan([29.0 - 2.0 * i for i in range(8)])), 0.0)
-    assert abs(tr.action(fr, 30.0, 0.0)[0] * closed_loop.A_MAX + 4.0) < 0.2
+    assert abs(tr.action(fr, 30.0, 0.0)[0] * episode.A_MAX + 4.0) < 0.2
     tr.set_plan(fr.to_world(_plan([20.0] * 8)), 0.0)
     assert abs(tr.action(fr, 20.0, 0.0)[1]) < 1e-9            # straight plan: no steering
 
@@ -155,7 +162,7 @@ def test_tracker_follows_the_plans_speed_previewed():
 def test_report_is_written_from_the_json_alone(tmp_path):
     """closed_loop_report needs only closed_loop.json: settings, seeds and step period are in it;
     a paired difference of identical episodes is exactly zero."""
-    from evadrive import closed_loop_report as report
+    from evadrive.highway import report
 
     def ep(seed, speed, crash, plan=True):
         return {"seed": seed, "collision": crash, "offroad": 0.0, "route_completion": 0.5, "mean_speed": speed,
@@ -208,8 +215,8 @@ def _straight_env():
 def test_lane_rollout_keeps_a_lane_follower_on_its_constant_velocity_line():
     net, lane = _straight_env()
     p, h, v = lane.position(100.0, 0.0), lane.heading_at(100.0), 22.0
-    out = highway.lane_rollout(net, p, h, v, highway.TIME_GRID)
-    cv = p[None] + highway.TIME_GRID[:, None] * v * np.array([np.cos(h), np.sin(h)])
+    out = adapter.lane_rollout(net, p, h, v, TIME_GRID)
+    cv = p[None] + TIME_GRID[:, None] * v * np.array([np.cos(h), np.sin(h)])
     assert np.allclose(out[:, :2], cv, atol=1e-6) and np.allclose(out[:, 2], h)
 
 
@@ -219,12 +226,12 @@ def test_lane_rollout_brings_an_aborted_lane_change_back_into_its_lane():
     net, lane = _straight_env()
     back = 0.1                                             # rad towards the lane's centre
     p, h, v = lane.position(100.0, -1.5), lane.heading_at(100.0) + back, 18.0
-    out = highway.lane_rollout(net, p, h, v, highway.TIME_GRID)
+    out = adapter.lane_rollout(net, p, h, v, TIME_GRID)
     assert np.allclose(out[0], [p[0], p[1], h])
     lat = np.array([lane.local_coordinates(q)[1] for q in out[:, :2]])
     assert np.all(np.abs(lat[1:]) < 1.5) and abs(lat[-1]) < 0.05 and np.all(np.diff(lat) > 0)
-    i2 = int(np.argmin(np.abs(highway.TIME_GRID - 2.0)))
-    cv_lat = -1.5 + v * np.sin(back) * highway.TIME_GRID[i2]
+    i2 = int(np.argmin(np.abs(TIME_GRID - 2.0)))
+    cv_lat = -1.5 + v * np.sin(back) * TIME_GRID[i2]
     assert cv_lat > lane.width_at(0.0) / 2
 
 
@@ -232,7 +239,7 @@ def test_lane_rollout_takes_the_lane_a_car_heads_for_and_follows_the_ring():
     net, lane = _straight_env()
     # heading firmly into the next lane: predicted there (a lane change it has begun)
     p, h = lane.position(100.0, 1.0), lane.heading_at(100.0) + 0.25
-    out = highway.lane_rollout(net, p, h, 20.0, highway.TIME_GRID)
+    out = adapter.lane_rollout(net, p, h, 20.0, TIME_GRID)
     side = net.get_lane(("0", "1", 2))
     assert abs(side.local_coordinates(out[-1, :2])[1]) < 0.1
     # on the roundabout's ring the roll-out stays on some lane of the ring (constant velocity
@@ -242,7 +249,7 @@ def test_lane_rollout_takes_the_lane_a_car_heads_for_and_follows_the_ring():
     net = env.unwrapped.road.network
     ring = net.get_lane(("se", "ex", 0))
     q = ring.position(5.0, 0.0)
-    out = highway.lane_rollout(net, q, ring.heading_at(5.0), 8.0, highway.TIME_GRID)
+    out = adapter.lane_rollout(net, q, ring.heading_at(5.0), 8.0, TIME_GRID)
     dist = [min(net.get_lane(net.get_closest_lane_index(x)).distance(x), 9.9) for x in out[:, :2]]
     assert max(dist) < 0.6
 
@@ -261,7 +268,10 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
     v6 recipe (v8's branch): stages 6-7 go on from stage 4, and --out is stage 5's actor with
     the last stage's critic. With the selection, the last stage runs once per safety weight from
     the same stage-6 model, and --out holds the critic of the candidate highway_select chose."""
-    from evadrive import highway_select, train, train_highway
+    from evadrive.highway import select as highway_select
+    from evadrive.train import apo as train
+    from evadrive.train import data
+    from evadrive.train import highway_chain as train_highway
 
     calls, tuned = [], []
 
@@ -296,7 +306,7 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
         def join(self):
             lane.append(("joined", len(calls)))
 
-    monkeypatch.setattr(train, "dataset", fake_dataset)
+    monkeypatch.setattr(data, "dataset", fake_dataset)
     monkeypatch.setattr(train_highway, "prefetch_lane_scenes", lambda cache: lane.append((cache, len(calls))) or Prefetch())
     monkeypatch.delenv("EVADRIVE_HIGHWAY_PREDICTION", raising=False)
     logs, out = tmp_path / "logs", tmp_path / "out"
@@ -369,7 +379,9 @@ def test_stage_4s_scenes_made_ahead_are_those_stage_4_makes(monkeypatch, tmp_pat
     """train_highway's prefetch (a spawned process running `scenes` with one worker, on the lane
     roll-out's inputs) gives stage 4 the cache file that stage 4's own train.dataset call (two
     workers) reads, with the same scenes: episodes are made in seed order whatever the workers."""
-    from evadrive import train, train_highway
+    from evadrive.train import apo as train
+    from evadrive.train import data
+    from evadrive.train import highway_chain as train_highway
     n = 12
     monkeypatch.setattr(train_highway, "COMMON", ["--train", str(n), "--val", "3"])   # passed to the child
     monkeypatch.setenv("EVADRIVE_HIGHWAY_PREDICTION", "cv")        # the parent's, as during stage 1
@@ -378,8 +390,8 @@ def test_stage_4s_scenes_made_ahead_are_those_stage_4_makes(monkeypatch, tmp_pat
     assert proc.exitcode == 0
     monkeypatch.setenv("EVADRIVE_HIGHWAY_PREDICTION", "lane")      # as stage 4 runs
     assert sorted(f.name for f in (tmp_path / "one").iterdir()) == [
-        train.cache_path("train", n, tmp_path, "highway").name, train.cache_path("val", 3, tmp_path, "highway").name]
-    (_, one), (_, two) = (train.dataset("train", n, w, tmp_path / d, "highway") for w, d in ((1, "one"), (2, "two")))
+        data.cache_path("train", n, tmp_path, "highway").name, data.cache_path("val", 3, tmp_path, "highway").name]
+    (_, one), (_, two) = (data.dataset("train", n, w, tmp_path / d, "highway") for w, d in ((1, "one"), (2, "two")))
     assert sorted(one) == sorted(two)
     for k in one:
         np.testing.assert_array_equal(one[k], two[k], err_msg=k)
@@ -413,7 +425,9 @@ def test_an_intersection_episode_leaves_the_other_scenarios_traffic_as_highway_e
 def test_train_highway_without_the_server_fails_before_training(monkeypatch, tmp_path):
     """The search serves its candidates with the release binary: a missing binary stops the
     command at once, not after an hour of training."""
-    from evadrive import train, train_highway
+    from evadrive.train import apo as train
+    from evadrive.train import data
+    from evadrive.train import highway_chain as train_highway
 
     calls = []
     monkeypatch.setattr(train, "main", lambda argv: calls.append(argv))

@@ -1,7 +1,7 @@
 """The highway chain's closed-loop choice among its last-stage candidates (highway_select)."""
 import pytest
 
-from evadrive import highway_select as hs
+from evadrive.highway import select as hs
 
 
 def _eps(collisions, speeds):
@@ -42,7 +42,8 @@ def test_search_doubles_the_weight_on_collisions_halves_it_on_slowness_and_stops
 
 def test_tuning_episodes_use_their_own_seeds():
     pytest.importorskip("highway_env")
-    from evadrive import closed_loop, highway_data
+    from evadrive.highway import closed_loop
+    from evadrive.highway import data as highway_data
     seed0 = highway_data.SEED0["tune"]
     assert max(highway_data.SEED0.values()) == seed0 < closed_loop.EVAL_SEED0
     _, _, eps, _ = closed_loop._run_setting(("merge", "IDM/MOBIL", 1, {}, seed0))

@@ -4,7 +4,8 @@ import sys
 
 import numpy as np
 
-from evadrive import pareto, rng
+from evadrive.contract import pareto
+from evadrive.contract import rng
 
 from pymoo.operators.survival.rank_and_crowding.metrics import (  # noqa: E402
     FunctionalDiversity, calc_crowding_distance)
@@ -119,6 +120,6 @@ def test_tie_flags():
 
 
 def test_numpy_modules_do_not_import_torch():
-    code = "import sys, evadrive.pareto, evadrive.rng, evadrive.config, evadrive.st_io; " \
-           "sys.exit(sys.modules.get('torch') is not None)"
+    code = ("import sys, evadrive.contract.pareto, evadrive.contract.rng, evadrive.contract.config, "
+            "evadrive.contract.st_io; sys.exit(sys.modules.get('torch') is not None)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0

@@ -4,9 +4,10 @@ import pytest
 
 import torch  # noqa: E402  (a required dependency: missing it must fail, not skip)
 
-from evadrive import golden, pareto  # noqa: E402
-from evadrive.export import load  # noqa: E402
-from evadrive.planner import Request, plan  # noqa: E402
+from evadrive.golden import vectors as golden  # noqa: E402
+from evadrive.contract import pareto
+from evadrive.contract.export import load  # noqa: E402
+from evadrive.contract.planner import Request, plan  # noqa: E402
 from conftest import MODELS  # noqa: E402
 
 
@@ -119,7 +120,7 @@ def test_rejects_bad_requests(model):
 
 def test_refined_slots_name_each_slots_anchor(model):
     """evaluate.refined_slots (the refinement table's pairing) matches the anchors the loop fed."""
-    from evadrive.evaluate import refined_slots
+    from evadrive.evaluate.run import refined_slots
     actor, critic, cfg = model
     for q, res in zip(requests(cfg), plan(actor, critic, requests(cfg))):
         for prev, cur in zip(res.rounds, res.rounds[1:]):

@@ -6,11 +6,11 @@ import subprocess
 import sys
 from pathlib import Path
 
-from evadrive import reproducible
+from evadrive.train import reproducible
 
 PROBE = """
 import json, sys
-from evadrive import reproducible
+from evadrive.train import reproducible
 reproducible.ensure("probe_pins")
 import numpy, torch
 from numpy._core._multiarray_umath import __cpu_features__ as f

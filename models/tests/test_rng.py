@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from evadrive import rng
+from evadrive.contract import rng
 
 # Random123's kat_vectors for philox4x32_10
 KAT = [

@@ -4,8 +4,11 @@ import pytest
 
 import scipy  # noqa: E402,F401  (required, see models/requirements.txt)
 
-from evadrive import expert, features, labelled, scorer  # noqa: E402
-from evadrive.world import TIME_GRID, Scene  # noqa: E402
+from evadrive.world import expert  # noqa: E402
+from evadrive.world import features
+from evadrive.world import labelled
+from evadrive.world import scorer
+from evadrive.world.world import TIME_GRID, Scene  # noqa: E402
 
 T = 0.5 * np.arange(1, 9)
 
@@ -188,7 +191,7 @@ def test_features_fixed_projection():
 def test_boxes_overlap_is_the_separating_axis_test_on_every_pair():
     """The circumcircle prefilter only skips pairs the full test finds apart: random boxes, many
     of them touching (a corner on an edge, shared edges), broadcast as the scorer does."""
-    from evadrive.world import box_corners, boxes_overlap, separating_axes_overlap
+    from evadrive.world.world import box_corners, boxes_overlap, separating_axes_overlap
     g = np.random.default_rng(0)
     ego = box_corners(np.c_[g.uniform(-30, 30, (64, 8, 2)).reshape(-1, 2), g.uniform(-np.pi, np.pi, 512)].reshape(64, 8, 3),
                       4.5, 1.9)

@@ -4,7 +4,9 @@ import csv
 
 import torch  # noqa: F401  (a required dependency: missing it must fail, not skip)
 
-from evadrive import export, train
+from evadrive.contract import export
+from evadrive.train import apo as train
+from evadrive.train import data, losses
 
 
 def test_train_then_finetune(tmp_path):
@@ -36,9 +38,9 @@ def test_train_then_finetune(tmp_path):
 def test_safety_weight_weighs_up_only_nc_and_ttc_failures():
     # columns NC, DAC, EP, TTC, C; one candidate fails NC and DAC, one TTC and C, one nothing
     target = torch.tensor([[[0.0, 0.0, 0.7, 1.0, 1.0], [1.0, 1.0, 0.2, 0.0, 0.0], [1.0] * 5]])
-    w = train.safety_weights(target, 4.0)
+    w = losses.safety_weights(target, 4.0)
     assert w.tolist() == [[[4, 1, 1, 1, 1], [1, 1, 1, 4, 1], [1] * 5]]
-    assert train.safety_weights(target, 1.0).eq(1).all()
+    assert losses.safety_weights(target, 1.0).eq(1).all()
 
 
 def test_near_speed_term_sees_a_slow_first_second_that_the_pose_l1_barely_sees():
@@ -47,9 +49,9 @@ def test_near_speed_term_sees_a_slow_first_second_that_the_pose_l1_barely_sees()
         return torch.stack([x, torch.zeros(8), torch.zeros(8)], -1)
     expert = plan(*[20.0] * 8)
     dip = plan(20.0, 19.5, 20.5, *[20.0] * 5)      # 0.5 m/s slow at 0.5-1 s, made up after
-    assert train.near_speed_l1(expert, expert).item() == 0.0
-    assert abs(train.near_speed_l1(dip, expert).item() - 0.25) < 1e-9       # (0 + 0.5) / 2 m/s
-    assert abs(train.traj_l1(dip, expert).item() - 0.25 / 8) < 1e-9          # 0.25 m at one pose of 8
+    assert losses.near_speed_l1(expert, expert).item() == 0.0
+    assert abs(losses.near_speed_l1(dip, expert).item() - 0.25) < 1e-9       # (0 + 0.5) / 2 m/s
+    assert abs(losses.traj_l1(dip, expert).item() - 0.25 / 8) < 1e-9          # 0.25 m at one pose of 8
 
 
 def test_dagger_cache_is_named_by_the_driving_models_weights(tmp_path):
@@ -62,10 +64,10 @@ def test_dagger_cache_is_named_by_the_driving_models_weights(tmp_path):
         shutil.copytree(MODELS / "tiny", d)
     crit = c / export.CRITIC_FILE
     crit.write_bytes(crit.read_bytes()[:-1] + bytes([crit.read_bytes()[-1] ^ 1]))
-    key = [train.cache_path("dagger", 1500, tmp_path, "highway", d) for d in (a, b, c)]
+    key = [data.cache_path("dagger", 1500, tmp_path, "highway", d) for d in (a, b, c)]
     assert key[0] == key[1] and key[0] != key[2]
     assert export.content_version(a) in key[0].name
-    assert train.cache_path("train", 6000, tmp_path, "highway") != key[0]    # IDM/MOBIL-driven scenes
+    assert data.cache_path("train", 6000, tmp_path, "highway") != key[0]    # IDM/MOBIL-driven scenes
 
 
 def test_train_critic_keeps_the_actor_and_trains_the_gather_critic(tmp_path):
@@ -73,7 +75,7 @@ def test_train_critic_keeps_the_actor_and_trains_the_gather_critic(tmp_path):
     critic trained on both passes' loop candidates, a format-4 model that loads."""
     import numpy as np
     from conftest import MODELS
-    from evadrive import train_critic
+    from evadrive.train import critic as train_critic
     out, logs = tmp_path / "m", tmp_path / "logs"
     train_critic.main(["--init", str(MODELS / "demo-v4"), "--out", str(out), "--train", "8", "--val", "4",
                        "--epochs", "1", "--epochs2", "1", "--cache", str(tmp_path / "cache"),

@@ -36,7 +36,7 @@ def test_embedded_default_model_needs_no_files():
         # a format-4 manifest (the gather critic): its version covers the weights, the loop's
         # steps and the critic's declaration, computed alike by the server and the Python
         # package (models/README.md §8)
-        from evadrive.export import content_version
+        from evadrive.contract.export import content_version
         from harness import ROOT
         assert info.model_version == content_version(ROOT / "models" / "demo")
         assert info.model_version != content_version(ROOT / "models" / "demo-v4")

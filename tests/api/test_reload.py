@@ -16,7 +16,7 @@ import pytest
 from grpc_health.v1 import health_pb2
 from safetensors.numpy import load_file, save_file
 
-from evadrive.export import model_version
+from evadrive.contract.export import model_version
 from harness import ROOT, Server, planner_pb2
 from harness.scenes import golden, request, scene_arrays
 

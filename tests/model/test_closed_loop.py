@@ -26,7 +26,8 @@ except ImportError:
 STEPS = 10
 EPISODES = """
 import json, sys
-from evadrive import closed_loop, highway
+from evadrive.highway import closed_loop
+from evadrive.highway import env as highway
 from evadrive_client import Planner
 planner, env = Planner(sys.argv[1], timeout=30.0), highway.make_env("highway")
 out = [closed_loop.run_episode("highway", closed_loop.EVAL_SEED0 + i, "model", planner=planner, k=2,

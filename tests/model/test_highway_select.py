@@ -24,7 +24,7 @@ except ImportError:
 SEARCH = """
 import json, sys
 from pathlib import Path
-from evadrive import highway_select
+from evadrive.highway import select as highway_select
 models = {4.0: Path("highway"), 2.0: Path("highway-v6-rerun"), 8.0: Path("highway-v6-rerun")}
 trained = []
 def train_candidate(w):

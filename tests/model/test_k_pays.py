@@ -29,7 +29,7 @@ PDMS_AT_K2 = 0.92            # issue 34's target for the critic's pick (measured
 
 
 def run(model, jobs, items):
-    from evadrive import evaluate as ev
+    from evadrive.evaluate import run as ev
     s = Server(model=model)
     try:
         plans, _, info = ev.plan_all(s.addr, items, jobs, workers=8)
@@ -39,8 +39,8 @@ def run(model, jobs, items):
 
 
 def test_the_elitist_loop_and_the_presets_pay(tmp_path):
-    from evadrive import evaluate as ev
-    from evadrive.config import paper_loop
+    from evadrive.evaluate import run as ev
+    from evadrive.contract.config import paper_loop
 
     items = ev.held_out(SCENES)
     worlds = [sc for sc, _ in items]
@@ -68,7 +68,7 @@ def test_the_elitist_loop_and_the_presets_pay(tmp_path):
 
 
 def test_k2_beats_k1_on_the_evaluation_subset():
-    from evadrive import evaluate as ev
+    from evadrive.evaluate import run as ev
     items = ev.held_out(EVAL_SCENES)
     jobs = [(i, s, "balanced", k) for i in range(EVAL_SCENES) for s in EVAL_SEEDS for k in (1, 2)]
     plans, info = run(None, jobs, items)

@@ -145,7 +145,7 @@ def test_replay_against_other_weights_reports_the_version(tmp_path):
     import numpy as np
     import shutil
     from safetensors.numpy import load_file, save_file
-    from evadrive.export import model_version
+    from evadrive.contract.export import model_version
     d = _fresh_recording(tmp_path)
     tiny = Server.paper_model().parent / "tiny"
     other = shutil.copytree(tiny, tmp_path / "tiny-retrained")

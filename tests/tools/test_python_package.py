@@ -220,9 +220,9 @@ def test_versions_are_the_repository_s():
 
 
 def _reference_presets():
-    """models/evadrive/config.py's PRESETS, loaded by path (the stubs' `evadrive` package of the
+    """models/evadrive/contract/config.py's PRESETS, loaded by path (the stubs' `evadrive` package of the
     server tests' harness may shadow the reference package's name)."""
-    spec = importlib.util.spec_from_file_location("_evadrive_reference_config", ROOT / "models" / "evadrive" / "config.py")
+    spec = importlib.util.spec_from_file_location("_evadrive_reference_config", ROOT / "models" / "evadrive" / "contract" / "config.py")
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod                            # its dataclasses look themselves up
     try:

@@ -1,0 +1,5 @@
+"""The demo's evaluation (models/eval/README.md): `python -m evadrive.evaluate` runs the served
+model on the held-out scenes (run), its scores and confidence intervals (scores), the server it
+drives (serving), the report and pictures (report), and the bf16/f32 comparison (precision).
+Imports world and contract.
+"""
