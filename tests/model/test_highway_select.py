@@ -25,7 +25,7 @@ SEARCH = """
 import json, sys
 from pathlib import Path
 from evadrive.highway import select as highway_select
-models = {4.0: Path("highway"), 2.0: Path("highway-v6-rerun"), 8.0: Path("highway-v6-rerun")}
+models = {4.0: Path("highway"), 2.0: Path("previous/highway-v6-rerun"), 8.0: Path("previous/highway-v6-rerun")}
 trained = []
 def train_candidate(w):
     trained.append(w)

@@ -5,7 +5,7 @@ expert, added to the training scenes, and a fine-tune on both) and the refinemen
 for one epoch (stage 3, as the demo model's, README §17).
 
     python -m evadrive.train_highway [--out models/highway]      # 82 min cold on 2 cores, the search included (stop 33)
-    python -m evadrive.train_highway --from-v4 models/highway-v4  # stages 4-7 only
+    python -m evadrive.train_highway --from-v4 models/previous/highway-v4  # stages 4-7 only
     python -m evadrive.train_highway --recipe fast                # the short chain: 87 min, not served (§16a)
 
 Stages 1-3 give v4 (constant-velocity inputs); stages 4-6 gave v5 and stage 7 v6, on the lane
@@ -81,7 +81,7 @@ def stage7(safety_weight: float = 4.0) -> list:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "highway")
-    ap.add_argument("--init", type=Path, default=ROOT / "demo-v2", help="the model stage 1 fine-tunes")
+    ap.add_argument("--init", type=Path, default=ROOT / "previous" / "demo-v2", help="the model stage 1 fine-tunes")
     ap.add_argument("--log-dir", type=Path, default=ROOT / "train")
     ap.add_argument("--cache", type=Path, default=ROOT / ".cache", help="where the generated scenes are kept")
     ap.add_argument("--recipe", choices=("fast", "v6"), default="v6",
@@ -94,7 +94,7 @@ def main(argv=None):
     ap.add_argument("--keep-stages", type=Path, help="copy every stage's model (and each candidate) into this folder")
     ap.add_argument("--max-candidates", type=int, default=2, help="last-stage candidates the search may train")
     ap.add_argument("--from-v4", type=Path,
-                    help="v6 recipe: skip stages 1-3 and start stage 4 from this v4 model (models/highway-v4)")
+                    help="v6 recipe: skip stages 1-3 and start stage 4 from this v4 model (models/previous/highway-v4)")
     a = ap.parse_args(argv)
     if a.recipe == "v6" and not a.no_select:
         from evadrive.evaluate.serving import server_binary
