@@ -1,4 +1,4 @@
-"""The highway chain's closed-loop choice among its last-stage candidates (highway_select)."""
+"""The highway chain's closed-loop choice among its last-stage candidates (highway.select)."""
 import pytest
 
 from evadrive.highway import select as hs

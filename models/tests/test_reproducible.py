@@ -1,4 +1,4 @@
-"""The training chain's numeric pins (evadrive.reproducible): `ensure` re-runs the module with
+"""The training chain's numeric pins (evadrive.train.reproducible): `ensure` re-runs the module with
 every pin in its environment, once, before numpy and torch load; the pins take effect."""
 import json
 import os

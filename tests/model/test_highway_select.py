@@ -1,4 +1,4 @@
-"""The highway chain's closed-loop search of its last stage's safety weight (highway_select,
+"""The highway chain's closed-loop search of its last stage's safety weight (highway.select,
 issue 18) with the real server binary: each candidate is served and drives the tuning seeds
 beside IDM/MOBIL, and the record says what was tried and chosen. The candidates here are the
 committed highway models (no training), one tuning episode per scenario.

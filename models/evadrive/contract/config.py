@@ -255,7 +255,7 @@ DEMO_CRITIC = {
 # interpolated rewards only blur what it rated (models/eval/README.md, chosen on validation).
 DEMO = dataclasses.replace(DEMO_COARSE, d_image=32 + 12 * 64, critic=DEMO_CRITIC, elite_step=0.0,
                            offspring_step=1.0)
-# The demo model fine-tuned on highway-env scenes (evadrive.train_highway, issue 18); same
+# The demo model fine-tuned on highway-env scenes (evadrive.train.highway_chain, issue 18); same
 # shapes, format 2's loop (its closed-loop evaluation ran on it).
 HIGHWAY = dataclasses.replace(DEMO_COARSE, name="highway", elite_step=0.0, offspring_step=1.0)
 # tiny's sizes with format 3's steps (README §6 step 2), distinct so a swap of the two shows.

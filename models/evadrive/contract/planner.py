@@ -1,7 +1,7 @@
 """The multi-round loop of README §6 over a batch of scenes (the elitist loop or the paper's).
 
 The network runs in torch (float64 for the golden vectors, float32 for the benchmark); the
-Pareto machinery, RNG and selection are the numpy functions of pareto.py / rng.py, run per
+Pareto machinery, RNG and selection are the numpy functions of evadrive/contract/pareto.py / evadrive/contract/rng.py, run per
 scene in float64. Scenes are independent: each has its own K, M, preference and seed, and
 rounds a scene does not need are not computed for it.
 """

@@ -1,4 +1,4 @@
-"""The evaluation's outputs (evaluate.py): EVAL.md and results.json, the PDMS/latency trade-off
+"""The evaluation's outputs (evadrive/evaluate/run.py): EVAL.md and results.json, the PDMS/latency trade-off
 against K (k_tradeoff.png) and the BEV picture of a few scenes (bev.png).
 """
 from __future__ import annotations

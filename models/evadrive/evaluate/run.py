@@ -17,8 +17,8 @@ the mean PDMS and every sub-score over scenes x seeds:
 Writes `EVAL.md`, `results.json` and `bev.png` (a few scenes: road, agents, all candidates,
 the front, the chosen plan, the expert).
 
-The parts: eval_serving.py (the server and the plans asked of it), eval_scores.py (true scores,
-paired intervals), eval_report.py (EVAL.md, the pictures); here, the held-out scenes, the
+The parts: evadrive/evaluate/serving.py (the server and the plans asked of it), evadrive/evaluate/scores.py (true scores,
+paired intervals), evadrive/evaluate/report.py (EVAL.md, the pictures); here, the held-out scenes, the
 settings compared and the command line.
 """
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The true scores of served plans, for the evaluation (evaluate.py) and its report: per-plan
+"""The true scores of served plans, for the evaluation (evadrive/evaluate/run.py) and its report: per-plan
 PDMS and sub-scores (`scorer.score`), their means, the critic's ROC AUC, and paired bootstrap
 intervals over scenes.
 """

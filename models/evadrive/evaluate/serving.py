@@ -1,4 +1,4 @@
-"""The server side of the evaluation (evaluate.py, precision_eval.py): the release server binary
+"""The server side of the evaluation (evadrive/evaluate/run.py, evadrive/evaluate/precision.py): the release server binary
 on loopback (or a running one), and the plans and latencies asked of it over gRPC.
 """
 from __future__ import annotations

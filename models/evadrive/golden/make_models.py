@@ -1,7 +1,7 @@
 """`python -m evadrive.make_models [--out models]` regenerates models/tiny, models/paper and
 models/stepped.
 
-Weights come from numpy generators seeded per tensor name (weights.py), never from torch, so
+Weights come from numpy generators seeded per tensor name (evadrive/contract/weights.py), never from torch, so
 the folders are bit-identical on every run.
 """
 from __future__ import annotations

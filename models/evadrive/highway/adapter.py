@@ -46,12 +46,12 @@ class SimScene:
     agent_size: np.ndarray        # [A, 2]
     agent_static: np.ndarray      # [A]
     agent_kind: List[str] = None
-    expert: np.ndarray = None     # [8, 3] the expert plan (training scenes, highway_data.py)
+    expert: np.ndarray = None     # [8, 3] the expert plan (training scenes, evadrive/highway/data.py)
     progress_bound: float = 0.0   # EP normaliser (expert.solve)
     road_pts: np.ndarray = None   # [Q, 2] lane centres for the scorer's DAC (training scenes)
     road_width: np.ndarray = None # [Q]
     ego_world: np.ndarray = None  # [3] the ego's pose in highway-env's frame (x, y, heading)
-    inputs: dict = None           # training scenes: the model's inputs (highway_data.py)
+    inputs: dict = None           # training scenes: the model's inputs (evadrive/highway/data.py)
     split: str = "closed-loop"
     index: int = 0
 

@@ -26,7 +26,7 @@ goal was reached, merge's end line or an intersection exit, else the distance tr
 route over the distance at the ego's initial speed for the whole episode, capped at 1), mean
 speed, mean absolute longitudinal jerk (from the speeds at the policy steps), Plan latency and
 deadline misses. Evaluation seeds are `EVAL_SEED0 + i`; the training episodes' seeds are below
-it (highway_data.SEED0: train from 0, validation from 1 000 000).
+it (highway.data.SEED0: train from 0, validation from 1 000 000).
 """
 from __future__ import annotations
 

@@ -11,9 +11,9 @@ Public API:
 
 Episode j runs scenario `ORDER[j % 4]` with seed `SEED0[split] + j` and one of the scenario's
 traffic densities (`DENSITIES`, by j // 4). The ego is highway-env's own IDM/MOBIL vehicle
-(`highway.use_idm`): it drives the episode, so the states are those a competent driver visits.
+(`highway.env.use_idm`): it drives the episode, so the states are those a competent driver visits.
 Half the episodes give the ego another target speed (`SPEED_FACTOR` times its initial speed)
-and half perturb its actions (`NOISE`, highway.use_idm): without them every scene is a perfect
+and half perturb its actions (`NOISE`, highway.env.use_idm): without them every scene is a perfect
 driver's, at the speed it keeps and on the lane centre, and a model that drifts (in the closed
 loop, it does) meets states it never saw. A scene is taken every `EVERY` policy steps through the closed loop's adapter (the same ego frame,
 raster and features as at inference: `scene.inputs`, encoded with the adapter's constant-velocity
@@ -25,8 +25,8 @@ cannot know:
 - the drivable area the scorer reads (`road_pts`): lane centres of the road network within
   `ROAD_RADIUS` (a plan at 35 m/s reaches 140 m), every 1 m, within half a lane width plus the
   shoulder (as the raster's drivable channel).
-The expert is the project's PDM-style planner (expert.py) on the scene's route, scored by
-scorer.py, as for the synthetic world: highway-env's IDM/MOBIL ego chooses the states, the
+The expert is the project's PDM-style planner (evadrive/world/expert.py) on the scene's route, scored by
+evadrive/world/scorer.py, as for the synthetic world: highway-env's IDM/MOBIL ego chooses the states, the
 PDM-style expert the labels (its proposals carry the scores the preference-conditioned
 imitation target needs, which a single IDM trajectory does not). Scenes where the ego crashes
 within the next 5 s are dropped.
@@ -42,7 +42,7 @@ from evadrive.highway import env as highway
 from evadrive.world import world
 
 ORDER = ("highway", "merge", "roundabout", "intersection")
-SEED0 = {"train": 0, "val": 1_000_000, "dagger": 2_000_000, "tune": 3_000_000}   # tune: highway_select
+SEED0 = {"train": 0, "val": 1_000_000, "dagger": 2_000_000, "tune": 3_000_000}   # tune: highway.select
 DAGGER_PRESETS = ("balanced", "conservative", "balanced", "aggressive")  # by episode, as served
 DAGGER_WARNING = 1.0           # s: model-driven scenes closer than this to their crash are dropped
 EVERY = 5                      # policy steps between scenes (1 s)

@@ -25,7 +25,7 @@ What the scene holds (the fields `features.bev` reads; README §16's channels):
 - the route: the ego's current lane, then the lanes of the network's shortest path to the
   scenario's destination (roundabout `nxs`, intersection the env's `destination`), or, without a
   destination (highway, merge), the same lane id on the following roads; the command is
-  left/right when the route turns by more than 0.5 rad within 50 m, else forward (as world.py);
+  left/right when the route turns by more than 0.5 rad within 50 m, else forward (as evadrive/world/world.py);
 - other vehicles and obstacles on world.TIME_GRID: each vehicle rolled out along the lane it
   heads for (`lane_rollout`; `prediction()` "cv" keeps the constant-velocity roll-out the
   highway models up to v4 saw), obstacles static; training data takes the simulator's own

@@ -7,7 +7,7 @@ rerun: 76% of IDM/MOBIL's speed on the highway, 1% collisions) and fast but coll
 does not see it. Where a run lands is set largely by the last critic: the served v6's actor with
 the slow rerun's critic drove at 105% of IDM/MOBIL's highway speed with 20% collisions, and the
 rerun's actor with v6's critic at 83% with none (50 episodes each); the rerun given one more
-critic cycle with the failures weighed 1x or 2x (train.py --safety-weight; its own was 4x:
+critic cycle with the failures weighed 1x or 2x (evadrive/train/apo.py --safety-weight; its own was 4x:
 1%, 76%) collided on 20% or 12% of the highway episodes at 90% or 83% of the speed (stop 31).
 So the last stage, a critic-only cycle, is a dial, and this module turns it as a threshold is
 chosen on held-out data:
@@ -17,7 +17,7 @@ chosen on held-out data:
 `train_candidate(w)` trains the last stage with safety weight w from the same stage-6 model and
 seed. Each candidate is served by the release binary and drives `n` episodes of highway and of
 merge (the two scenarios with targets) at K = 2, balanced, on the tuning seeds
-`highway_data.SEED0["tune"] + i`, which are neither training, validation, DAgger nor evaluation
+`highway.data.SEED0["tune"] + i`, which are neither training, validation, DAgger nor evaluation
 seeds (closed_loop.EVAL_SEED0); IDM/MOBIL drives the same seeds. The search starts at the
 recipe's weight (4, the served v6's) and, while candidates are left (`max_candidates`), doubles
 it if the candidate collides more than IDM/MOBIL plus `SLACK` (the issue's "within 2 points",

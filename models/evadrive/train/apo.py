@@ -2,7 +2,7 @@
 
     python -m evadrive.train --config demo --out models/demo
 
-Data: `--train` / `--val` scenes of world.py with their expert proposals (scores, progress and
+Data: `--train` / `--val` scenes of evadrive/world/world.py with their expert proposals (scores, progress and
 time margin) and features, generated once and cached under models/.cache (ignored by git).
 Anchors: k-means of the training experts (as DiffusionDrive's vocabulary). Every step runs the
 manifest's multi-round loop of README §6 in the graph for K rounds, K drawn uniformly from

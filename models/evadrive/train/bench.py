@@ -4,8 +4,8 @@ in one run, and checks that both give the same answer:
 - the scorer on one critic training batch: the critic's labels (`scorer.score` of every round's
   candidates, headway TTC on), with `world.boxes_overlap` (circumcircle prefilter) against the
   separating-axis test on every pair;
-- one highway-env training episode (`highway_data.episode`): without highway-env's
-  observation (`highway._Unobserved`) against with it.
+- one highway-env training episode (`highway.data.episode`): without highway-env's
+  observation (`highway.env._Unobserved`) against with it.
 
     python -m evadrive.bench_training --model models/highway --repeats 5
 """

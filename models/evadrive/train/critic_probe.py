@@ -222,7 +222,7 @@ def train_critic(tr, kind, epochs, seed, log, use_pool=False):
     steps = epochs * (n // 32)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, 2e-3, total_steps=steps)
     g = np.random.default_rng(seed)
-    # rare safety failures weigh more (train.safety_weights' idea)
+    # rare safety failures weigh more (train.losses.safety_weights' idea)
     for ep in range(epochs):
         perm = g.permutation(n)
         tot = 0.0
@@ -264,7 +264,7 @@ def auc_table(pred, labels):
         row = {}
         for o, name in enumerate(SUB):
             y = labels[:, t, :, o]
-            y = y >= 1.0 - 1e-9                  # pass, as evaluate.py's AUC table
+            y = y >= 1.0 - 1e-9                  # pass, as evadrive/evaluate/run.py's AUC table
             row[name] = _auc([(pred[s, t, :, o], y[s]) for s in range(len(y))])
         tab[t + 1] = row
     return tab

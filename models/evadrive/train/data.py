@@ -28,7 +28,7 @@ def _make_episode(args):
 
 def _arrays(sc):
     """A labelled scene's features, expert proposals and their scores (PDMS, progress, margin)."""
-    # a highway-env scene holds the inputs inference would see (highway_data.py)
+    # a highway-env scene holds the inputs inference would see (evadrive/highway/data.py)
     f = dict(sc.inputs) if getattr(sc, "inputs", None) is not None else features.encode(sc)
     props = expert.proposals(sc)
     sp = scorer.score(sc, props)
@@ -46,8 +46,8 @@ def cache_path(split: str, n: int, cache: Path, data: str = "world", model: Path
         from evadrive.highway.episode import Tracker
         from evadrive.contract.export import content_version
         driver = f"{content_version(model)}_{Tracker.VERSION.replace(' ', '')}_"
-    # highway-env inputs hold the others' roll-out (highway.prediction()): one cache per kind;
-    # v4: scenes made since the IDM parameters are reset per episode (highway._idm_shipped)
+    # highway-env inputs hold the others' roll-out (highway.env.prediction()): one cache per kind;
+    # v4: scenes made since the IDM parameters are reset per episode (highway.env._idm_shipped)
     from evadrive.highway.env import prediction
     return cache / (f"{split}_{n}_v2.pkl" if data == "world" else f"highway_{split}_{driver}{n}_{prediction()}_v4.pkl")
 

@@ -1,5 +1,5 @@
 """The highway model in one seeded command (issue 18; README §16a): highway-env training scenes
-(highway_data.py) generated and the demo model fine-tuned on them (stage 1); then DAgger's
+(evadrive/highway/data.py) generated and the demo model fine-tuned on them (stage 1); then DAgger's
 aggregation step (stage 2: scenes of episodes the stage-1 model drives itself, labelled by the
 expert, added to the training scenes, and a fine-tune on both) and the refinements' shape term
 for one epoch (stage 3, as the demo model's, README §17).
@@ -9,14 +9,14 @@ for one epoch (stage 3, as the demo model's, README §17).
     python -m evadrive.train_highway --recipe fast                # the short chain: 87 min, not served (§16a)
 
 Stages 1-3 give v4 (constant-velocity inputs); stages 4-6 gave v5 and stage 7 v6, on the lane
-roll-out's inputs (highway.lane_rollout, README §16a). Since v8 the chain branches after stage
+roll-out's inputs (highway.adapter.lane_rollout, README §16a). Since v8 the chain branches after stage
 4: stage 5's epoch (the shape term and the near-speed term, losses.near_speed_l1) gives the
 served actor, stages 6-7 train the critic on from stage 4, and the served model is stage 5's
 actor with stage 7's critic. Stage 7 is searched in the closed loop: its safety weight is
-doubled or halved on tuning episodes (highway_select; --no-select trains it once). Runs
+doubled or halved on tuning episodes (highway.select; --no-select trains it once). Runs
 differed until stop 31, even on one machine, because highway-env's intersection env leaked
-its IDM parameters into the other scenarios' episodes (highway._idm_shipped); the command
-re-runs itself with every numeric library capped at AVX2 (evadrive.reproducible) so the CPU
+its IDM parameters into the other scenarios' episodes (highway.env._idm_shipped); the command
+re-runs itself with every numeric library capped at AVX2 (evadrive.train.reproducible) so the CPU
 does not decide either.
 `highway_run.json` in --log-dir records the stage times, the libraries, the pins and the CPU.
 
@@ -57,7 +57,7 @@ COMMON = ["--config", "highway", "--data", "highway", "--train", "6000", "--val"
           "--seed", "3", "--refine-step", "0.5", "--caution-floor", "0.25", "--dagger-scenes", "1500"]
 STAGE2 = ["--epochs", "10", "--cycle", "5", "--refine-weight", "1.0"]
 STAGE3 = ["--epochs", "10", "--stop-after", "1", "--refine-weight", "3.0", "--refine-smooth", "2.0"]
-# v5: the inputs roll the others out along their lanes (highway.prediction() "lane"); the
+# v5: the inputs roll the others out along their lanes (highway.env.prediction() "lane"); the
 # training scenes are made again with it, and DAgger's scenes are those v4 drives with it (its
 # rear-end crashes: README §16a), 2 000 of them; then the shape term again for one epoch
 LANE = ["--dagger-scenes", "2000"]

@@ -11,8 +11,8 @@ imitation loss from 31.57468 to 31.57125; the same setting twice gives the same 
 runs. On the AMD EPYC dev VM (no AVX-512) they change nothing: the same 20 steps give the same
 bits with and without them. What made two runs of the chain differ until stop 31 was not this
 but highway-env's IDM parameters leaking from intersection episodes into the others
-(highway._idm_shipped); the pins only keep the CPU from becoming the next cause. Not pinned:
-the server's faer kernels (highway_select's tuning episodes run through it).
+(highway.env._idm_shipped); the pins only keep the CPU from becoming the next cause. Not pinned:
+the server's faer kernels (highway.select's tuning episodes run through it).
 """
 from __future__ import annotations
 

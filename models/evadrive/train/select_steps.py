@@ -2,7 +2,7 @@
 
 For each (elite_step, offspring_step), the Python reference plans validation worlds at K = 1..4
 (balanced) and reports mean true PDMS and K = 2 - K = 1, K = 4 - K = 2 with paired 95%
-bootstrap intervals over worlds (eval_scores.paired_ci).
+bootstrap intervals over worlds (evaluate.scores.paired_ci).
 
     python -m evadrive.select_steps --model /tmp/demo --first 400 --n 1000 --seeds 1,2 \\
         --steps 0.15,0.15 0,1 0.5,0.5

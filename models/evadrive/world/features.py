@@ -58,7 +58,7 @@ def _crop(line, cum, lo=-30.0, hi=100.0):
 
 def bev(scene: Scene) -> np.ndarray:
     g = _GRID
-    # a scene from another source (highway.SimScene, README §16a) rasterises its own map layers
+    # a scene from another source (highway.adapter.SimScene, README §16a) rasterises its own map layers
     layers = list(scene.map_layers(g)) if hasattr(scene, "map_layers") else _map_layers(scene, g)
     movers = ~scene.agent_static
     for t in (0.0, 1.0, 2.0):

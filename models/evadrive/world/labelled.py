@@ -1,6 +1,6 @@
-"""The labelled data set: world scenes (world.py) with the expert's plan (expert.py).
+"""The labelled data set: world scenes (evadrive/world/world.py) with the expert's plan (evadrive/world/expert.py).
 
-Public API (used by train.py, scenes.py and the evaluation script):
+Public API (used by evadrive/train/apo.py, evadrive/world/scenes.py and the evaluation script):
 - `generate(split, index) -> Scene`: scene `index` of split `"train"`, `"val"` or `"test"`
   (`world.build`, numpy seed `SPLITS[split] + index`, so a scene is rebuilt exactly from
   (split, index)), holding the expert's plan (`scene.expert`, `expert.solve`) and the EP

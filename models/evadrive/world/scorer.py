@@ -12,9 +12,9 @@ Definitions (NAVSIM v1, evaluated on the 8 poses; the ego is a 4.9 x 2.0 m box c
   (< 0.5 m/s) or the other vehicle hits it from behind (its centre was behind the ego's centre,
   along the ego's heading, at the previous pose).
 - DAC: 0 if any box corner at any pose leaves the drivable area (`scene.on_road`: the road band of
-  world.Scene, or a highway-env scene's lanes, highway.SimScene).
+  world.Scene, or a highway-env scene's lanes, highway.adapter.SimScene).
 - EP: progress along the route centreline at the last pose, over `progress_bound` (the expert's
-  best safe progress, expert.py), clipped to [0, 1]; 1 when the bound is under 5 m.
+  best safe progress, evadrive/world/expert.py), clipped to [0, 1]; 1 when the bound is under 5 m.
 - TTC: 0 if, at some pose where the ego moves (>= 0.5 m/s), its box projected ahead at constant
   velocity and heading by 0.25..1.0 s (0.25 s steps) meets an object (at that future time) that
   is in front of the ego and not already in contact, else 1.

@@ -1,10 +1,10 @@
 """A seeded synthetic driving world (numpy only): the scenes the demo model trains and is scored on.
 
-Public API (used by labelled.py, which labels each scene with the expert's plan):
+Public API (used by evadrive/world/labelled.py, which labels each scene with the expert's plan):
 - `build(split, index) -> Scene`: scene `index` of split `"train"`, `"val"` or `"test"`; the
   numpy seed is `SPLITS[split] + index`, so a scene is rebuilt exactly from (split, index).
   Its `expert` and `progress_bound` are left unset: `labelled.generate(split, index)` is the
-  scene with them (the expert, expert.py, plans over this module's geometry, so this module
+  scene with them (the expert, evadrive/world/expert.py, plans over this module's geometry, so this module
   does not import it).
 - `Scene`: everything the scorer, the feature encoder and the pictures need, in the ego frame at
   t = 0 (x forward, y left, heading counter-clockwise, metres, radians, as README §1).
@@ -63,7 +63,7 @@ class Scene:
     agent_size: np.ndarray        # [A, 2] (length, width)
     agent_static: np.ndarray      # [A] bool: static obstacle (NC 0.5 on contact)
     agent_kind: List[str] = field(default_factory=list)
-    expert: np.ndarray = None     # [8, 3] the expert plan (expert.py)
+    expert: np.ndarray = None     # [8, 3] the expert plan (evadrive/world/expert.py)
     progress_bound: float = 0.0   # EP normaliser: best safe expert-proposal progress, m
 
     @property
