@@ -83,7 +83,7 @@ def _world(scene, poses):
 
 
 def test_training_scenes_carry_the_simulators_own_future():
-    """highway_data: an agent's recorded future 1 s after one scene is where the next scene (1 s
+    """highway.data: an agent's recorded future 1 s after one scene is where the next scene (1 s
     later, same episode) finds some agent now, to float precision; and the futures are not
     constant-velocity lines (some agents accelerate or turn: second differences are not 0)."""
     from evadrive.highway import data as highway_data
@@ -111,7 +111,7 @@ def test_training_scenes_carry_the_simulators_own_future():
 
 
 def test_dagger_scenes_are_the_models_own_states():
-    """highway_data with a model (DAgger): the model drives, so the ego's states are not the
+    """highway.data with a model (DAgger): the model drives, so the ego's states are not the
     IDM/MOBIL ego's of the same seed; each scene still carries the expert's label and the inputs
     inference would see, and the model's own plan from the first scene is what drove it."""
     from evadrive.highway import data as highway_data
@@ -160,7 +160,7 @@ def test_tracker_follows_the_plans_speed_previewed():
 
 
 def test_report_is_written_from_the_json_alone(tmp_path):
-    """closed_loop_report needs only closed_loop.json: settings, seeds and step period are in it;
+    """highway.report needs only closed_loop.json: settings, seeds and step period are in it;
     a paired difference of identical episodes is exactly zero."""
     from evadrive.highway import report
 
@@ -267,7 +267,7 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
     stage's model (v6: by v4); every stage reads the same scene cache; the logs land in --log-dir.
     v6 recipe (v8's branch): stages 6-7 go on from stage 4, and --out is stage 5's actor with
     the last stage's critic. With the selection, the last stage runs once per safety weight from
-    the same stage-6 model, and --out holds the critic of the candidate highway_select chose."""
+    the same stage-6 model, and --out holds the critic of the candidate highway.select chose."""
     from evadrive.highway import select as highway_select
     from evadrive.train import apo as train
     from evadrive.train import data
@@ -377,7 +377,7 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
 
 def test_stage_4s_scenes_made_ahead_are_those_stage_4_makes(monkeypatch, tmp_path):
     """train_highway's prefetch (a spawned process running `scenes` with one worker, on the lane
-    roll-out's inputs) gives stage 4 the cache file that stage 4's own train.dataset call (two
+    roll-out's inputs) gives stage 4 the cache file that stage 4's own train.data.dataset call (two
     workers) reads, with the same scenes: episodes are made in seed order whatever the workers."""
     from evadrive.train import apo as train
     from evadrive.train import data

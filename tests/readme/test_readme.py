@@ -1,11 +1,13 @@
-"""The README's commands work as written: every code block a user would paste is read out of
-README.md (never copied here) and run verbatim from the repository root, against the servers the
-README's own commands start on its fixed ports (gRPC 127.0.0.1:50051, metrics :9090, HTTP :8000).
+"""The READMEs' commands work as written: every code block a user would paste is read out of
+README.md and the crate READMEs it points to for the detail (server/, client/, loadtest/: DOCS;
+never copied here) and run verbatim from the repository root, against the servers the README's
+own commands start on its fixed ports (gRPC 127.0.0.1:50051, metrics :9090, HTTP :8000).
 
 How a block is run:
 - The README's first command (`cargo run --release -p evadrive-server`) is started as written, in
   its own process group, and the blocks that say "with the server running (first command above)"
-  run against it once it is SERVING (gRPC health on 127.0.0.1:50051).
+  (README.md's and the crate READMEs' sections in DEFAULT_HEADINGS) run against it once it is
+  SERVING (gRPC health on 127.0.0.1:50051).
 - A block whose first command ends in ` &` starts its own server: that command is started as
   written (without the `&`, in its own process group, so the test can stop it), the rest of the
   block runs once it is SERVING, then the group is stopped (SIGTERM, then SIGKILL).
@@ -44,6 +46,15 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from harness.paths import ROOT
 
 README = ROOT / "README.md"
+# The READMEs whose blocks are run, and per README the sections whose blocks run against the
+# first command's server (a block elsewhere must start its own server or be EXCLUDED).
+DEFAULT_HEADINGS = {
+    README: ("Calling it", "From any language", "Tools: client, recording, replay, load test"),
+    ROOT / "server" / "README.md": (),
+    ROOT / "client" / "README.md": ("Commands", "Python"),
+    ROOT / "loadtest" / "README.md": ("Open and closed loop", "Soak"),
+}
+DOCS = list(DEFAULT_HEADINGS)
 PORTS = (50051, 9090, 8000)
 GRPC = "127.0.0.1:50051"
 
@@ -84,9 +95,10 @@ OUTPUT = {
 }
 
 
-def blocks():
-    """[(heading, kind, text)]: kind "indented" (4-space code block) or "python" (fenced)."""
-    out, heading, lines = [], "", README.read_text().splitlines()
+def blocks(doc=README):
+    """[(heading, kind, text)] of one README: kind "indented" (4-space code block) or "python"
+    (fenced)."""
+    out, heading, lines = [], "", doc.read_text().splitlines()
     i = 0
     while i < len(lines):
         line = lines[i]
@@ -218,24 +230,31 @@ def run(cmd, env, timeout=240, source=None):
     return r
 
 
+def all_blocks():
+    """[(doc, heading, kind, text)]: every README's blocks, README.md's first (the server command
+    and the test command) left out."""
+    return [(doc, *b) for doc in DOCS for b in blocks(doc)[1 if doc == README else 0:]]
+
+
 def classify():
-    """{"default": [...], "background": [...], "excluded": [...]} of (heading, kind, text)."""
+    """{"default": [...], "background": [...], "excluded": [...]} of (heading, kind, text), over
+    every README of DOCS in order."""
     found = {"default": [], "background": [], "excluded": []}
     unclassified = []
-    for b in blocks()[1:]:
-        heading, kind, text = b
+    for doc, heading, kind, text in all_blocks():
+        b = (heading, kind, text)
         cmds = commands(text)
         first = cmds[0] if cmds else ""
         if any(k in first for k in EXCLUDED):
             found["excluded"].append(b)
         elif first.rstrip().endswith("&"):
             found["background"].append(b)
-        elif kind == "python" or heading in ("Calling it", "From any language", "Tools: client, recording, replay, load test"):
+        elif kind == "python" or heading in DEFAULT_HEADINGS[doc]:
             found["default"].append(b)
         else:
-            unclassified.append(b)
+            unclassified.append((doc.relative_to(ROOT), heading, text))
     assert not unclassified, "README blocks neither run nor excluded (classify them in tests/readme):\n" + \
-        "\n".join(f"[{h}] {t}" for h, _, t in unclassified)
+        "\n".join(f"{d} [{h}] {t}" for d, h, t in unclassified)
     return found
 
 
@@ -271,7 +290,7 @@ def test_the_blocks_are_found_and_classified():
     assert all(any(k in c for k in NOT_RUN_LINES) for c in first_block[1:]), first_block
     assert len(found["default"]) >= 6 and len(found["background"]) >= 3, {k: len(v) for k, v in found.items()}
     for key in list(SHORTEN) + list(OUTPUT):
-        assert any(key in t for _, _, t in blocks()), f"{key!r} is no longer in README.md: update tests/readme"
+        assert any(key in t for *_, t in all_blocks()), f"{key!r} is no longer in the READMEs: update tests/readme"
 
 
 def test_readme_commands_against_the_first_command(env, scene_file):

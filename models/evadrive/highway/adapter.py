@@ -194,7 +194,7 @@ class Adapter:
 
     def _agents(self, fr: Frame):
         """Other vehicles and obstacles in view, rolled out by `lane_rollout`; `self.in_view`
-        keeps the objects in the same order (highway_data replaces the roll-out by their future)."""
+        keeps the objects in the same order (highway.data replaces the roll-out by their future)."""
         e, poses, sizes, static, kinds = self.ego, [], [], [], []
         others = [v for v in self.road.vehicles if v is not e] + \
                  [o for o in self.road.objects if o.collidable]

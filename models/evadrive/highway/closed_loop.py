@@ -55,7 +55,7 @@ VARIATIONS.update({f"model K = 2, {p}": ("model", 2, p) for p in ("conservative"
 
 
 def _run_setting(job) -> tuple:
-    """One (scenario, setting) over its seeds (`seed0` + i: EVAL_SEED0, or highway_select's
+    """One (scenario, setting) over its seeds (`seed0` + i: EVAL_SEED0, or highway.select's
     tuning seeds), in a worker process with its own env and channel."""
     scenario, name, n, addrs, seed0 = job
     from evadrive_client import Planner

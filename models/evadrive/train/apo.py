@@ -97,7 +97,7 @@ def main(argv=None):
     ap.add_argument("--log-dir", type=Path, default=ROOT / "train")
     ap.add_argument("--cache", type=Path, default=ROOT / ".cache")
     ap.add_argument("--data", choices=("world", "highway"), default="world",
-                    help="training scenes: the synthetic world, or highway-env episodes (highway_data.py)")
+                    help="training scenes: the synthetic world, or highway-env episodes (evadrive/highway/data.py)")
     ap.add_argument("--train", type=int, default=6000)
     ap.add_argument("--val", type=int, default=200)
     ap.add_argument("--epochs", type=int, default=30)

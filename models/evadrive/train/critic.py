@@ -115,7 +115,7 @@ def _tensors(data, idx, actor):
 
 def loss_fn(critic, batch, safety_weight: float, rank_weight: float):
     """BCE on the true sub-scores (safety failures weighed up) + ListNet over the scene's
-    candidates of every round by wbar . (true sub-scores), as train.critic_loss."""
+    candidates of every round by wbar . (true sub-scores), as train.losses.critic_loss."""
     v, wbar, scene, labels = batch
     y = labels[..., :5]
     r = critic(v, wbar, scene)

@@ -54,7 +54,7 @@ def cache_path(split: str, n: int, cache: Path, data: str = "world", model: Path
 
 def dataset(split: str, n: int, workers: int, cache: Path, data: str = "world", model: Path = None):
     """(scenes, arrays) for the first n scenes of split, cached as a pickle: world.py's scenes
-    0..n-1, or (data "highway") the scenes of highway-env episodes 0, 1, ... (highway_data.py),
+    0..n-1, or (data "highway") the scenes of highway-env episodes 0, 1, ... (evadrive/highway/data.py),
     driven by highway-env's IDM/MOBIL or (split "dagger") by `model`."""
     path = cache_path(split, n, cache, data, model)
     if path.is_file():

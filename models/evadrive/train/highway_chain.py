@@ -74,7 +74,7 @@ STAGE6 = SAFETY + ["--safety-weight", "4", "--seed", "5"]
 
 def stage7(safety_weight: float = 4.0) -> list:
     """v6: one more such cycle whose TTC label also fails on a time headway under 1 s
-    (--headway-ttc); the served v6 weighed the failures 4x, highway_select searches the weight."""
+    (--headway-ttc); the served v6 weighed the failures 4x, highway.select searches the weight."""
     return SAFETY + ["--safety-weight", f"{safety_weight:g}", "--headway-ttc", "--seed", "6"]
 
 
@@ -88,7 +88,7 @@ def main(argv=None):
                     help="fast: the short chain (87 min before stop 29, highway collisions 20%%); v6: stages 1-7 (75 min cold; the served v6 is an earlier run, §16a)")
     ap.add_argument("--no-select", action="store_true",
                     help="v6 recipe: train the last stage once (safety weight 4, as the served v6) instead of searching "
-                         "its safety weight in the closed loop (highway_select)")
+                         "its safety weight in the closed loop (highway.select)")
     ap.add_argument("--tune-episodes", type=int, default=30,
                     help="tuning episodes per scenario (highway, merge) of each candidate and of IDM/MOBIL")
     ap.add_argument("--keep-stages", type=Path, help="copy every stage's model (and each candidate) into this folder")
@@ -153,7 +153,7 @@ def fast(stage, a, tmp: Path):
 
 
 def scenes(cache: Path, prediction: str, workers: int, args: list):
-    """The IDM/MOBIL-driven training and validation scenes (highway_data) of a stage run with
+    """The IDM/MOBIL-driven training and validation scenes (highway.data) of a stage run with
     `args`, on `prediction`'s inputs (highway.prediction), made into the cache as train.main would."""
     os.environ["EVADRIVE_HIGHWAY_PREDICTION"] = prediction
     for split, flag in (("train", "--train"), ("val", "--val")):
