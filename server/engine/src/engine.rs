@@ -97,6 +97,17 @@ impl Engine {
         self.backend.name()
     }
 
+    /// Turns the skipping of elite copies off (`false`) or on (the default): the answers are
+    /// the same bit for bit; off only measures what skipping saves.
+    pub fn set_reuse_elites(&mut self, on: bool) {
+        self.params.reuse_elites = on;
+    }
+
+    /// Candidates the network has run for since load (elite copies are not run).
+    pub fn candidates_run(&self) -> u64 {
+        self.backend.candidates_run()
+    }
+
     /// The device the backend runs on (`cpu` for the CPU backend, else the adapter).
     pub fn adapter(&self) -> String {
         self.backend.adapter()

@@ -79,6 +79,11 @@ impl EngineBackend {
         each!(self, b => multi_round::run(b, params, requests))
     }
 
+    /// Candidates the network has run for ([`Backend::candidates_run`]).
+    pub fn candidates_run(&self) -> u64 {
+        each!(self, b => b.candidates_run())
+    }
+
     pub fn fault(&self) -> Option<DeviceFault> {
         each!(self, b => b.fault())
     }

@@ -12,6 +12,9 @@ pub struct LoopParams {
     pub shape: Shape,
     /// `anchors [N, P, 3]`, metric.
     pub vocabulary: Vec<f32>,
+    /// Whether the host loop skips the network for slots the splice overwrites with exact
+    /// copies (on by default; off only to measure what it saves, with the same answers).
+    pub reuse_elites: bool,
 }
 
 impl LoopParams {
@@ -19,6 +22,7 @@ impl LoopParams {
         LoopParams {
             shape: Shape::new(&model.manifest),
             vocabulary: model.actor("anchors").to_vec(),
+            reuse_elites: true,
         }
     }
 }

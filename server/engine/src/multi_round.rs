@@ -51,6 +51,7 @@ pub fn run<B: Backend>(
                 round: t,
                 anchors: &anchors[s],
                 noise: eps,
+                reused: reused(params, rounds[s].last()),
                 stage1_poses: Vec::new(),
                 candidates: Vec::new(),
                 rewards: Vec::new(),
@@ -88,6 +89,17 @@ pub fn run<B: Backend>(
             }
         })
         .collect())
+}
+
+/// How many of this round's first slots the splice overwrites with exact copies: the
+/// previous round's elites when `elite_step` is 0 (format 2's semantics), else none. The
+/// backend skips them.
+fn reused(params: &LoopParams, previous: Option<&RoundResult>) -> usize {
+    let copies = params.loop_kind == Loop::Elitist && params.elite_step == 0.0;
+    match previous {
+        Some(prev) if copies && params.reuse_elites => prev.elites.len(),
+        _ => 0,
+    }
 }
 
 fn as_rewards(flat: &[f32]) -> Vec<Reward> {

@@ -33,6 +33,10 @@ pub struct RoundJob<'a, S> {
     pub anchors: &'a [f32],
     /// Diffusion noise `eps [N, P, 3]`.
     pub noise: &'a [f32],
+    /// Slots `[0, reused)` are copies the loop's step-2 splice overwrites (elites with
+    /// `elite_step` 0): the backend need not run the network for them, and their outputs are
+    /// zeros (never read).
+    pub reused: usize,
     /// Out: stage-I poses `Y1 [N, P, 3]`, normalised.
     pub stage1_poses: Vec<f32>,
     /// Out: candidates `T_pred [N, P, 3]`, metric.
@@ -60,6 +64,9 @@ pub trait Backend: Send + Sync {
     fn adapter(&self) -> String {
         "cpu".into()
     }
+    /// Candidates the network has run for since the backend was built (one stage-I, stage-II
+    /// and critic pass each): what the work the loop asked for cost, for tests and benchmarks.
+    fn candidates_run(&self) -> u64;
     /// The device fault this backend has met, if any (it stays).
     fn fault(&self) -> Option<DeviceFault> {
         None

@@ -31,6 +31,7 @@ pub use scene::CpuScene;
 use scene::SceneTokens;
 use stage1::Stage1;
 use stage2::Stage2;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 pub struct CpuBackend {
     c: Config,
@@ -42,6 +43,8 @@ pub struct CpuBackend {
     /// The bf16 kernel of the layer products; `None`: the float32 mode.
     isa: Option<Isa>,
     adapter: String,
+    /// [`Backend::candidates_run`].
+    run: AtomicU64,
 }
 
 /// One block's outputs: stage-I poses, candidates, rewards.
@@ -96,6 +99,7 @@ impl CpuBackend {
             stage2: Stage2::load(&a, &c, m.n_decoder_layers, m.diffusion.step as f64),
             critic: Critic::load(&critic_getter(model), &c, m.d_critic, m.gather.as_ref()),
             c,
+            run: AtomicU64::new(0),
         }
     }
 
@@ -175,9 +179,15 @@ impl Backend for CpuBackend {
     }
 
     fn round(&self, jobs: &mut [RoundJob<'_, CpuScene>]) -> Result<(), DeviceFault> {
-        let blocks = self.c.blocks();
+        // A job's blocks start at its reused slots (whose rows the loop overwrites), or one
+        // before them (`Config::blocks`).
         let work: Vec<(usize, (usize, usize))> = (0..jobs.len())
-            .flat_map(|j| blocks.iter().map(move |&b| (j, b)))
+            .flat_map(|j| {
+                self.c
+                    .blocks(jobs[j].reused)
+                    .into_iter()
+                    .map(move |b| (j, b))
+            })
             .collect();
         let outs: Vec<BlockOut> = {
             let jobs: &[RoundJob<'_, CpuScene>] = jobs;
@@ -191,12 +201,34 @@ impl Backend for CpuBackend {
             job.candidates = Vec::with_capacity(n * p * 3);
             job.rewards = Vec::with_capacity(n * O);
         }
-        for (&(j, _), out) in work.iter().zip(outs) {
+        let mut run = 0;
+        for (&(j, (n0, n1)), out) in work.iter().zip(outs) {
             let job = &mut jobs[j];
+            if job.candidates.is_empty() {
+                job.stage1_poses.resize(n0 * p * 3, 0.0);
+                job.candidates.resize(n0 * p * 3, 0.0);
+                job.rewards.resize(n0 * O, 0.0);
+            }
+            run += n1 - n0;
             job.stage1_poses.extend(out.y1);
             job.candidates.extend(out.t_pred);
             job.rewards.extend(out.rewards);
         }
+        // The reused slots are zeros, also where a block started before them.
+        for job in jobs.iter_mut() {
+            let r = job.reused.min(n);
+            job.stage1_poses.resize(n * p * 3, 0.0);
+            job.candidates.resize(n * p * 3, 0.0);
+            job.rewards.resize(n * O, 0.0);
+            job.stage1_poses[..r * p * 3].fill(0.0);
+            job.candidates[..r * p * 3].fill(0.0);
+            job.rewards[..r * O].fill(0.0);
+        }
+        self.run.fetch_add(run as u64, Ordering::Relaxed);
         Ok(())
+    }
+
+    fn candidates_run(&self) -> u64 {
+        self.run.load(Ordering::Relaxed)
     }
 }

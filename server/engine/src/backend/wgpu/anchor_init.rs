@@ -9,19 +9,20 @@ use super::pipelines::OpRecorder;
 use super::pool::Set;
 use super::Net;
 
-/// `A0` of `jobs` jobs into `set.a0` from the anchors at float `anchors.1` of `anchors.0`; the
+/// `A0` of `jobs` jobs of `n` candidates each into `set.a0` from the anchors at float `anchors.1` of `anchors.0`; the
 /// round's `c_t` of scene `i` is at float `ct_off + i d` of `set.ctab`.
 pub fn record(
     rec: &mut OpRecorder,
     net: &Net,
     set: &Set,
     jobs: usize,
+    n: usize,
     ct_off: usize,
     anchors: (&wgpu::Buffer, usize),
 ) {
     let (d, w, wb) = (&net.dims, &net.w, &net.w.buf);
-    let rows = jobs * d.n * d.p;
-    let div = (d.n * d.p) as u32;
+    let rows = jobs * n * d.p;
+    let div = (n * d.p) as u32;
     gemm_pro(
         rec,
         wb,

@@ -20,18 +20,19 @@ use super::pipelines::OpRecorder;
 use super::pool::Set;
 use super::Net;
 
-/// Rewards of `jobs` jobs into `rewards` (a buffer and the float of the first job) from `A_hat`
+/// Rewards of `jobs` jobs of `n` candidates each into `rewards` (a buffer and the float of the first job) from `A_hat`
 /// in `set.normed` and, for the gather critic, the candidates `T_pred` in `cand`.
 pub fn record(
     rec: &mut OpRecorder,
     net: &Net,
     set: &Set,
     jobs: usize,
+    n: usize,
     cand: (&wgpu::Buffer, usize),
     rewards: (&wgpu::Buffer, usize),
 ) {
     let (d, w) = (&net.dims, &net.w);
-    let cands = jobs * d.n;
+    let cands = jobs * n;
     let pool = Prologue {
         pool: Some(d.p),
         ..Default::default()
@@ -43,7 +44,7 @@ pub fn record(
                 rec,
                 d,
                 g,
-                jobs,
+                (jobs, n),
                 cand,
                 &set.image,
                 &w.buf,
@@ -86,7 +87,7 @@ pub fn record(
                 Extra::PerScene {
                     buf: &set.cpref,
                     off: 0,
-                    div: d.n as u32,
+                    div: n as u32,
                 },
             );
             gemm_pro(
@@ -108,7 +109,7 @@ pub fn record(
             Extra::PerScene {
                 buf: &set.cpref,
                 off: 0,
-                div: d.n as u32,
+                div: n as u32,
             },
         ),
     };

@@ -297,7 +297,7 @@ fn plan_sorted(
                     &mut rec,
                     net,
                     &set,
-                    a,
+                    (a, n),
                     t * s * span,
                     t * s * d.d,
                     anchors,

@@ -350,7 +350,7 @@ impl KernelLab {
             &mut rec,
             d,
             g,
-            jobs,
+            (jobs, d.n),
             (&tb, traj.1),
             &ib,
             &wb,

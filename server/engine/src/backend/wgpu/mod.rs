@@ -65,6 +65,8 @@ pub struct Net {
 pub struct WgpuBackend {
     net: Net,
     adapter: String,
+    /// [`Backend::candidates_run`] (the host loop's and the device loop's).
+    run: std::sync::atomic::AtomicU64,
 }
 
 /// A scene encoded on the device: its index in a pooled set that holds its tokens, and its
@@ -177,6 +179,7 @@ impl WgpuBackend {
                 chunk,
             },
             adapter,
+            run: Default::default(),
         })
     }
 
@@ -212,13 +215,31 @@ impl WgpuBackend {
         requests: &[ValidScene],
     ) -> Result<Vec<SceneResult>, DeviceFault> {
         let mut stats = CallStats::default();
-        device_loop::plan(
+        let out = device_loop::plan(
             &self.net,
             params,
             requests,
             PlanOptions::default(),
             &mut stats,
-        )
+        );
+        self.count_device_loop(requests, &out);
+        out
+    }
+
+    /// The device loop runs the network for every slot of every round it records.
+    fn count_device_loop(
+        &self,
+        requests: &[ValidScene],
+        out: &Result<Vec<SceneResult>, DeviceFault>,
+    ) {
+        if out.is_ok() {
+            let slots: usize = requests
+                .iter()
+                .map(|r| r.iterations * self.net.dims.n)
+                .sum();
+            self.run
+                .fetch_add(slots as u64, std::sync::atomic::Ordering::Relaxed);
+        }
     }
 
     /// The device loop (as `plan`) under `opts`, with what the call spent and sent.
@@ -230,6 +251,7 @@ impl WgpuBackend {
     ) -> (Result<Vec<SceneResult>, DeviceFault>, CallStats) {
         let mut stats = CallStats::default();
         let out = device_loop::plan(&self.net, params, requests, opts, &mut stats);
+        self.count_device_loop(requests, &out);
         (out, stats)
     }
 }
@@ -327,9 +349,12 @@ impl Backend for WgpuBackend {
         Ok(out)
     }
 
+    /// A group's jobs run their candidates from the fewest reused slots among them on (their
+    /// rows do not depend on which others run); the skipped slots' outputs are zeros.
     fn round(&self, jobs: &mut [RoundJob<'_, WgpuScene>]) -> Result<(), DeviceFault> {
         let net = &self.net;
         let d = &net.dims;
+        let (span, pose) = (d.n * d.p * 3, d.p * 3);
         // Jobs of one set run together; a set holds at most `chunk` scenes, so they fit.
         let mut start = 0;
         while start < jobs.len() {
@@ -340,12 +365,17 @@ impl Backend for WgpuBackend {
             }
             let group = &mut jobs[start..end];
             let n = group.len();
+            let skip = group.iter().map(|j| j.reused).min().unwrap_or(0).min(d.n);
+            let run = d.n - skip;
             let map: Vec<u32> = group.iter().map(|j| j.scene.index as u32).collect();
             let anchors: Vec<f32> = group
                 .iter()
-                .flat_map(|j| j.anchors.iter().copied())
+                .flat_map(|j| j.anchors[skip * pose..].iter().copied())
                 .collect();
-            let noise: Vec<f32> = group.iter().flat_map(|j| j.noise.iter().copied()).collect();
+            let noise: Vec<f32> = group
+                .iter()
+                .flat_map(|j| j.noise[skip * pose..].iter().copied())
+                .collect();
             // c_t of each job at its scene's row (the first `cap` rows of `ctab`).
             let mut ctab = vec![0.0f32; set.cap * d.d];
             for j in group.iter() {
@@ -362,13 +392,13 @@ impl Backend for WgpuBackend {
                 &mut rec,
                 net,
                 &set,
-                n,
+                (n, run),
                 0,
                 0,
                 (&set.anchors, 0),
                 RoundOut::scratch(&set),
             );
-            let len = (n * d.n * d.p * 3 * 4) as u64;
+            let len = (n * run * pose * 4) as u64;
             let out = submit_and_read(
                 &net.gpu,
                 &net.pipes,
@@ -376,19 +406,33 @@ impl Backend for WgpuBackend {
                 &[
                     (&set.y1, 0, len),
                     (&set.cand, 0, len),
-                    (&set.rewards, 0, (n * d.n * O * 4) as u64),
+                    (&set.rewards, 0, (n * run * O * 4) as u64),
                 ],
             )?;
             let (y1, cand, rew) = (f32s(&out[0]), f32s(&out[1]), f32s(&out[2]));
-            let span = d.n * d.p * 3;
+            // Zeros in the job's own reused slots, as the trait says, the others as run.
+            let padded = |v: &[f32], i: usize, w: usize, reused: usize| -> Vec<f32> {
+                let mut o = vec![0.0; skip * w];
+                o.extend_from_slice(&v[i * run * w..(i + 1) * run * w]);
+                o[..reused.min(d.n) * w].fill(0.0);
+                o
+            };
             for (i, job) in group.iter_mut().enumerate() {
-                job.stage1_poses = y1[i * span..(i + 1) * span].to_vec();
-                job.candidates = cand[i * span..(i + 1) * span].to_vec();
-                job.rewards = rew[i * d.n * O..(i + 1) * d.n * O].to_vec();
+                let r = job.reused;
+                job.stage1_poses = padded(&y1, i, pose, r);
+                job.candidates = padded(&cand, i, pose, r);
+                job.rewards = padded(&rew, i, O, r);
+                debug_assert_eq!(job.candidates.len(), span);
             }
+            self.run
+                .fetch_add((n * run) as u64, std::sync::atomic::Ordering::Relaxed);
             start = end;
         }
         Ok(())
+    }
+
+    fn candidates_run(&self) -> u64 {
+        self.run.load(std::sync::atomic::Ordering::Relaxed)
     }
 }
 
@@ -425,7 +469,7 @@ impl<'a> RoundOut<'a> {
     }
 }
 
-/// Actor and critic of one round for `jobs` jobs whose anchors, noise, scene map and
+/// Actor and critic of one round for `jobs.0` jobs of `jobs.1` candidates each, whose anchors, noise, scene map and
 /// conditioning are in `set` (noise from float `eps_off`, `c_t` from float `ct_off`), its
 /// results to `out`.
 #[allow(clippy::too_many_arguments)]
@@ -433,14 +477,16 @@ fn record_round(
     rec: &mut OpRecorder,
     net: &Net,
     set: &pool::Set,
-    jobs: usize,
+    jobs: (usize, usize),
     eps_off: usize,
     ct_off: usize,
     anchors: (&wgpu::Buffer, usize),
     out: RoundOut<'_>,
 ) {
-    anchor_init::record(rec, net, set, jobs, ct_off, anchors);
-    stage1::record(rec, net, set, jobs, eps_off, out.y1);
-    stage2::record(rec, net, set, jobs, out.cand);
-    critic::record(rec, net, set, jobs, out.cand, out.rewards);
+    let n = jobs.1;
+    let jobs = jobs.0;
+    anchor_init::record(rec, net, set, jobs, n, ct_off, anchors);
+    stage1::record(rec, net, set, jobs, n, eps_off, out.y1);
+    stage2::record(rec, net, set, jobs, n, out.cand);
+    critic::record(rec, net, set, jobs, n, out.cand, out.rewards);
 }

@@ -118,7 +118,7 @@ pub fn finish_layer<'a>(
     part
 }
 
-/// Stage I of `jobs` jobs from `A0` in `set.a0`; the last layer's `X` exists only as its
+/// Stage I of `jobs` jobs of `n` candidates each from `A0` in `set.a0`; the last layer's `X` exists only as its
 /// split-K slices in `set.ffn_part`, which the pose head adds (`set.stage1_x` keeps the value
 /// before the last FFN); `Y1` goes to `y1` (a buffer and the float of the first job), and
 /// stage II's `Z` (from `A_AR`, `Y1` and the noise at float `eps_off` of `set.eps`) in `set.stage2_z`.
@@ -127,11 +127,12 @@ pub fn record(
     net: &Net,
     set: &Set,
     jobs: usize,
+    n: usize,
     eps_off: usize,
     y1: (&wgpu::Buffer, usize),
 ) {
     let (d, w) = (&net.dims, &net.w);
-    let rows = jobs * d.n * d.p;
+    let rows = jobs * n * d.p;
     let shape = AttnShape {
         rows,
         poses: d.p,
@@ -219,7 +220,7 @@ pub fn record(
                 },
                 true,
             )),
-            Some(scene_kv(net, set, off, d.mh + d.l)),
+            Some(scene_kv(net, set, off, d.mh + d.l, n)),
             Mat::at(&set.attn_out, 0, d.d),
         );
         x = finish_layer(rec, net, set, layer, rows, &set.stage1_x, input);

@@ -24,10 +24,11 @@ pub fn record(
     net: &Net,
     set: &Set,
     jobs: usize,
+    n: usize,
     cand: (&wgpu::Buffer, usize),
 ) {
     let (d, w, wb) = (&net.dims, &net.w, &net.w.buf);
-    let rows = jobs * d.n * d.p;
+    let rows = jobs * n * d.p;
     let shape = AttnShape {
         rows,
         poses: d.p,
@@ -53,7 +54,7 @@ pub fn record(
         &shape,
         Mat::at(&set.qkv, 0, d.d),
         None,
-        Some(scene_kv(net, set, off, d.l)),
+        Some(scene_kv(net, set, off, d.l, n)),
         Mat::at(&set.attn_out, 0, d.d),
     );
     let (o, zm) = (

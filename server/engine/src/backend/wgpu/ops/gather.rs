@@ -6,7 +6,7 @@ use super::super::Dims;
 use crate::manifest::Gather;
 use wgpu::Buffer;
 
-/// The reads and normalised poses of `jobs` jobs' candidate rows, `T_pred` (metric) at float
+/// The reads and normalised poses of `jobs` jobs' candidate rows (`n` candidates a job), `T_pred` (metric) at float
 /// `t_off` of `traj`, each job's scene by `rowmap` into its image features in `image`: into
 /// `rows` (`[R, Dims::gather_row]`) and `norms` (`[R, 3]`), from their start.
 #[allow(clippy::too_many_arguments)]
@@ -14,7 +14,7 @@ pub fn gather(
     rec: &mut OpRecorder,
     d: &Dims,
     g: &Gather,
-    jobs: usize,
+    (jobs, cands): (usize, usize),
     (traj, t_off): (&Buffer, usize),
     image: &Buffer,
     weights: &Buffer,
@@ -23,7 +23,7 @@ pub fn gather(
     rows: &Buffer,
     norms: &Buffer,
 ) {
-    let n = jobs * d.n * d.p * g.q();
+    let n = jobs * cands * d.p * g.q();
     let params = GatherParams {
         n: n as u32,
         q: g.q() as u32,
@@ -36,7 +36,7 @@ pub fn gather(
         df: d.df as u32,
         ld: d.gather_row() as u32,
         t_off: t_off as u32,
-        map_div: (d.n * d.p) as u32,
+        map_div: (cands * d.p) as u32,
         pts_off: points,
         img_len: (d.l * d.df) as u32,
         _p0: 0,

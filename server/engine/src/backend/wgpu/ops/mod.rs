@@ -101,8 +101,8 @@ pub fn pose_map(
 }
 
 /// The scene keys and values a candidate attends to: per scene `len` rows of `[k; v]` (width
-/// 2d) in `set.skv` from float `off`, shared by the scene's N P query rows.
-pub fn scene_kv<'a>(net: &Net, set: &'a Set, off: usize, len: usize) -> SharedKv<'a> {
+/// 2d) in `set.skv` from float `off`, shared by the scene's `n P` query rows (`n` candidates).
+pub fn scene_kv<'a>(net: &Net, set: &'a Set, off: usize, len: usize, n: usize) -> SharedKv<'a> {
     let d = &net.dims;
     SharedKv {
         kv: Kv {
@@ -113,6 +113,6 @@ pub fn scene_kv<'a>(net: &Net, set: &'a Set, off: usize, len: usize) -> SharedKv
         },
         len,
         scene: len * 2 * d.d,
-        div: d.n * d.p,
+        div: n * d.p,
     }
 }

@@ -1,0 +1,222 @@
+//! scaling-bench: how the CPU backend's cost grows with batch, K and N, from one run, for the
+//! models a user sizes a deployment with (the demo's N = 20 and the paper's N = 64), and what
+//! skipping the elite copies saves (the same loop with it off, timed alternately in the run).
+//!
+//!     cargo run --release -p evadrive-engine --bin scaling-bench -- \
+//!         --models models/demo,models/paper --batches 1,2,4,8,16,32,64 --iterations 1,2,3,4 \
+//!         --markdown server/engine/BENCH-SCALING.md --svg server/engine/bench-scaling.svg \
+//!         --json server/engine/bench-scaling.json
+//!
+//! Times are the fastest of repeated calls (after one warm-up) in each of `--sweeps` sweeps,
+//! the best sweep kept: the machine may be shared, the minimum is the least disturbed.
+
+#[path = "shared/request.rs"]
+mod request;
+#[path = "shared/scaling_plot.rs"]
+mod scaling_plot;
+
+use evadrive_engine::{BackendKind, Engine, Loop, Model, SceneRequest};
+use request::request;
+use std::time::Instant;
+
+const USAGE: &str = "scaling-bench: CPU ms/scene against batch, K and N from one run, and the \
+elite copies' saving
+
+usage: scaling-bench [--models models/demo,models/paper] [--batches 1,2,4,8,16,32,64]
+                     [--iterations 1,2,3,4] [--min-time 0.3] [--sweeps 2]
+                     [--markdown OUT.md] [--svg OUT.svg] [--json OUT.json]
+";
+
+struct Args {
+    models: Vec<String>,
+    batches: Vec<usize>,
+    iterations: Vec<usize>,
+    min_time: f64,
+    sweeps: usize,
+    markdown: Option<String>,
+    svg: Option<String>,
+    json: Option<String>,
+}
+
+fn usage_error(msg: &str) -> ! {
+    eprint!("scaling-bench: {msg}\n\n{USAGE}");
+    std::process::exit(2)
+}
+
+fn args() -> Args {
+    let mut a = Args {
+        models: vec!["models/demo".into(), "models/paper".into()],
+        batches: vec![1, 2, 4, 8, 16, 32, 64],
+        iterations: vec![1, 2, 3, 4],
+        min_time: 0.3,
+        sweeps: 2,
+        markdown: None,
+        svg: None,
+        json: None,
+    };
+    let list = |s: &str| -> Vec<usize> {
+        s.split(',')
+            .map(|x| {
+                x.parse()
+                    .unwrap_or_else(|_| usage_error(&format!("{x:?} is not an integer")))
+            })
+            .collect()
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(flag) = it.next() {
+        if flag == "--help" || flag == "-h" {
+            print!("{USAGE}");
+            std::process::exit(0);
+        }
+        let v = it
+            .next()
+            .unwrap_or_else(|| usage_error(&format!("{flag} needs a value")));
+        match flag.as_str() {
+            "--models" => a.models = v.split(',').map(String::from).collect(),
+            "--batches" => a.batches = list(&v),
+            "--iterations" => a.iterations = list(&v),
+            "--min-time" => {
+                a.min_time = v
+                    .parse()
+                    .unwrap_or_else(|_| usage_error("--min-time needs seconds"))
+            }
+            "--sweeps" => a.sweeps = list(&v)[0].max(1),
+            "--markdown" => a.markdown = Some(v),
+            "--svg" => a.svg = Some(v),
+            "--json" => a.json = Some(v),
+            f => usage_error(&format!("unknown flag {f}")),
+        }
+    }
+    a
+}
+
+/// Seconds per call: the fastest of the repetitions after one warm-up (at least 3).
+fn time_it(min_time: f64, mut f: impl FnMut()) -> f64 {
+    f();
+    let mut best = f64::INFINITY;
+    let (start, mut n) = (Instant::now(), 0);
+    while n < 3 || (start.elapsed().as_secs_f64() < min_time && n < 200) {
+        let t = Instant::now();
+        f();
+        best = best.min(t.elapsed().as_secs_f64());
+        n += 1;
+    }
+    best
+}
+
+fn machine() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            let name = s.lines().find(|l| l.starts_with("model name"))?;
+            let flags = s.lines().find(|l| l.starts_with("flags")).unwrap_or("");
+            let isa = if flags.contains("avx512f") {
+                "AVX-512"
+            } else if flags.contains("avx2") {
+                "AVX2"
+            } else {
+                "no AVX2"
+            };
+            Some(format!("{} ({isa})", name.split(':').nth(1)?.trim()))
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    format!("{cpu}, {} threads (rayon)", rayon::current_num_threads())
+}
+
+fn loadavg() -> String {
+    std::fs::read_to_string("/proc/loadavg").map_or("?".into(), |s| {
+        s.split_whitespace().take(3).collect::<Vec<_>>().join(" ")
+    })
+}
+
+/// One timed point: a model, a batch, K, and whether elite copies are skipped.
+#[derive(Clone, serde::Serialize)]
+pub struct Point {
+    pub model: String,
+    pub n: usize,
+    pub batch: usize,
+    pub k: usize,
+    pub reuse: bool,
+    pub ms_scene: f64,
+}
+
+fn main() {
+    let a = args();
+    let load_before = loadavg();
+    let mut engines: Vec<(String, Engine, Vec<bool>)> = Vec::new();
+    for dir in &a.models {
+        let model = Model::load(dir).unwrap_or_else(|e| usage_error(&format!("{dir}: {e}")));
+        let m = &model.manifest;
+        let name = std::path::Path::new(dir)
+            .file_name()
+            .map_or(dir.clone(), |f| f.to_string_lossy().into_owned());
+        // Only the elitist loop with elite_step 0 has copies to skip.
+        let copies = m.loop_kind == Loop::Elitist && m.elite_step == 0.0;
+        let modes = if copies {
+            vec![true, false]
+        } else {
+            vec![true]
+        };
+        let engine = Engine::from_model(&model, BackendKind::Cpu).expect("cpu engine");
+        engines.push((name, engine, modes));
+    }
+    let machine = machine();
+    println!("machine: {machine}; load average before: {load_before}");
+    let mut best: Vec<Point> = Vec::new();
+    for sweep in 0..a.sweeps {
+        let mut i = 0;
+        for (name, engine, modes) in engines.iter_mut() {
+            let m = engine.manifest().clone();
+            for &b in &a.batches {
+                for &k in &a.iterations {
+                    let reqs: Vec<SceneRequest> = (0..b).map(|s| request(&m, s, k)).collect();
+                    let scenes = engine.validate_all(reqs).expect("valid requests");
+                    // On and off alternate inside a point, so both see the same machine.
+                    for &reuse in modes.iter() {
+                        engine.set_reuse_elites(reuse);
+                        let t = time_it(a.min_time, || {
+                            engine.plan(&scenes).expect("cpu plans");
+                        });
+                        let ms = t * 1e3 / b as f64;
+                        println!(
+                            "sweep {sweep} {name:8} batch {b:3} K {k} reuse {reuse:5} {ms:9.3} ms/scene"
+                        );
+                        let p = Point {
+                            model: name.clone(),
+                            n: m.n_candidates,
+                            batch: b,
+                            k,
+                            reuse,
+                            ms_scene: ms,
+                        };
+                        if sweep == 0 {
+                            best.push(p);
+                        } else if ms < best[i].ms_scene {
+                            best[i] = p;
+                        }
+                        i += 1;
+                    }
+                    engine.set_reuse_elites(true);
+                }
+            }
+        }
+    }
+    let load_after = loadavg();
+    println!("load average after: {load_after}");
+    let md = scaling_plot::markdown(&best, &machine, &load_before, &load_after, &a.batches);
+    print!("{md}");
+    if let Some(path) = &a.markdown {
+        std::fs::write(path, &md).expect("write markdown");
+        println!("wrote {path}");
+    }
+    if let Some(path) = &a.svg {
+        scaling_plot::svg(&best, &machine, path).expect("draw the plot");
+        println!("wrote {path}");
+    }
+    if let Some(path) = &a.json {
+        let v = serde_json::json!({"machine": machine, "load_before": load_before,
+            "load_after": load_after, "points": best});
+        std::fs::write(path, serde_json::to_string_pretty(&v).unwrap()).expect("write json");
+        println!("wrote {path}");
+    }
+}
