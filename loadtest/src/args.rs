@@ -125,6 +125,10 @@ pub struct Args {
     /// the --drift-* thresholds, then exit; nothing is sent.
     #[arg(long, value_name = "DIR")]
     pub reanalyze: Option<PathBuf>,
+    /// Open or closed loop: redraw DIR/plot.svg from DIR/results.json with this build, then
+    /// exit; nothing is sent.
+    #[arg(long, value_name = "DIR", conflicts_with = "reanalyze")]
+    pub replot: Option<PathBuf>,
 }
 
 pub fn check_target(addr: &str, allow_remote: bool) -> Result<()> {

@@ -6,9 +6,9 @@
 //! the drift of latency and memory (drift.rs), plotted by soak_plot.rs.
 //!
 //! The modules: args.rs (the command line), load.rs (the open and closed loops), point.rs (one
-//! measured point), sweep_outputs.rs (results.json, .csv, plot.svg); the soak: paced.rs (its
-//! run), soak_samples.rs (what it gathers), soak_window.rs (the time series), soak_analysis.rs
-//! (drift, `--reanalyze`), soak_plot.rs.
+//! measured point), sweep_outputs.rs (results.json, .csv, plot.svg, `--replot`), plot.rs (the
+//! plotters drawing); the soak: paced.rs (its run), soak_samples.rs (what it gathers),
+//! soak_window.rs (the time series), soak_analysis.rs (drift, `--reanalyze`), soak_plot.rs.
 mod args;
 mod drift;
 mod load;
@@ -45,6 +45,9 @@ async fn main() {
 async fn run(a: Args) -> Result<()> {
     if let Some(dir) = &a.reanalyze {
         return soak_analysis::reanalyze(dir, &a);
+    }
+    if let Some(dir) = &a.replot {
+        return sweep_outputs::replot(dir);
     }
     check_target(&a.addr, a.allow_remote)?;
     if a.ks.is_empty() || a.ks.contains(&0) {

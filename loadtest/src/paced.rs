@@ -404,7 +404,7 @@ pub async fn run(
             &drifts,
             warm as f64 * w_s,
             target,
-        ),
+        )?,
     )?;
     eprintln!("wrote {}/soak.json, soak.csv, soak.svg", a.out.display());
     Ok(())

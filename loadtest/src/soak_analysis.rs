@@ -92,7 +92,7 @@ pub fn reanalyze(dir: &std::path::Path, a: &Args) -> Result<()> {
     let target = f(&doc["target_rps"]);
     std::fs::write(
         dir.join("soak.svg"),
-        crate::soak_plot::svg(&plot_title(&doc), &windows, &drifts, warm_s, target),
+        crate::soak_plot::svg(&plot_title(&doc), &windows, &drifts, warm_s, target)?,
     )?;
     eprintln!("rewrote {} (drift) and soak.svg", path.display());
     Ok(())

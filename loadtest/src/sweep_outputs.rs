@@ -1,4 +1,7 @@
-//! The outputs of an open- or closed-loop sweep: results.json, results.csv and plot.svg.
+//! The outputs of an open- or closed-loop sweep: results.json, results.csv and plot.svg; and
+//! `--replot`, which redraws plot.svg from a results.json measured earlier.
+use std::path::Path;
+
 use anyhow::{Context, Result};
 use serde_json::{json, Value};
 
@@ -72,27 +75,66 @@ pub fn write(a: &Args, info: &pb::ModelInfoResponse, points: &[Point]) -> Result
             throughput: throughput(p),
         })
         .collect();
-    let title = format!(
-        "evadrive-loadtest: model {}, {} loop{}",
-        info.name,
-        format!("{:?}", a.mode).to_lowercase(),
-        if a.mode == Mode::Open {
-            format!(" ({:?} arrivals)", a.arrivals).to_lowercase()
-        } else {
-            String::new()
-        }
-    );
-    let load_label = match a.mode {
-        Mode::Open => "offered rate (req/s)",
-        Mode::Closed | Mode::Paced => "concurrency",
-    };
-    std::fs::write(
-        a.out.join("plot.svg"),
-        plot::svg(&title, load_label, &series),
-    )?;
+    write_plot(&a.out, &doc, &series)?;
     eprintln!(
         "wrote {}/results.json, results.csv, plot.svg",
         a.out.display()
     );
+    Ok(())
+}
+
+/// plot.svg in `dir`, titled from results.json's `doc`.
+fn write_plot(dir: &Path, doc: &Value, series: &[plot::PointData]) -> Result<()> {
+    let mode = doc["mode"].as_str().unwrap_or("?");
+    let open = mode == "open";
+    let title = format!(
+        "evadrive-loadtest: model {}, {mode} loop{}",
+        doc["model"].as_str().unwrap_or("?"),
+        match doc["arrivals"].as_str() {
+            Some(arr) if open => format!(" ({arr} arrivals)"),
+            _ => String::new(),
+        }
+    );
+    let load_label = if open {
+        "offered rate (req/s)"
+    } else {
+        "concurrency"
+    };
+    std::fs::write(
+        dir.join("plot.svg"),
+        plot::svg(&title, load_label, series, open)?,
+    )?;
+    Ok(())
+}
+
+/// `--replot DIR`: redraws DIR/plot.svg from DIR/results.json with this build; nothing is sent
+/// and results.json and results.csv stay as they are.
+pub fn replot(dir: &Path) -> Result<()> {
+    let path = dir.join("results.json");
+    let doc: Value = serde_json::from_str(
+        &std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?,
+    )
+    .with_context(|| format!("parsing {}", path.display()))?;
+    let f = |v: &Value| v.as_f64().unwrap_or(f64::NAN);
+    let series: Vec<plot::PointData> = doc["points"]
+        .as_array()
+        .context("results.json has no points")?
+        .iter()
+        .map(|p| {
+            let lat = &p["latency_ms"];
+            Ok(plot::PointData {
+                k: p["k"].as_u64().context("a point without k")? as u32,
+                load: f(&p["load"]),
+                p50: f(&lat["p50"]),
+                p90: f(&lat["p90"]),
+                p99: f(&lat["p99"]),
+                p999: f(&lat["p99.9"]),
+                max: f(&lat["max"]),
+                throughput: f(&p["throughput_rps"]),
+            })
+        })
+        .collect::<Result<_>>()?;
+    write_plot(dir, &doc, &series)?;
+    eprintln!("rewrote {}/plot.svg", dir.display());
     Ok(())
 }

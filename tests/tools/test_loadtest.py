@@ -2,9 +2,12 @@
 import csv
 import json
 import subprocess
+import xml.etree.ElementTree as ET
 
 from harness.paths import LOADTEST
 from harness import Server
+
+SVG = "{http://www.w3.org/2000/svg}"
 
 
 def run(*args, check=True):
@@ -31,7 +34,18 @@ def test_open_and_closed_loop_sweeps(tmp_path):
         rows = list(csv.DictReader((tmp_path / "open/results.csv").open()))
         assert len(rows) == 4 and "p99_9_ms" in rows[0]
         svg = (tmp_path / "open/plot.svg").read_text()
-        assert svg.startswith("<svg") and "latency vs K" in svg and "throughput vs" in svg
+        assert svg.startswith("<svg")
+        texts = [t.text.strip() for t in ET.fromstring(svg).iter(SVG + "text") if t.text]
+        for label in ["latency vs K at offered rate (req/s) 40", "latency vs K at offered rate (req/s) 80",
+                      "throughput vs offered rate (req/s)", "latency (ms, log scale)", "iterations K",
+                      "answers/s", "p50", "p99", "K=1", "K=2", "all answered"]:
+            assert label in texts, (label, texts)
+        # --replot draws the same plot from results.json alone, and leaves the data as it was.
+        before = {f: (tmp_path / "open" / f).read_bytes() for f in ["results.json", "results.csv"]}
+        (tmp_path / "open/plot.svg").unlink()
+        run("--replot", tmp_path / "open")
+        assert (tmp_path / "open/plot.svg").read_text() == svg
+        assert before == {f: (tmp_path / "open" / f).read_bytes() for f in before}
         run(*common, "--mode", "closed", "--concurrency", "1,4", "--ks", "4", "--duration", "1",
             "--max-requests", "40", "--out", tmp_path / "closed")
         doc = json.loads((tmp_path / "closed/results.json").read_text())

@@ -9,6 +9,7 @@ import csv
 import json
 import subprocess
 import time
+import xml.etree.ElementTree as ET
 
 from harness.paths import LOADTEST
 from harness import Server
@@ -103,6 +104,10 @@ def test_paced_soak_windows_drift_and_plot(tmp_path):
     for title in ["p50 latency", "p99 latency", "server RSS", "queue depth", "least-squares fit"]:
         assert title in svg, title
     assert svg.count("<polyline") >= 8
+    texts = [t.text.strip() for t in ET.fromstring(svg).iter("{http://www.w3.org/2000/svg}text") if t.text]
+    for label in ["p50 latency (ms, log scale)", "p99 latency (ms, log scale)", "p50 per window",
+                  "RSS (window mean)", "minutes since the start"]:
+        assert label in texts, (label, texts)
     assert "window 0 [0-2 s]" in r.stderr and "rss_mib: slope" in r.stderr
 
 
