@@ -40,7 +40,7 @@ def test_manifest_round_trip(name, tmp_path):
     assert ("elite_step" in m) == (cfg.stepped or cfg.gather)
     assert ("critic" in m) == cfg.gather
     assert Config.read(tmp_path / "m.json") == cfg
-    folder = {"demo-coarse": "demo-v4"}.get(name, name)     # the coarse demo ships as the previous one
+    folder = {"demo-coarse": "previous/demo-v4"}.get(name, name)     # the coarse demo ships as the previous one
     assert (tmp_path / "m.json").read_text() == (config.Path(__file__).parents[1] / folder / "manifest.json").read_text()
 
 

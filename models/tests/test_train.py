@@ -77,11 +77,11 @@ def test_train_critic_keeps_the_actor_and_trains_the_gather_critic(tmp_path):
     from conftest import MODELS
     from evadrive.train import critic as train_critic
     out, logs = tmp_path / "m", tmp_path / "logs"
-    train_critic.main(["--init", str(MODELS / "demo-v4"), "--out", str(out), "--train", "8", "--val", "4",
+    train_critic.main(["--init", str(MODELS / "previous" / "demo-v4"), "--out", str(out), "--train", "8", "--val", "4",
                        "--epochs", "1", "--epochs2", "1", "--cache", str(tmp_path / "cache"),
                        "--log-dir", str(logs)])
     actor, critic, cfg = export.load(out)
-    coarse, pooled, _ = export.load(MODELS / "demo-v4")
+    coarse, pooled, _ = export.load(MODELS / "previous" / "demo-v4")
     assert cfg.gather and cfg.format_version == 4 and cfg.d_image == 800
     for k, v in coarse.state_dict().items():
         w = actor.state_dict()[k]

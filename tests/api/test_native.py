@@ -39,7 +39,7 @@ def test_embedded_default_model_needs_no_files():
         from evadrive.contract.export import content_version
         from harness import ROOT
         assert info.model_version == content_version(ROOT / "models" / "demo")
-        assert info.model_version != content_version(ROOT / "models" / "demo-v4")
+        assert info.model_version != content_version(ROOT / "models" / "previous" / "demo-v4")
         assert (info.format_version, info.elite_step, info.offspring_step) == (4, 0.0, 1.0)
         assert (info.n_image_tokens, info.d_image) == (32, 800)
         ego, hist, img = scene_arrays(demo_scenes(), 0)

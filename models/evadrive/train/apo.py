@@ -93,7 +93,7 @@ def plot(rows, path: Path, ref_lines: dict):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default="demo-coarse")
-    ap.add_argument("--out", type=Path, default=ROOT / "demo-v4")
+    ap.add_argument("--out", type=Path, default=ROOT / "previous" / "demo-v4")
     ap.add_argument("--log-dir", type=Path, default=ROOT / "train")
     ap.add_argument("--cache", type=Path, default=ROOT / ".cache")
     ap.add_argument("--data", choices=("world", "highway"), default="world",

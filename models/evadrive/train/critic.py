@@ -9,7 +9,7 @@ siblings are the hard negatives), labelled by the scorer's true sub-scores. Two 
 first on the loop driven by the pooled critic, the second adds the loop driven by the critic of
 the first pass (the candidates it will meet when it drives the loop itself).
 
-    python -m evadrive.train_critic --init models/demo-v4 --out models/demo   # ~20 min, 2 cores
+    python -m evadrive.train_critic --init models/previous/demo-v4 --out models/demo   # ~20 min, 2 cores
 """
 from __future__ import annotations
 
@@ -202,7 +202,7 @@ def plot(rows, path: Path):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--init", type=Path, default=ROOT / "demo-v4", help="the coarse demo (actor and pooled critic)")
+    ap.add_argument("--init", type=Path, default=ROOT / "previous" / "demo-v4", help="the coarse demo (actor and pooled critic)")
     ap.add_argument("--out", type=Path, default=ROOT / "demo")
     ap.add_argument("--train", type=int, default=4000)
     ap.add_argument("--val", type=int, default=400)

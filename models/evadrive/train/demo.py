@@ -1,7 +1,7 @@
 """The committed demo model in one seeded command (README §17): APO from scratch, then a
 fine-tune of its best epoch with refinement rounds trained as half steps towards the expert,
 then one epoch that also trains the refinements' shape (train.losses.shape_l1: accelerations and yaw
-rates, which the comfort score thresholds): the coarse demo (models/demo-v4). Stage 4
+rates, which the comfort score thresholds): the coarse demo (models/previous/demo-v4). Stage 4
 (train_critic, issue 34) keeps its actor and trains the gather critic on the fine features.
 
     python -m evadrive.train_demo [--out models/demo]      # about 80 minutes on 2 cores

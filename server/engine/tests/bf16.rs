@@ -167,7 +167,7 @@ fn held_out(m: &evadrive_engine::Manifest) -> Vec<SceneRequest> {
 /// plans within 0.25 m, index 96/100) and the coarse demo-v4 (98/100, index 94/100).
 #[test]
 fn held_out_agreement_with_f32() {
-    for model in ["demo", "demo-v4"] {
+    for model in ["demo", "previous/demo-v4"] {
         agreement(model, 95);
     }
 }
