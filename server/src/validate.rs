@@ -7,13 +7,17 @@ use crate::errors::ServeError;
 use crate::model::ServedModel;
 
 pub fn finite(field: &str, v: &[f32]) -> Result<(), ServeError> {
-    match v.iter().position(|x| !x.is_finite()) {
-        None => Ok(()),
-        Some(i) => Err(ServeError::invalid(
-            field,
-            format!("element {i} is {}", v[i]),
-        )),
+    if evadrive_engine::validation::all_finite(v) {
+        return Ok(());
     }
+    let i = v
+        .iter()
+        .position(|x| !x.is_finite())
+        .expect("a value is not finite");
+    Err(ServeError::invalid(
+        field,
+        format!("element {i} is {}", v[i]),
+    ))
 }
 
 fn exact_len(field: &str, v: &[f32], want: usize, shape: &str) -> Result<(), ServeError> {
@@ -89,15 +93,17 @@ pub fn decode_floats(
             ),
         ));
     }
-    let v: Vec<f32> = if dtype_f16 {
-        data.chunks_exact(2)
-            .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
-            .collect()
+    // Written in place into one allocation (features are up to 0.5 MiB a scene).
+    let mut v = vec![0.0f32; count];
+    if dtype_f16 {
+        for (x, b) in v.iter_mut().zip(data.chunks_exact(2)) {
+            *x = half::f16::from_le_bytes([b[0], b[1]]).to_f32();
+        }
     } else {
-        data.chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect()
-    };
+        for (x, b) in v.iter_mut().zip(data.chunks_exact(4)) {
+            *x = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+        }
+    }
     finite(field, &v)?;
     Ok(v)
 }

@@ -52,7 +52,8 @@ pub fn validate(m: &Manifest, scene: usize, r: SceneRequest) -> Result<ValidScen
                 format!("has {} values, expected {len}", data.len()),
             ));
         }
-        if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+        if !all_finite(data) {
+            let i = data.iter().position(|v| !v.is_finite()).expect("one");
             return Err(err(field, format!("value {i} is not finite")));
         }
     }
@@ -76,6 +77,14 @@ pub fn validate(m: &Manifest, scene: usize, r: SceneRequest) -> Result<ValidScen
         ));
     }
     Ok(ValidScene(r))
+}
+
+/// Whether every value is finite, in one pass the compiler vectorises (no early exit: the
+/// features are up to 128 Ki values a scene and almost always all finite).
+pub fn all_finite(v: &[f32]) -> bool {
+    v.iter()
+        .fold(0u32, |bad, x| bad | u32::from(!x.is_finite()))
+        == 0
 }
 
 /// [`validate`] over a batch; the first invalid scene's error.

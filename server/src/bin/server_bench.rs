@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 
 use clap::Parser;
 use evadrive_engine::{BackendKind, Engine, SceneRequest, ValidScene};
+use evadrive_server::proto::planner as pb;
 use evadrive_server::proto::planner::planner_client::PlannerClient;
 use tonic_health::pb::{
     health_check_response::ServingStatus, health_client::HealthClient, HealthCheckRequest,
@@ -47,6 +48,82 @@ fn scene(engine: &Engine, k: usize, seed: u64) -> ValidScene {
         seed,
     };
     engine.validate(request).expect("a valid scene")
+}
+
+/// Median microseconds of `f` over `reps` calls (after one warm-up).
+fn micros(reps: usize, mut f: impl FnMut()) -> f64 {
+    f();
+    median(
+        (0..reps)
+            .map(|_| {
+                let t = Instant::now();
+                f();
+                t.elapsed().as_secs_f64() * 1e6
+            })
+            .collect(),
+    )
+}
+
+/// The request path's work outside the engine, in process (median microseconds): what the
+/// client and the server each do to one request and its answer.
+fn split(engine: &Engine, one: &ValidScene, resp: &pb::PlanResponse) -> Vec<(&'static str, f64)> {
+    use prost::Message;
+    use std::hint::black_box;
+    let m = engine.manifest();
+    let limits = evadrive_server::model::RequestLimits {
+        max_batch: 32,
+        max_queue: 256,
+        max_message_bytes: 64 << 20,
+        max_kserve_message_bytes: 64 << 20,
+        max_stream_inflight: 8,
+    };
+    let served = evadrive_server::engine_adapter::dims(engine, limits);
+    let req =
+        evadrive_server::wire::plan_request(one, m.n_image_tokens, m.d_image, String::new(), false);
+    let bytes = req.encode_to_vec();
+    let resp_bytes = resp.encode_to_vec();
+    let reps = 200;
+    vec![
+        (
+            "client: build + encode the request",
+            micros(reps, || {
+                let r = evadrive_server::wire::plan_request(
+                    one,
+                    m.n_image_tokens,
+                    m.d_image,
+                    String::new(),
+                    false,
+                );
+                black_box(r.encode_to_vec());
+            }),
+        ),
+        (
+            "server: decode the request (prost)",
+            micros(reps, || {
+                black_box(pb::PlanRequest::decode(black_box(&bytes[..])).unwrap());
+            }),
+        ),
+        (
+            "server: validate (features decoded, checked, ValidScene)",
+            micros(reps, || {
+                black_box(
+                    evadrive_server::validate::plan_request(&served, black_box(&req)).unwrap(),
+                );
+            }),
+        ),
+        (
+            "server: encode the answer (prost)",
+            micros(reps, || {
+                black_box(resp.encode_to_vec());
+            }),
+        ),
+        (
+            "client: decode the answer",
+            micros(reps, || {
+                black_box(pb::PlanResponse::decode(black_box(&resp_bytes[..])).unwrap());
+            }),
+        ),
+    ]
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -140,7 +217,7 @@ async fn main() -> anyhow::Result<()> {
         String::new(),
         false,
     );
-    client.clone().plan(req.clone()).await?;
+    let first = client.clone().plan(req.clone()).await?.into_inner();
     // Engine alone and through the server, interleaved, so the machine's drift hits both alike.
     let (mut alone, mut lat, mut queue, mut compute) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
@@ -181,6 +258,7 @@ async fn main() -> anyhow::Result<()> {
     }
     let _ = child.kill();
     let _ = child.wait();
+    let parts = split(&engine, &one[0], &first);
 
     println!("# evadrive-server benchmark ({}, K = {k})\n", m.name);
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
@@ -204,6 +282,24 @@ async fn main() -> anyhow::Result<()> {
         100.0 * (server_ms / engine_ms - 1.0)
     );
     println!("| of which: queue wait / engine batch (server-reported), median ms | {queue_ms:.2} / {compute_ms:.2} | |");
+    let outside = server_ms - compute_ms - queue_ms;
+    println!(
+        "| of which outside the engine batch and queue (client included), median ms | {outside:.2} | {:.2}% of engine alone |",
+        100.0 * outside / engine_ms
+    );
+    let mut counted = 0.0;
+    for (what, us) in &parts {
+        counted += us / 1e3;
+        println!(
+            "| split, in process: {what}, median us | {us:.1} | {:.3}% |",
+            100.0 * us / 1e3 / engine_ms
+        );
+    }
+    println!(
+        "| split: the rest (transport, hand-offs, response build), ms | {:.2} | {:.2}% |",
+        outside - counted,
+        100.0 * (outside - counted) / engine_ms
+    );
     println!(
         "| engine best batch throughput (batch {}), scenes/s | {:.1} | 1.00 |",
         engine_best.0, engine_best.1
