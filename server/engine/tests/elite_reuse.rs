@@ -10,7 +10,9 @@ mod common;
 
 use evadrive_engine::backend::cpu::CpuBackend;
 use evadrive_engine::backend::{Backend, RoundJob, SceneInput};
-use evadrive_engine::{preference, BackendKind, Engine, Loop, Model, Precision, SceneResult};
+use evadrive_engine::{
+    preference, BackendKind, Engine, Loop, Manifest, Model, Precision, SceneRequest, SceneResult,
+};
 
 /// Round 1 of three scenes with `reused = 0` and with `reused = k` for several `k`: the rows
 /// from slot `k` on agree bit for bit, the skipped ones are zeros, and the backend counts
@@ -255,4 +257,117 @@ fn wgpu_same_answers_with_and_without_reuse() {
         };
         same_answers(engine, config);
     }
+}
+
+/// The device loop's work for `batch` (answers `results`) in chunks of `chunk`: per chunk
+/// (scenes by descending K, stably) and round `t`, `N` per running scene, less `n_elite` where
+/// the round reuses the elites and no running scene kept fewer (the spill's gate stays shut).
+/// Also the chunk rounds whose spill ran, and those that reused.
+fn device_asked(m: &Manifest, results: &[SceneResult], chunk: usize) -> (u64, usize, usize) {
+    let copies = m.loop_kind == Loop::Elitist && m.elite_step == 0.0;
+    let ne = m.n_elite.min(m.n_candidates);
+    let mut order: Vec<&SceneResult> = results.iter().collect();
+    order.sort_by_key(|r| std::cmp::Reverse(r.rounds.len()));
+    let (mut total, mut spills, mut reusing) = (0, 0, 0);
+    for c in order.chunks(chunk) {
+        for t in 0..c[0].rounds.len() {
+            let running: Vec<_> = c.iter().filter(|r| r.rounds.len() > t).collect();
+            let reuse = copies && t > 0 && ne > 0;
+            let spill = reuse && running.iter().any(|r| r.rounds[t - 1].elites.len() < ne);
+            reusing += reuse as usize;
+            spills += spill as usize;
+            let per = if reuse && !spill {
+                m.n_candidates - ne
+            } else {
+                m.n_candidates
+            };
+            total += (running.len() * per) as u64;
+        }
+    }
+    (total, spills, reusing)
+}
+
+/// The device loop (`Engine::plan` on wgpu) with the elite copies skipped and with every slot
+/// run, on a fresh backend of `chunk`-scene sets: the same answers bit for bit, the work
+/// counted as `device_asked`. Reuse goes first, on zeroed buffers, so slots a shut gate left
+/// unrun would show. Returns the answers and the chunk rounds whose spill ran and that reused.
+#[cfg(feature = "wgpu")]
+fn device_loop_reuse(
+    config: &str,
+    batch: &[SceneRequest],
+    chunk: usize,
+) -> (Vec<SceneResult>, usize, usize) {
+    use evadrive_engine::backend::wgpu::{context::AdapterPolicy, WgpuBackend};
+    let model = Model::load(common::model_dir(config)).unwrap();
+    let m = model.manifest.clone();
+    let backend = WgpuBackend::with_chunk(&model, AdapterPolicy::Any, Some(chunk)).unwrap();
+    let mut engine = Engine::with_backend(&model, backend);
+    let valid = engine.validate_all(batch.to_vec()).unwrap();
+    let before = engine.candidates_run();
+    let skipped = engine.plan(&valid).unwrap();
+    let with = engine.candidates_run() - before;
+    engine.set_reuse_elites(false);
+    let before = engine.candidates_run();
+    let full = engine.plan(&valid).unwrap();
+    let without = engine.candidates_run() - before;
+    // Debug prints every float exactly (the shortest text that reads back to its bits).
+    assert_eq!(
+        format!("{skipped:?}"),
+        format!("{full:?}"),
+        "{config}: device loop answers with and without the elite copies run"
+    );
+    let all: u64 = batch
+        .iter()
+        .map(|r| (r.iterations * m.n_candidates) as u64)
+        .sum();
+    assert_eq!(without, all, "{config}: without reuse every slot runs");
+    let (want, spills, reusing) = device_asked(&m, &skipped, chunk);
+    assert_eq!(with, want, "{config}: device loop candidates run");
+    assert!(
+        with < without,
+        "{config}: reuse runs less ({with} vs {without})"
+    );
+    (skipped, spills, reusing)
+}
+
+#[cfg(feature = "wgpu")]
+#[test]
+fn wgpu_device_loop_same_answers_with_and_without_reuse() {
+    if common::wgpu_engine("tiny").is_none() {
+        return;
+    }
+    for config in ["tiny", "demo"] {
+        let m = Model::load(common::model_dir(config)).unwrap().manifest;
+        let batch: Vec<_> = (0..9u64)
+            .map(|i| common::synthetic_request(&m, 90 + i, 1 + i as usize % m.max_iterations, 4))
+            .collect();
+        let (_, _, reusing) = device_loop_reuse(config, &batch, 4);
+        assert!(reusing > 0, "{config}: no round reused the elites");
+    }
+}
+
+/// A scene whose round-1 front has 3 members, fewer than demo's `n_elite` 4 (salt 387, found
+/// by searching seeds with the host loop): round 2 of its chunk needs the spill pass for slot
+/// 3, an offspring. The other chunk keeps its gate shut.
+#[cfg(feature = "wgpu")]
+#[test]
+fn wgpu_device_loop_spills_for_a_small_front() {
+    if common::wgpu_engine("tiny").is_none() {
+        return;
+    }
+    let m = Model::load(common::model_dir("demo")).unwrap().manifest;
+    let mut batch = vec![common::synthetic_request(&m, 387, 4, 2)];
+    batch.extend((0..7u64).map(|i| common::synthetic_request(&m, 90 + i, 2 + i as usize % 3, 3)));
+    let (results, spills, reusing) = device_loop_reuse("demo", &batch, 4);
+    let small = &results[0].rounds[1];
+    assert!(
+        small.elites.len() < m.n_elite && small.front.len() == small.elites.len(),
+        "the test scene's round-1 front: {:?}",
+        small.front
+    );
+    assert!(spills >= 1, "no spill ran");
+    assert!(
+        spills < reusing,
+        "every gate opened ({spills} of {reusing})"
+    );
 }

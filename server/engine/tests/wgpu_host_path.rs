@@ -56,6 +56,11 @@ fn r(dispatches: usize, passes: usize, copies: usize) -> OpCounts {
 /// or fewer; before it, 42 (tiny) and 49 (paper).
 const TINY: usize = 26;
 const PAPER: usize = 30;
+/// A tiny round `t >= 1` that skips the elite copies (tiny's `elite_step` is 0; backend/wgpu/
+/// reuse.rs): two passes of the network (the Pareto step aside), each with its two gathers and
+/// three scatters, the spill's gate, the splice and the Pareto step. The spill's dispatches run
+/// no workgroups unless a scene has fewer elites than `n_elite`.
+const TINY_REUSE: usize = 2 * (TINY - 1 + 5) + 3;
 
 #[test]
 fn bytes_dispatches_and_passes_per_call() {
@@ -101,11 +106,28 @@ fn bytes_dispatches_and_passes_per_call() {
         st2.round_ops,
         vec![
             r(TINY, 0, 0),
+            r(TINY_REUSE, 0, 0),
+            r(TINY_REUSE, 0, 0),
+            r(TINY_REUSE, 0, 0)
+        ],
+        "dispatches, passes and copies per round"
+    );
+    // Running every slot: one pass of the network and the splice.
+    let full = LoopParams {
+        reuse_elites: false,
+        ..params.clone()
+    };
+    let (same, st) = gpu.plan_with_stats(&full, &reqs, opts);
+    assert_eq!(same.unwrap(), first, "the same answers with every slot run");
+    assert_eq!(
+        st.round_ops,
+        vec![
+            r(TINY, 0, 0),
             r(TINY + 1, 0, 0),
             r(TINY + 1, 0, 0),
             r(TINY + 1, 0, 0)
         ],
-        "dispatches, passes and copies per round"
+        "dispatches, passes and copies per round, every slot run"
     );
     // Before issue #20's host path: every scene uploaded k_max N N Gumbel floats.
     let old_gumbel = (reqs.len() * m.max_iterations * m.n_candidates * m.n_candidates * 4) as u64;

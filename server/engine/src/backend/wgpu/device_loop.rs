@@ -14,7 +14,7 @@
 
 use super::pipelines::OpRecorder;
 use super::pool::{self, Lease, Pool};
-use super::{pareto, record_round, scene, CallStats, Net, PlanOptions, RoundOut};
+use super::{pareto, reuse, scene, CallStats, Net, PlanOptions};
 use crate::error::DeviceFault;
 use crate::loop_params::LoopParams;
 use crate::manifest::O;
@@ -276,7 +276,7 @@ fn plan_sorted(
         let active: Vec<usize> = (0..rounds)
             .map(|t| reqs.iter().filter(|r| r.iterations > t).count())
             .collect();
-        let key = (s, active.clone(), opts.pareto_repeat);
+        let key = (s, active.clone(), opts.pareto_repeat, params.reuse_elites);
         let (graph, built) = set.graph(key, || {
             let mut rec = OpRecorder::default();
             let m0 = rec.mark();
@@ -290,19 +290,10 @@ fn plan_sorted(
                 // and r go straight to its rows of the other histories, where the splice, the
                 // Pareto step and the readback find them: no copy, so every round of the
                 // chunk runs in the scene encoding's one compute pass.
+                // An elitist round whose elites are copies runs the network on the other
+                // slots only, through compact rows (`reuse`).
                 let mt = rec.mark();
-                let anchors = (&set.hist_anchors, t * s * span);
-                let out = RoundOut::history(&set, d, t, s);
-                record_round(
-                    &mut rec,
-                    net,
-                    &set,
-                    (a, n),
-                    t * s * span,
-                    t * s * d.d,
-                    anchors,
-                    out,
-                );
+                reuse::record(&mut rec, net, &set, params, (a, s, t));
                 if d.elitist() && t > 0 {
                     pareto::splice(&mut rec, net, &set, a, s, t);
                 }
@@ -421,6 +412,7 @@ fn plan_sorted(
             .collect();
         drop(view);
         c.set.readback.unmap();
+        stats.candidates += reuse::candidates_run(d, params, &planned);
         results.extend(planned);
     }
     // The upload buffers mapped again for the next call (their submissions are done).

@@ -178,6 +178,40 @@ pub struct SpliceParams {
     pub offspring_step: f32,
 }
 
+/// `kernels/rows.wgsl`: `count` slots of `width` floats per job, from slot `src_first` of
+/// `src_n` per job at float `src_off` to slot `dst_first` of `dst_n` at `dst_off`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+pub struct RowsParams {
+    pub jobs: u32,
+    pub count: u32,
+    pub width: u32,
+    pub _p0: u32,
+    pub src_off: u32,
+    pub src_n: u32,
+    pub src_first: u32,
+    pub _p1: u32,
+    pub dst_off: u32,
+    pub dst_n: u32,
+    pub dst_first: u32,
+    pub _p2: u32,
+}
+
+/// `kernels/gate.wgsl`: gated dispatches `[first, first + count)`; open iff one of the `jobs`
+/// scenes' Pareto outputs from row `pout_row` on (`n` candidates) has `E' < n_elite`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+pub struct GateParams {
+    pub first: u32,
+    pub count: u32,
+    pub pout_row: u32,
+    pub jobs: u32,
+    pub n: u32,
+    pub n_elite: u32,
+    pub _p0: u32,
+    pub _p1: u32,
+}
+
 /// `kernels/gather.wgsl`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
@@ -217,6 +251,8 @@ impl KernelParams for LayerNormParams {}
 impl KernelParams for PointwiseParams {}
 impl KernelParams for ParetoParams {}
 impl KernelParams for SpliceParams {}
+impl KernelParams for RowsParams {}
+impl KernelParams for GateParams {}
 
 #[cfg(test)]
 mod tests {
@@ -263,6 +299,8 @@ mod tests {
             "pareto" => include_str!("kernels/pareto.wgsl"),
             "splice" => include_str!("kernels/splice.wgsl"),
             "gather" => include_str!("kernels/gather.wgsl"),
+            "rows" => include_str!("kernels/rows.wgsl"),
+            "gate" => include_str!("kernels/gate.wgsl"),
             _ => unreachable!(),
         };
         // Rust fields (an array of 4 floats is one WGSL vec4).
@@ -273,5 +311,7 @@ mod tests {
         check::<ParetoParams>("pareto", k("pareto"), 16);
         check::<SpliceParams>("splice", k("splice"), 12);
         check::<GatherParams>("gather", k("gather"), 19);
+        check::<RowsParams>("rows", k("rows"), 12);
+        check::<GateParams>("gate", k("gate"), 8);
     }
 }

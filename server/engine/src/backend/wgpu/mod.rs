@@ -27,9 +27,11 @@ pub mod ops;
 mod pareto;
 pub mod pipelines;
 mod pool;
+mod reuse;
 mod scene;
 mod stage1;
 mod stage2;
+mod submit;
 mod weights;
 
 use crate::backend::{Backend, RoundJob, SceneInput};
@@ -108,6 +110,8 @@ pub struct CallStats {
     /// The first chunk's scene encoding, and each of its rounds (Pareto repeats included).
     pub encode_ops: pipelines::OpCounts,
     pub round_ops: Vec<pipelines::OpCounts>,
+    /// Candidates the network ran for ([`Backend::candidates_run`]; `reuse`).
+    pub candidates: u64,
 }
 
 impl CallStats {
@@ -222,23 +226,15 @@ impl WgpuBackend {
             PlanOptions::default(),
             &mut stats,
         );
-        self.count_device_loop(requests, &out);
+        self.count_device_loop(&out, &stats);
         out
     }
 
-    /// The device loop runs the network for every slot of every round it records.
-    fn count_device_loop(
-        &self,
-        requests: &[ValidScene],
-        out: &Result<Vec<SceneResult>, DeviceFault>,
-    ) {
+    /// What a device-loop call ran (its `stats`), once it has answers.
+    fn count_device_loop(&self, out: &Result<Vec<SceneResult>, DeviceFault>, stats: &CallStats) {
         if out.is_ok() {
-            let slots: usize = requests
-                .iter()
-                .map(|r| r.iterations * self.net.dims.n)
-                .sum();
             self.run
-                .fetch_add(slots as u64, std::sync::atomic::Ordering::Relaxed);
+                .fetch_add(stats.candidates, std::sync::atomic::Ordering::Relaxed);
         }
     }
 
@@ -251,7 +247,7 @@ impl WgpuBackend {
     ) -> (Result<Vec<SceneResult>, DeviceFault>, CallStats) {
         let mut stats = CallStats::default();
         let out = device_loop::plan(&self.net, params, requests, opts, &mut stats);
-        self.count_device_loop(requests, &out);
+        self.count_device_loop(&out, &stats);
         (out, stats)
     }
 }

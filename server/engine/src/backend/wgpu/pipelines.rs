@@ -2,7 +2,8 @@
 //! into one command encoder: parameters go into one uniform buffer per submission.
 
 use super::context::Gpu;
-use crate::error::DeviceFault;
+use super::kernel_params::{GateParams, KernelParams};
+pub use super::submit::{f32s, submit_and_read, u32s};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kernel {
@@ -19,9 +20,12 @@ pub enum Kernel {
     Pareto,
     Splice,
     Gather,
+    Rows,
+    RowsWithin,
+    Gate,
 }
 
-const ALL: [Kernel; 13] = [
+const ALL: [Kernel; 16] = [
     Kernel::Gemm,
     Kernel::Gemm128,
     Kernel::GemmSmall,
@@ -35,6 +39,9 @@ const ALL: [Kernel; 13] = [
     Kernel::Pareto,
     Kernel::Splice,
     Kernel::Gather,
+    Kernel::Rows,
+    Kernel::RowsWithin,
+    Kernel::Gate,
 ];
 
 /// A kernel's module source: `kernels/prelude.wgsl` (binding 0 and `load_params`, which every
@@ -73,6 +80,9 @@ impl Kernel {
             Kernel::Pareto => (shader!("pareto.wgsl"), "main"),
             Kernel::Splice => (shader!("splice.wgsl"), "main"),
             Kernel::Gather => (shader!("gather.wgsl"), "main"),
+            Kernel::Rows => (shader!("rows.wgsl"), "between"),
+            Kernel::RowsWithin => (shader!("rows.wgsl"), "within"),
+            Kernel::Gate => (shader!("gate.wgsl"), "main"),
         }
     }
 }
@@ -139,6 +149,10 @@ enum Op {
         params: Vec<u32>,
         bufs: Vec<wgpu::Buffer>,
         groups: u32,
+        /// Gated: its workgroup counts are indirect arguments `gated` of the graph's `args`.
+        gated: Option<u32>,
+        /// A gate: the graph's `args` binds after `bufs`.
+        gate: bool,
     },
     Copy {
         src: wgpu::Buffer,
@@ -153,6 +167,10 @@ enum Op {
 #[derive(Default)]
 pub struct OpRecorder {
     ops: Vec<Op>,
+    /// Nominal workgroup counts of each gated dispatch, in order.
+    nominal: Vec<[u32; 3]>,
+    /// The open gate: its operation and first gated dispatch.
+    open: Option<(usize, u32)>,
     /// Encode every dispatch with zero workgroups (the benchmark's host-only mode: all the
     /// host work of a call, none of the device's arithmetic).
     pub skip_compute: bool,
@@ -165,15 +183,6 @@ pub struct OpCounts {
     pub dispatches: usize,
     pub passes: usize,
     pub copies: usize,
-}
-
-/// What one `submit_and_read` spent and sent: the wait for the device, parameter bytes.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct SubmitInfo {
-    pub wait_started: Option<std::time::Instant>,
-    pub wait: std::time::Duration,
-    pub param_bytes: u64,
-    pub read_bytes: u64,
 }
 
 /// `groups` workgroups as a 2-D grid within the 65535-per-dimension limit; kernels read
@@ -195,12 +204,46 @@ impl OpRecorder {
         if groups == 0 {
             return;
         }
+        let gated = self.open.map(|_| {
+            let (x, y) = grid(groups);
+            self.nominal.push([x, y, 1]);
+            self.nominal.len() as u32 - 1
+        });
         self.ops.push(Op::Dispatch {
             kernel,
             params,
             bufs: bufs.iter().map(|&b| b.clone()).collect(),
             groups,
+            gated,
+            gate: false,
         });
+    }
+
+    /// Opens a gate (`kernels/gate.wgsl` with `params`, reading `pout`): the dispatches
+    /// recorded until `close_gate` are indirect, their workgroup counts written by the gate
+    /// on the device each time the graph runs (their nominal counts, or zeros).
+    pub fn open_gate(&mut self, params: GateParams, pout: &wgpu::Buffer) {
+        assert!(self.open.is_none(), "gates do not nest");
+        self.open = Some((self.ops.len(), self.nominal.len() as u32));
+        self.ops.push(Op::Dispatch {
+            kernel: Kernel::Gate,
+            params: params.words(),
+            bufs: vec![pout.clone()],
+            groups: 1,
+            gated: None,
+            gate: true,
+        });
+    }
+
+    /// Closes the open gate: it covers the dispatches recorded since `open_gate`.
+    pub fn close_gate(&mut self) {
+        let (op, first) = self.open.take().expect("an open gate");
+        let count = self.nominal.len() as u32 - first;
+        if let Some(Op::Dispatch { params, .. }) = self.ops.get_mut(op) {
+            let mut p: GateParams = bytemuck::pod_read_unaligned(bytemuck::cast_slice(params));
+            (p.first, p.count) = (first, count);
+            *params = p.words();
+        }
     }
 
     /// Bytes `[src_off, src_off + size)` of `src` to `dst_off` of `dst`.
@@ -258,6 +301,7 @@ impl OpRecorder {
     /// The recording with its parameter buffer (uploaded here) and bind groups, to be encoded
     /// any number of times (`Graph::encode`) while the buffers it names live.
     pub fn build(self, gpu: &Gpu, pipes: &Pipelines) -> Graph {
+        assert!(self.open.is_none(), "a gate left open");
         let align = gpu.limits.min_uniform_buffer_offset_alignment.max(16) as usize;
         let mut blob: Vec<u8> = Vec::new();
         let mut offsets = Vec::new();
@@ -283,6 +327,25 @@ impl OpRecorder {
         });
         gpu.queue.write_buffer(&ubuf, 0, &blob);
         let param_bytes = blob.len() as u64;
+        // Per gated dispatch: live indirect arguments (the gate writes them), then nominal.
+        let args = (!self.nominal.is_empty()).then(|| {
+            let words: Vec<u32> = self
+                .nominal
+                .iter()
+                .flat_map(|n| [0, 0, 0, n[0], n[1], n[2]])
+                .collect();
+            let buf = gpu.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("indirect args"),
+                size: (words.len() * 4) as u64,
+                usage: wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::INDIRECT
+                    | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            gpu.queue
+                .write_buffer(&buf, 0, bytemuck::cast_slice(&words));
+            buf
+        });
         let mut groups = Vec::new();
         let mut di = 0;
         for op in &self.ops {
@@ -290,6 +353,7 @@ impl OpRecorder {
                 kernel,
                 params,
                 bufs,
+                gate,
                 ..
             } = op
             {
@@ -302,7 +366,8 @@ impl OpRecorder {
                         size: wgpu::BufferSize::new(size),
                     }),
                 }];
-                for (i, b) in bufs.iter().enumerate() {
+                let gate_args = gate.then(|| args.as_ref().expect("gated dispatches"));
+                for (i, b) in bufs.iter().chain(gate_args).enumerate() {
                     entries.push(wgpu::BindGroupEntry {
                         binding: i as u32 + 1,
                         resource: b.as_entire_binding(),
@@ -320,6 +385,7 @@ impl OpRecorder {
         Graph {
             ops: self.ops,
             _ubuf: ubuf,
+            args,
             groups,
             param_bytes,
             encode_ops: OpCounts::default(),
@@ -332,6 +398,8 @@ impl OpRecorder {
 pub struct Graph {
     ops: Vec<Op>,
     _ubuf: wgpu::Buffer,
+    /// The gated dispatches' indirect arguments, if any.
+    args: Option<wgpu::Buffer>,
     groups: Vec<wgpu::BindGroup>,
     /// Bytes of kernel parameters uploaded when it was built.
     pub param_bytes: u64,
@@ -364,16 +432,21 @@ impl Graph {
                         timestamp_writes: None,
                     });
                     while let Some(Op::Dispatch {
-                        kernel, groups: n, ..
+                        kernel,
+                        groups: n,
+                        gated,
+                        ..
                     }) = self.ops.get(i)
                     {
                         pass.set_pipeline(pipes.get(*kernel));
                         pass.set_bind_group(0, &self.groups[gi], &[]);
                         let (x, y) = grid(*n);
-                        if skip {
-                            pass.dispatch_workgroups(0, 1, 1);
-                        } else {
-                            pass.dispatch_workgroups(x, y, 1);
+                        match (skip, gated, &self.args) {
+                            (true, ..) => pass.dispatch_workgroups(0, 1, 1),
+                            (false, Some(s), Some(args)) => {
+                                pass.dispatch_workgroups_indirect(args, u64::from(*s) * 24)
+                            }
+                            _ => pass.dispatch_workgroups(x, y, 1),
                         }
                         gi += 1;
                         i += 1;
@@ -382,85 +455,6 @@ impl Graph {
             }
         }
     }
-}
-
-/// Submits what `rec` holds and reads `reads` (buffer, byte offset, bytes) back, in one
-/// staging buffer and one wait (bounded by the device timeout). A device fault, before or
-/// during the call, is returned (see `context`).
-pub fn submit_and_read(
-    gpu: &Gpu,
-    pipes: &Pipelines,
-    rec: OpRecorder,
-    reads: &[(&wgpu::Buffer, u64, u64)],
-) -> Result<Vec<Vec<u8>>, DeviceFault> {
-    submit_and_read_info(gpu, pipes, rec, reads, &mut SubmitInfo::default())
-}
-
-/// `submit_and_read`, telling how long it waited and what it uploaded and read.
-pub fn submit_and_read_info(
-    gpu: &Gpu,
-    pipes: &Pipelines,
-    mut rec: OpRecorder,
-    reads: &[(&wgpu::Buffer, u64, u64)],
-    info: &mut SubmitInfo,
-) -> Result<Vec<Vec<u8>>, DeviceFault> {
-    gpu.check()?;
-    let total: u64 = reads.iter().map(|r| r.2.div_ceil(4) * 4).sum();
-    let staging = gpu.device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some("readback"),
-        size: total.max(4),
-        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-        mapped_at_creation: false,
-    });
-    let mut at = 0;
-    let mut spans = Vec::new();
-    for &(buf, off, size) in reads {
-        rec.copy(buf, off, &staging, at, size.div_ceil(4) * 4);
-        spans.push((at as usize, size as usize));
-        at += size.div_ceil(4) * 4;
-    }
-    let mut encoder = gpu
-        .device
-        .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
-    info.param_bytes = rec.encode(gpu, pipes, &mut encoder);
-    info.read_bytes = total;
-    let index = gpu.queue.submit([encoder.finish()]);
-    let slice = staging.slice(..);
-    let (mapped_tx, mapped) = std::sync::mpsc::channel();
-    slice.map_async(wgpu::MapMode::Read, move |r| {
-        let _ = mapped_tx.send(r);
-    });
-    let waited = std::time::Instant::now();
-    info.wait_started = Some(waited);
-    let done = gpu.wait(index);
-    info.wait = waited.elapsed();
-    done?;
-    match mapped.try_recv() {
-        Ok(Ok(())) => {}
-        Ok(Err(e)) => return Err(gpu.fail(format!("mapping the readback buffer: {e}"))),
-        Err(_) => {
-            return Err(gpu.fail("the readback buffer was not mapped after its submission finished"))
-        }
-    }
-    let view = slice
-        .get_mapped_range()
-        .map_err(|e| gpu.fail(format!("reading the mapped readback buffer: {e}")))?;
-    let out = spans
-        .iter()
-        .map(|&(a, n)| view[a..a + n].to_vec())
-        .collect();
-    drop(view);
-    staging.unmap();
-    gpu.check()?;
-    Ok(out)
-}
-
-pub fn f32s(bytes: &[u8]) -> Vec<f32> {
-    bytemuck::pod_collect_to_vec(bytes)
-}
-
-pub fn u32s(bytes: &[u8]) -> Vec<u32> {
-    bytemuck::pod_collect_to_vec(bytes)
 }
 
 #[cfg(test)]

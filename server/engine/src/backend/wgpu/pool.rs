@@ -16,8 +16,9 @@ const MAPPING: u8 = 1;
 const MAPPED: u8 = 2;
 
 /// What a chunk's recording depends on besides its set: scenes, scenes running each round,
-/// Pareto repeats. Kernel parameters depend on nothing else (per-scene data is uploaded).
-pub type GraphKey = (usize, Vec<usize>, usize);
+/// Pareto repeats, whether elite copies are skipped. Kernel parameters depend on nothing else
+/// (per-scene data is uploaded).
+pub type GraphKey = (usize, Vec<usize>, usize, bool);
 
 /// Built recordings kept per set; past this many the cache starts over.
 const GRAPHS: usize = 16;
