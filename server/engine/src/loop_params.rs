@@ -12,8 +12,8 @@ pub struct LoopParams {
     pub shape: Shape,
     /// `anchors [N, P, 3]`, metric.
     pub vocabulary: Vec<f32>,
-    /// Whether the host loop skips the network for slots the splice overwrites with exact
-    /// copies (on by default; off only to measure what it saves, with the same answers).
+    /// Whether the loop (host and device) skips the network for slots the splice overwrites
+    /// with exact copies (on by default; off only to measure what it saves, same answers).
     pub reuse_elites: bool,
 }
 
