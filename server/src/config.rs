@@ -142,6 +142,11 @@ pub struct Args {
     /// Most concurrent HTTP/2 streams per connection.
     #[arg(long, env = "EVADRIVE_MAX_CONCURRENT_STREAMS", default_value_t = 256)]
     pub max_concurrent_streams: u32,
+    /// Largest HTTP/2 frame the server accepts (SETTINGS_MAX_FRAME_SIZE, 16 KiB to 16 MiB - 1):
+    /// a scene's features (0.5 MiB at the paper size) cross in this many bytes a frame.
+    #[arg(long, env = "EVADRIVE_HTTP2_MAX_FRAME_BYTES", default_value_t = 16384,
+          value_parser = clap::value_parser!(u32).range(16384..16_777_216))]
+    pub http2_max_frame_bytes: u32,
     /// Seconds the wgpu backend waits for the device to finish one batch (one submission)
     /// before it counts as hung: a fatal device fault, so the server goes NOT_SERVING and
     /// exits non-zero, like a lost device. Must exceed the slowest batch. Default: 30 on a

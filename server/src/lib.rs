@@ -218,6 +218,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         .initial_stream_window_size(4u32 << 20)
         .initial_connection_window_size(16u32 << 20)
         .max_concurrent_streams(args.max_concurrent_streams)
+        .max_frame_size(Some(args.http2_max_frame_bytes))
         .http2_keepalive_interval(Some(Duration::from_secs(30)))
         .http2_max_header_list_size(MAX_HEADER_LIST_BYTES);
     if args.max_connection_age_s > 0 {

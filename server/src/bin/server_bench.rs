@@ -27,6 +27,9 @@ struct Args {
     /// Requests per concurrency level.
     #[arg(long, default_value_t = 96)]
     requests: usize,
+    /// More arguments for the server (e.g. `--server-arg=--http2-max-frame-bytes=1048576`).
+    #[arg(long)]
+    server_arg: Vec<String>,
 }
 
 fn scene(engine: &Engine, k: usize, seed: u64) -> ValidScene {
@@ -188,6 +191,7 @@ async fn main() -> anyhow::Result<()> {
         .arg("--model")
         .arg(&a.model)
         .args(["--max-batch", "32"])
+        .args(&a.server_arg)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()?;

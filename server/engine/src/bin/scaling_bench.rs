@@ -24,7 +24,9 @@ elite copies' saving
 
 usage: scaling-bench [--models models/demo,models/paper] [--batches 1,2,4,8,16,32,64]
                      [--iterations 1,2,3,4] [--min-time 0.3] [--sweeps 2]
+                     [--ab-batch 8] [--ab-iterations 2,4] [--ab-trials 40]
                      [--markdown OUT.md] [--svg OUT.svg] [--json OUT.json]
+                     [--replot RUN.json --svg OUT.svg]   (redraw a run's plot, no measuring)
 ";
 
 struct Args {
@@ -36,6 +38,12 @@ struct Args {
     markdown: Option<String>,
     svg: Option<String>,
     json: Option<String>,
+    /// The paired comparison of the elite copies' saving: batch, Ks, trials.
+    ab_batch: usize,
+    ab_iterations: Vec<usize>,
+    ab_trials: usize,
+    /// Redraw `--svg` from this run's JSON instead of measuring.
+    replot: Option<String>,
 }
 
 fn usage_error(msg: &str) -> ! {
@@ -53,6 +61,10 @@ fn args() -> Args {
         markdown: None,
         svg: None,
         json: None,
+        ab_batch: 8,
+        ab_iterations: vec![2, 4],
+        ab_trials: 40,
+        replot: None,
     };
     let list = |s: &str| -> Vec<usize> {
         s.split(',')
@@ -84,6 +96,10 @@ fn args() -> Args {
             "--markdown" => a.markdown = Some(v),
             "--svg" => a.svg = Some(v),
             "--json" => a.json = Some(v),
+            "--ab-batch" => a.ab_batch = list(&v)[0].max(1),
+            "--ab-iterations" => a.ab_iterations = list(&v),
+            "--ab-trials" => a.ab_trials = list(&v)[0],
+            "--replot" => a.replot = Some(v),
             f => usage_error(&format!("unknown flag {f}")),
         }
     }
@@ -129,8 +145,56 @@ fn loadavg() -> String {
     })
 }
 
+/// The saving of skipping the elite copies as a paired comparison: `trials` pairs, each the
+/// median of 5 calls with it on and 5 with it off (in alternating order), and the 95 % t
+/// interval of the mean log ratio (off / on).
+fn paired(
+    name: &str,
+    engine: &mut Engine,
+    b: usize,
+    k: usize,
+    trials: usize,
+) -> scaling_plot::Paired {
+    let m = engine.manifest().clone();
+    let reqs: Vec<SceneRequest> = (0..b).map(|s| request(&m, s, k)).collect();
+    let scenes = engine.validate_all(reqs).expect("valid requests");
+    let time = |engine: &mut Engine, on: bool| {
+        engine.set_reuse_elites(on);
+        let mut t: Vec<f64> = (0..5)
+            .map(|_| {
+                let s = Instant::now();
+                engine.plan(&scenes).expect("cpu plans");
+                s.elapsed().as_secs_f64()
+            })
+            .collect();
+        t.sort_by(f64::total_cmp);
+        t[2]
+    };
+    time(engine, true);
+    time(engine, false);
+    let logs: Vec<f64> = (0..trials.max(2))
+        .map(|i| {
+            let (on, off) = if i % 2 == 0 {
+                let on = time(engine, true);
+                (on, time(engine, false))
+            } else {
+                let off = time(engine, false);
+                (time(engine, true), off)
+            };
+            (off / on).ln()
+        })
+        .collect();
+    engine.set_reuse_elites(true);
+    let p = scaling_plot::Paired::from_logs(name, b, k, &logs);
+    println!(
+        "paired {name} batch {b} K {k}: {:.3}x [{:.3}, {:.3}] over {} pairs",
+        p.ratio, p.lo, p.hi, p.trials
+    );
+    p
+}
+
 /// One timed point: a model, a batch, K, and whether elite copies are skipped.
-#[derive(Clone, serde::Serialize)]
+#[derive(Clone, serde::Serialize, serde::Deserialize)]
 pub struct Point {
     pub model: String,
     pub n: usize,
@@ -142,6 +206,22 @@ pub struct Point {
 
 fn main() {
     let a = args();
+    if let Some(run) = &a.replot {
+        let svg = a
+            .svg
+            .as_deref()
+            .unwrap_or_else(|| usage_error("--replot needs --svg"));
+        let v: serde_json::Value = std::fs::read_to_string(run)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or_else(|| usage_error(&format!("{run}: not a scaling-bench JSON")));
+        let points: Vec<Point> = serde_json::from_value(v["points"].clone())
+            .unwrap_or_else(|e| usage_error(&format!("{run}: {e}")));
+        let machine = v["machine"].as_str().unwrap_or("unknown machine");
+        scaling_plot::svg(&points, machine, svg).expect("draw the plot");
+        println!("wrote {svg}");
+        return;
+    }
     let load_before = loadavg();
     let mut engines: Vec<(String, Engine, Vec<bool>)> = Vec::new();
     for dir in &a.models {
@@ -201,9 +281,26 @@ fn main() {
             }
         }
     }
+    let pairs: Vec<scaling_plot::Paired> = engines
+        .iter_mut()
+        .filter(|(_, _, modes)| modes.len() == 2)
+        .flat_map(|(name, engine, _)| {
+            a.ab_iterations
+                .iter()
+                .map(|&k| paired(name, engine, a.ab_batch, k, a.ab_trials))
+                .collect::<Vec<_>>()
+        })
+        .collect();
     let load_after = loadavg();
     println!("load average after: {load_after}");
-    let md = scaling_plot::markdown(&best, &machine, &load_before, &load_after, &a.batches);
+    let mut md = scaling_plot::markdown(&best, &machine, &load_before, &load_after, &a.batches);
+    md.push_str(&scaling_plot::paired_markdown(&pairs));
+    if let Some(svg) = &a.svg {
+        let name = std::path::Path::new(svg)
+            .file_name()
+            .map_or(svg.clone(), |f| f.to_string_lossy().into_owned());
+        md.push_str(&format!("![ms/scene against batch, log-log]({name})\n\n"));
+    }
     print!("{md}");
     if let Some(path) = &a.markdown {
         std::fs::write(path, &md).expect("write markdown");

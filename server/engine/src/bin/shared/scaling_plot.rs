@@ -3,6 +3,72 @@
 use super::Point;
 use plotters::prelude::*;
 
+/// A paired comparison: the geometric-mean ratio (off / on) and its 95 % interval.
+pub struct Paired {
+    pub model: String,
+    pub batch: usize,
+    pub k: usize,
+    pub trials: usize,
+    pub ratio: f64,
+    pub lo: f64,
+    pub hi: f64,
+}
+
+/// Student's t at 97.5 % for `df` degrees of freedom (a table; 1.96 beyond 120).
+fn t975(df: usize) -> f64 {
+    const T: [(usize, f64); 9] = [
+        (5, 2.571),
+        (10, 2.228),
+        (15, 2.131),
+        (20, 2.086),
+        (30, 2.042),
+        (40, 2.021),
+        (60, 2.000),
+        (120, 1.980),
+        (usize::MAX, 1.960),
+    ];
+    T.iter().find(|(d, _)| df <= *d).map_or(1.96, |&(_, t)| t)
+}
+
+impl Paired {
+    pub fn from_logs(model: &str, batch: usize, k: usize, logs: &[f64]) -> Paired {
+        let n = logs.len() as f64;
+        let mean = logs.iter().sum::<f64>() / n;
+        let var = logs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
+        let half = t975(logs.len() - 1) * (var / n).sqrt();
+        Paired {
+            model: model.into(),
+            batch,
+            k,
+            trials: logs.len(),
+            ratio: mean.exp(),
+            lo: (mean - half).exp(),
+            hi: (mean + half).exp(),
+        }
+    }
+}
+
+/// The paired comparisons as a table.
+pub fn paired_markdown(pairs: &[Paired]) -> String {
+    if pairs.is_empty() {
+        return String::new();
+    }
+    let mut md = String::from(
+        "The same saving as a paired comparison (the claim; the table above is one timing per \
+         point): per pair the median of 5 calls with the elite copies skipped and 5 without, \
+         in alternating order; speed-up = without / with, geometric mean with its 95 % t \
+         interval:\n\n| model | batch | K | pairs | speed-up | 95 % interval |\n|---|---|---|---|---|---|\n",
+    );
+    for p in pairs {
+        md.push_str(&format!(
+            "| {} | {} | {} | {} | {:.3}x | [{:.3}, {:.3}] |\n",
+            p.model, p.batch, p.k, p.trials, p.ratio, p.lo, p.hi
+        ));
+    }
+    md.push('\n');
+    md
+}
+
 fn find<'a>(pts: &'a [Point], model: &str, b: usize, k: usize, reuse: bool) -> Option<&'a Point> {
     pts.iter()
         .find(|p| p.model == model && p.batch == b && p.k == k && p.reuse == reuse)
@@ -185,7 +251,7 @@ pub fn svg(pts: &[Point], machine: &str, path: &str) -> Result<(), Box<dyn std::
         .configure_series_labels()
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
+        .position(SeriesLabelPosition::MiddleRight)
         .draw()?;
     root.present()?;
     Ok(())
