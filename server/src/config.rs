@@ -234,7 +234,7 @@ pub struct Args {
 }
 
 impl Args {
-    /// The slow-client limits every listener applies (`listen.rs`).
+    /// The slow-client limits every listener applies (`listen/`).
     pub fn listen_limits(&self) -> crate::listen::Limits {
         use std::time::Duration;
         crate::listen::Limits {

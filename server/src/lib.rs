@@ -240,7 +240,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         builder = builder.tls_config(tls)?;
     }
     // Per call: counted in flight on its connection (the idle limit), its body within
-    // --body-timeout-s (listen.rs).
+    // --body-timeout-s (listen/).
     let limits_listen = args.listen_limits();
     let router = builder
         .layer(listen::GrpcConnLayer::new(limits_listen, &metrics))

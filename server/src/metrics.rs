@@ -4,7 +4,7 @@ use prometheus::{
     IntGaugeVec, Opts, Registry, TextEncoder,
 };
 
-/// The `listener` label values of the connection metrics (listen.rs serves one of each).
+/// The `listener` label values of the connection metrics (listen/ serves one of each).
 pub const LISTENERS: [&str; 3] = ["grpc", "http", "metrics"];
 
 pub struct Metrics {

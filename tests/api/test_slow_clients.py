@@ -1,4 +1,4 @@
-"""Slow and idle clients on every listener (server/src/listen.rs) against the real binary, with
+"""Slow and idle clients on every listener (server/src/listen/) against the real binary, with
 short limits (--header-timeout-s 1, --body-timeout-s 1, --idle-timeout-s 2): stalled headers, a
 stalled body and an idle keep-alive connection are closed within their limits on gRPC, KServe
 HTTP and the metrics port, and counted; at --max-connections a new connection is refused while

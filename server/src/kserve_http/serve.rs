@@ -1,5 +1,5 @@
 //! Serving the HTTP port: plain TCP or TLS (each handshake on its own task), with graceful
-//! shutdown, through `listen.rs` (connection cap, header, body and idle limits).
+//! shutdown, through `listen/` (connection cap, header, body and idle limits).
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -33,7 +33,7 @@ pub fn tls_acceptor(
 
 /// Serves `app` on `listener` (TLS when `tls` is given, each handshake within its timeout)
 /// until `shutdown` resolves; then stops accepting and lets the requests in flight finish.
-/// Every connection is under the listener's cap and slow-client limits (`listen.rs`).
+/// Every connection is under the listener's cap and slow-client limits (`listen/`).
 pub async fn serve(
     listener: crate::listen::Acceptor,
     app: Router,
