@@ -14,13 +14,15 @@
 mod flops;
 #[path = "shared/request.rs"]
 mod request;
+#[path = "shared/timing.rs"]
+mod timing;
 
 use evadrive_engine::backend::cpu::bf16;
 use evadrive_engine::{BackendKind, Engine, Model, Precision, SceneRequest};
 use flops::flops;
 use rayon::prelude::*;
 use request::request;
-use std::time::Instant;
+use timing::{loadavg, time_it};
 
 struct Args {
     model: String,
@@ -104,26 +106,6 @@ fn cpu_model() -> String {
                 .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
         })
         .unwrap_or_else(|| "unknown".into())
-}
-
-/// Seconds per call: the fastest of the repetitions after one warm-up (at least 3, up to
-/// `min_time`): the machine is shared, and the minimum is the least disturbed.
-fn time_it(min_time: f64, mut f: impl FnMut()) -> f64 {
-    f();
-    let mut times = Vec::new();
-    let start = Instant::now();
-    while times.len() < 3 || (start.elapsed().as_secs_f64() < min_time && times.len() < 200) {
-        let t = Instant::now();
-        f();
-        times.push(t.elapsed().as_secs_f64());
-    }
-    times.iter().copied().fold(f64::INFINITY, f64::min)
-}
-
-fn loadavg() -> String {
-    std::fs::read_to_string("/proc/loadavg").map_or("?".into(), |s| {
-        s.split_whitespace().take(3).collect::<Vec<_>>().join(" ")
-    })
 }
 
 /// faer's rate on `[m, k] x [k, n]` (row-major activations, `W^T` as stored), all cores: one

@@ -14,10 +14,13 @@
 mod request;
 #[path = "shared/scaling_plot.rs"]
 mod scaling_plot;
+#[path = "shared/timing.rs"]
+mod timing;
 
 use evadrive_engine::{BackendKind, Engine, Loop, Model, SceneRequest};
 use request::request;
 use std::time::Instant;
+use timing::{loadavg, time_it};
 
 const USAGE: &str = "scaling-bench: CPU ms/scene against batch, K and N from one run, and the \
 elite copies' saving
@@ -106,20 +109,6 @@ fn args() -> Args {
     a
 }
 
-/// Seconds per call: the fastest of the repetitions after one warm-up (at least 3).
-fn time_it(min_time: f64, mut f: impl FnMut()) -> f64 {
-    f();
-    let mut best = f64::INFINITY;
-    let (start, mut n) = (Instant::now(), 0);
-    while n < 3 || (start.elapsed().as_secs_f64() < min_time && n < 200) {
-        let t = Instant::now();
-        f();
-        best = best.min(t.elapsed().as_secs_f64());
-        n += 1;
-    }
-    best
-}
-
 fn machine() -> String {
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
@@ -137,12 +126,6 @@ fn machine() -> String {
         })
         .unwrap_or_else(|| "unknown CPU".into());
     format!("{cpu}, {} threads (rayon)", rayon::current_num_threads())
-}
-
-fn loadavg() -> String {
-    std::fs::read_to_string("/proc/loadavg").map_or("?".into(), |s| {
-        s.split_whitespace().take(3).collect::<Vec<_>>().join(" ")
-    })
 }
 
 /// The saving of skipping the elite copies as a paired comparison: `trials` pairs, each the
