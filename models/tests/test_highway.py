@@ -2,6 +2,7 @@
 the road where the simulator has it. Skipped where highway-env is not installed."""
 import json
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -271,6 +272,7 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
     from evadrive.highway import select as highway_select
     from evadrive.train import apo as train
     from evadrive.train import data
+    from evadrive.train import critic as train_critic
     from evadrive.train import highway_chain as train_highway
 
     calls, tuned = [], []
@@ -295,6 +297,13 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
             (out / f).write_bytes(f"{f[0]}{len(calls)}".encode())
 
     monkeypatch.setattr(train, "main", fake_main)
+    gathered = []       # the last stage (issue 34): the gather critic on the chain's coarse model
+
+    def fake_gather(argv):
+        gathered.append(argv)
+        shutil.copytree(argv[argv.index("--init") + 1], argv[argv.index("--out") + 1])
+
+    monkeypatch.setattr(train_critic, "main", fake_gather)
     made, lane = [], []       # v6: stage 1's scenes made up front, stage 4's beside stages 1-3
 
     def fake_dataset(split, n, workers, cache, data="world", model=None):
@@ -345,13 +354,17 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
         calls = calls[:7]
     else:
         assert not tuned
-        assert value(calls[-1][0], "--out") == str(out) if recipe == "fast" else served(b"c7")
+        assert recipe == "fast" or served(b"c7")
+    [g] = gathered
+    assert value(g, "--out") == str(out) and Path(value(g, "--init")).name == "highway-coarse"
+    assert recipe != "fast" or value(g, "--init") == value(calls[-1][0], "--out")
+    assert value(g, "--config") == "highway" and value(g, "--data") == "highway" and "--headway-ttc" in g
     assert all(value(c, "--cache") == str(tmp_path / "c") for c, _ in calls)
     assert all(value(c, "--log-dir") != str(logs) for c, _ in calls)   # a stage's log is copied
     last = calls[-1][0]
     assert "--headway-ttc" in last and "--critic-only" in last and value(last, "--safety-weight") == "4"
     run = json.loads((logs / "highway_run.json").read_text())
-    assert run["recipe"] == recipe and len(run["stage_seconds"]) == n_stages
+    assert run["recipe"] == recipe and len(run["stage_seconds"]) == n_stages + 1
     assert run["seconds"] >= sum(run["stage_seconds"]) - 0.1 * n_stages
     assert run["versions"]["torch"] and run["versions"]["numpy"] and run["cpu_count"] >= 1
     assert set(run["pins"]) == set(reproducible.PINS)
@@ -381,6 +394,7 @@ def test_stage_4s_scenes_made_ahead_are_those_stage_4_makes(monkeypatch, tmp_pat
     workers) reads, with the same scenes: episodes are made in seed order whatever the workers."""
     from evadrive.train import apo as train
     from evadrive.train import data
+    from evadrive.train import critic as train_critic
     from evadrive.train import highway_chain as train_highway
     n = 12
     monkeypatch.setattr(train_highway, "COMMON", ["--train", str(n), "--val", "3"])   # passed to the child
@@ -427,6 +441,7 @@ def test_train_highway_without_the_server_fails_before_training(monkeypatch, tmp
     command at once, not after an hour of training."""
     from evadrive.train import apo as train
     from evadrive.train import data
+    from evadrive.train import critic as train_critic
     from evadrive.train import highway_chain as train_highway
 
     calls = []

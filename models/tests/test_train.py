@@ -96,3 +96,43 @@ def test_train_critic_keeps_the_actor_and_trains_the_gather_critic(tmp_path):
         auc = float(r["auc_r1_NC"])
         assert np.isnan(auc) or 0.0 <= auc <= 1.0, auc
     assert (logs / "demo_critic_curve.png").is_file()
+
+
+def test_refine_targets_are_the_plan_or_better_by_the_true_scorer():
+    """Stage 5's local search (README §17): the first variant is the plan itself, a target is
+    kept only where it beats its plan by min_gain in the preference's utility, and a standing
+    plan has nothing to re-time."""
+    import numpy as np
+    from evadrive.evaluate.run import held_out
+    from evadrive.train import refine_targets as rt
+    from evadrive.world import scorer
+    sc = held_out(4, "test")[0][0]
+    plans = np.stack([sc.expert, sc.expert * np.array([0.6, 0.6, 1.0]), np.zeros_like(sc.expert)])
+    v = rt.variants(plans[1], sc.history)
+    assert np.array_equal(v[0], plans[1]) and len(v) > 10
+    assert rt.variants(plans[2], sc.history).shape == (1, 8, 3)
+    wbar = np.full(5, 0.2)
+    target, gain = rt.targets(sc, plans, wbar)
+    u_plan, u_target = (rt.utility(scorer.score(sc, x), wbar) for x in (plans, target))
+    for m in range(len(plans)):
+        if gain[m] > 0:
+            assert u_target[m] >= u_plan[m] + 0.01 and np.isclose(u_target[m] - u_plan[m], gain[m])
+        else:
+            assert np.array_equal(target[m], plans[m])
+
+
+def test_train_generator_holds_round_0_and_trains_the_refinements(tmp_path):
+    """Stage 5 at toy size: the actor changes, the log has a row per generator epoch and the
+    critic step's, and the result is a format-4 model that loads."""
+    from conftest import MODELS
+    from evadrive.train import generator
+    out, logs = tmp_path / "m", tmp_path / "logs"
+    generator.main(["--init", str(MODELS / "previous" / "demo-v5"), "--out", str(out), "--train", "8", "--val", "4",
+                    "--passes", "2", "--gen-epochs", "1", "--batch", "4", "--critic-epochs", "1",
+                    "--cache", str(tmp_path / "cache"), "--log-dir", str(logs)])
+    actor, critic, cfg = export.load(out)
+    before, _, _ = export.load(MODELS / "previous" / "demo-v5")
+    assert cfg.gather and cfg.format_version == 4
+    assert not torch.equal(actor.state_dict()["stage2.head.0.weight"], before.state_dict()["stage2.head.0.weight"])
+    rows = list(csv.DictReader(open(logs / "demo_generator_log.csv")))
+    assert [r["stage"] for r in rows] == ["generator1", "generator2", "critic"]

@@ -1,14 +1,15 @@
 """The loop's measured claims, guarded in CI through the real server on the demo model, over
 fixed subsets of held-out scenes and fixed seeds (models/eval/README.md, "CI guard"):
 - the gather critic picks well and K = 2 beats K = 1 (issues 12, 34), on exactly the
-  evaluation's 1000 test worlds x seeds 1, 2, 3: models/eval/EVAL.md measured PDMS 0.935 at
+  evaluation's 1000 test worlds x seeds 1, 2, 3: models/eval/EVAL.md measured PDMS 0.936 at
   K = 2 (issue 34's target 0.92; the pooled critic's demo-v4 0.854) and K = 2 - K = 1
-  +0.0036 [+0.0012, +0.0062] there; the test asserts the target and half of that margin;
+  +0.0134 [+0.0076, +0.0200] there (stage 5's refinements; stage 4's demo-v5 +0.0036); the
+  test asserts the target and half of that margin;
 - the elitist loop at the default K beats the paper's literal loop on the same weights;
 - the aggressive preset makes more progress than the conservative one, which collides less.
 The last two thresholds are half of the margins measured on test worlds 0..199 with seed 11 and
-the committed demo model (printed by `pytest -s`): +0.0673, +0.0302 and +0.0075 (the coarse
-demo-v4 with its steps: +0.0069, +0.1383 and +0.0700)."""
+the committed demo model (printed by `pytest -s`): +0.0739, +0.0281 and +0.0075 (demo-v5:
++0.0673, +0.0302 and +0.0075; the coarse demo-v4 with its steps: +0.0069, +0.1383 and +0.0700)."""
 import json
 import shutil
 
@@ -19,13 +20,13 @@ from harness import ROOT, Server
 SCENES = 200          # test-split worlds 0..199
 SEED = 11
 # measured on this subset with the committed demo model: see the module docstring
-ELITIST_MINUS_PAPER_PDMS = 0.5 * 0.0673
-AGGRESSIVE_MINUS_CONSERVATIVE_EP = 0.5 * 0.0302
+ELITIST_MINUS_PAPER_PDMS = 0.5 * 0.0739
+AGGRESSIVE_MINUS_CONSERVATIVE_EP = 0.5 * 0.0281
 CONSERVATIVE_MINUS_AGGRESSIVE_NC = 0.5 * 0.0075
 # the evaluation's subset and its measured K = 2 - K = 1 (models/eval/results.json)
 EVAL_SCENES, EVAL_SEEDS = 1000, (1, 2, 3)
-K2_MINUS_K1_PDMS = 0.5 * 0.0036
-PDMS_AT_K2 = 0.92            # issue 34's target for the critic's pick (measured 0.935)
+K2_MINUS_K1_PDMS = 0.5 * 0.0134
+PDMS_AT_K2 = 0.92            # issue 34's target for the critic's pick (measured 0.936)
 
 
 def run(model, jobs, items):

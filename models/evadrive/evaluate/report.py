@@ -44,6 +44,10 @@ HISTORY = [  # earlier versions of this report (README §17), for comparison
      "conservative 0.790 / aggressive 0.940"),
     ("v3 model (demo-v3), elitist loop without steps (stop 24), 1000 scenes x 3 seeds", "0.850", "0.850",
      "0.850", "0.850", "conservative 0.792 / aggressive 0.939"),
+    ("v4 model (demo-v4), pooled critic with format 3's steps (stops 34-37), 1000 scenes x 3 seeds", "0.850",
+     "0.854", "0.855", "0.855", "conservative 0.792 / aggressive 0.942"),
+    ("v5 model (demo-v5), gather critic (stops 38-39, EVAL_demo_v5.md), 1000 scenes x 3 seeds", "0.931",
+     "0.935", "0.935", "0.934", "conservative 0.932 / aggressive 0.956"),
 ]
 
 

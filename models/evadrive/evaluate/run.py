@@ -241,7 +241,7 @@ def _baseline_rows(base, scores, k_default):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", type=Path, default=ROOT / "models" / "demo")
-    ap.add_argument("--previous", type=Path, default=ROOT / "models" / "previous" / "demo-v4",
+    ap.add_argument("--previous", type=Path, default=ROOT / "models" / "previous" / "demo-v5",
                     help="the previous default model, compared at K = 1, 2 ('' to skip)")
     ap.add_argument("--addr", help="a running server for --model (default: start target/release/evadrive-server)")
     ap.add_argument("--n-scenes", type=int, default=1000)

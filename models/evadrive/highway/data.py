@@ -33,6 +33,8 @@ within the next 5 s are dropped.
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from evadrive.world import expert
@@ -82,9 +84,10 @@ def _future(track: list, times: np.ndarray, static: bool) -> np.ndarray:
     return out
 
 
-def episode(split: str, j: int, model: str = None) -> list:
+def episode(split: str, j: int, model: str = None, fine: bool = False) -> list:
     """The labelled scenes of episode j of `split` (see the module docstring); with `model` (a
-    model folder), split "dagger": the model drives (module docstring, DAgger)."""
+    model folder), split "dagger": the model drives (module docstring, DAgger); `fine`: the
+    inputs carry the fine layer (features.encode(fine=True)) that a gather model reads."""
     name = ORDER[j % len(ORDER)]
     dens = DENSITIES[name][(j // len(ORDER)) % len(DENSITIES[name])]
     env = highway.make_env(name, overrides=dens)
@@ -97,6 +100,7 @@ def episode(split: str, j: int, model: str = None) -> list:
         highway.use_idm(env, highway.SCENARIOS[name][3], target_speed=target, noise=noise)
     else:
         drive = _Driver(model, DAGGER_PRESETS[j % len(DAGGER_PRESETS)], int(SEED0[split] + j))
+        fine = fine or drive.cfg.gather          # a gather model drives on the inputs it reads
     ad = adapter.Adapter(env, name)
     ad.reset()
     road_pts, road_width = ad.net[0][::4], ad.net[2][::4]
@@ -111,7 +115,7 @@ def episode(split: str, j: int, model: str = None) -> list:
             sc = ad.scene()
             fr = ad.frame()
             # the model's inputs as inference encodes them: agents rolled out at constant velocity
-            sc.inputs = features.encode(sc)
+            sc.inputs = features.encode(sc, fine=fine)
             if model is not None:
                 action = drive(sc.inputs, fr, float(u.vehicle.speed), t, step)
             if step < n_steps and step % EVERY == 0:
@@ -143,6 +147,34 @@ def episode(split: str, j: int, model: str = None) -> list:
         sc.expert, sc.progress_bound = expert.solve(sc)
         out.append(sc)
     return out
+
+
+def _fine_episode(args):
+    return episode(*args, fine=True)
+
+
+def fine_worlds(split: str, n: int, workers: int, cache: Path) -> list:
+    """[(scene, inputs)] of the first n scenes of `split`'s episodes (in order) with the fine
+    inputs encoded while the episode ran (the roll-out, not the true futures the labels use),
+    the gather critic's training worlds (train.critic --data highway), cached as a pickle."""
+    import pickle
+    from multiprocessing import Pool
+    path = cache / f"highway_fine_{split}_{n}_{highway.prediction()}_v4.pkl"
+    if path.is_file():
+        from evadrive.world import cache as cache_file
+        return cache_file.load(path)
+    out, j = [], 0
+    with Pool(workers) as pool:
+        while len(out) < n:
+            for got in pool.map(_fine_episode, [(split, j + i) for i in range(4 * workers)]):
+                out.extend(got)
+            j += 4 * workers
+    items = [(sc, sc.inputs) for sc in out[:n]]
+    cache.mkdir(parents=True, exist_ok=True)
+    part = path.with_name(path.name + ".part")
+    part.write_bytes(pickle.dumps(items))
+    part.replace(path)
+    return items
 
 
 class _Driver:

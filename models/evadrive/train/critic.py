@@ -37,8 +37,12 @@ K_TRAIN = 4
 LIST_T = 0.05
 
 
-def worlds(split: str, n: int, cache: Path, workers: int = 2):
-    """World scenes 0..n-1 of split with their fine features (the evaluation's cache)."""
+def worlds(split: str, n: int, cache: Path, workers: int = 2, data: str = "world"):
+    """World scenes 0..n-1 of split with their fine features (the evaluation's cache), or
+    (data "highway") the first n scenes of highway-env episodes with theirs."""
+    if data == "highway":
+        from evadrive.highway.data import fine_worlds
+        return fine_worlds(split, n, workers, cache)
     from evadrive.evaluate.run import held_out
     return held_out(n, split, workers, cache)
 
@@ -76,7 +80,7 @@ def initial_critic(pooled: Critic, cfg, seed: int) -> Critic:
 
 
 @torch.no_grad()
-def collect(actor, critic, cfg, ws, w, seed0: int) -> dict:
+def collect(actor, critic, cfg, ws, w, seed0: int, headway: bool = False) -> dict:
     """Every round's candidates of the loop at K = 4 (the network's rows, before the splice),
     their pooled A_hat, the scene inputs and the true sub-scores and PDMS."""
     out = {k: [] for k in ("traj", "v", "labels", "wbar", "ego", "hist", "img")}
@@ -97,7 +101,7 @@ def collect(actor, critic, cfg, ws, w, seed0: int) -> dict:
         traj, pooled = np.stack(traj, 1), np.stack(pooled, 1)            # [B, K, N, ...]
         for j, i in enumerate(chunk):
             sc = ws[i][0]
-            s = scorer.score(sc, traj[j].reshape(-1, cfg.n_poses, 3))
+            s = scorer.score(sc, traj[j].reshape(-1, cfg.n_poses, 3), headway=headway)
             out["labels"].append(np.stack([s[k] for k in SUB + ("PDMS",)], -1).reshape(K_TRAIN, -1, 6))
         out["traj"].append(traj), out["v"].append(pooled)
         out["wbar"].append(wbar.numpy()), out["ego"].append(st("ego_status").numpy())
@@ -202,7 +206,12 @@ def plot(rows, path: Path):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--init", type=Path, default=ROOT / "previous" / "demo-v4", help="the coarse demo (actor and pooled critic)")
+    ap.add_argument("--config", choices=("demo", "highway"), default="demo", help="the gather model made")
+    ap.add_argument("--data", choices=("world", "highway"), default="world",
+                    help="training scenes: the synthetic world, or highway-env episodes (fine inputs)")
+    ap.add_argument("--headway-ttc", action="store_true",
+                    help="the TTC label also fails on a time headway under 1 s (the highway model's labels)")
+    ap.add_argument("--init", type=Path, default=ROOT / "previous" / "demo-v4", help="the coarse model (actor and pooled critic)")
     ap.add_argument("--out", type=Path, default=ROOT / "demo")
     ap.add_argument("--train", type=int, default=4000)
     ap.add_argument("--val", type=int, default=400)
@@ -219,7 +228,7 @@ def main(argv=None):
     torch.set_num_threads(a.threads)
     t0 = time.time()
     log = lambda m: print(f"[{time.time() - t0:7.1f}s] {m}", flush=True)  # noqa: E731
-    cfg = CONFIGS["demo"]
+    cfg = CONFIGS[a.config]
     cfg = dataclasses.replace(cfg, elite_step=cfg.elite_step if a.elite_step is None else a.elite_step,
                               offspring_step=cfg.offspring_step if a.offspring_step is None else a.offspring_step)
     coarse_actor, pooled, _ = export.load(a.init)
@@ -228,29 +237,29 @@ def main(argv=None):
     pooled_cfg = dataclasses.replace(cfg, critic=None)
     pooled_view = Critic(pooled_cfg)
     pooled_view.load_state_dict(pooled.state_dict())
-    tr_w, va_w = worlds("train", a.train, a.cache), worlds("val", a.val, a.cache)
+    tr_w, va_w = worlds("train", a.train, a.cache, data=a.data), worlds("val", a.val, a.cache, data=a.data)
     log(f"worlds: {len(tr_w)} train, {len(va_w)} val")
     w_tr, w_va = preferences(a.train, a.seed + 10), preferences(a.val, a.seed + 20)
     # pass 1: the loop as the pooled critic drives it
-    d1 = collect(actor, pooled_view, cfg, tr_w, w_tr, 1_000_000)
-    v1 = collect(actor, pooled_view, cfg, va_w, w_va, 2_000_000)
+    d1 = collect(actor, pooled_view, cfg, tr_w, w_tr, 1_000_000, a.headway_ttc)
+    v1 = collect(actor, pooled_view, cfg, va_w, w_va, 2_000_000, a.headway_ttc)
     log(f"pass 1 data: {d1['traj'].shape[0]} scenes x {d1['traj'].shape[1] * d1['traj'].shape[2]} candidates")
     rows = []
     fit(critic, d1, actor, a.epochs, a.lr, a.seed, log, "pass1", v1, rows)
     # pass 2: add the loop the new critic drives (what it will be asked to rank when served)
-    d2 = collect(actor, critic, cfg, tr_w, w_tr, 3_000_000)
-    v2 = collect(actor, critic, cfg, va_w, w_va, 4_000_000)
+    d2 = collect(actor, critic, cfg, tr_w, w_tr, 3_000_000, a.headway_ttc)
+    v2 = collect(actor, critic, cfg, va_w, w_va, 4_000_000, a.headway_ttc)
     log(f"pass 2 data collected; mean true PDMS of its candidates {d2['labels'][..., 5].mean():.3f}")
     both = {k: np.concatenate([d1[k], d2[k]]) for k in d1}
     fit(critic, both, actor, a.epochs2, a.lr / 2, a.seed + 1, log, "pass2", v2, rows)
     export.save(actor, critic, cfg, a.out)
     log(f"saved {a.out} ({export.model_version(a.out)})")
     a.log_dir.mkdir(parents=True, exist_ok=True)
-    with open(a.log_dir / "demo_critic_log.csv", "w", newline="") as f:
+    with open(a.log_dir / f"{cfg.name}_critic_log.csv", "w", newline="") as f:
         wr = csv.DictWriter(f, fieldnames=list(rows[0]))
         wr.writeheader()
         wr.writerows(rows)
-    plot(rows, a.log_dir / "demo_critic_curve.png")
+    plot(rows, a.log_dir / f"{cfg.name}_critic_curve.png")
     log("done")
 
 

@@ -2,9 +2,11 @@
 fine-tune of its best epoch with refinement rounds trained as half steps towards the expert,
 then one epoch that also trains the refinements' shape (train.losses.shape_l1: accelerations and yaw
 rates, which the comfort score thresholds): the coarse demo (models/previous/demo-v4). Stage 4
-(train_critic, issue 34) keeps its actor and trains the gather critic on the fine features.
+(train_critic, issue 34) keeps its actor and trains the gather critic on the fine features
+(models/previous/demo-v5); stage 5 (train_generator) trains the refinement rounds to improve the
+plans they refine, then the critic on the loop they make.
 
-    python -m evadrive.train_demo [--out models/demo]      # about 80 minutes on 2 cores
+    python -m evadrive.train_demo [--out models/demo]      # about 110 minutes on 2 cores
 """
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ from pathlib import Path
 
 from evadrive.train import apo as train
 from evadrive.train import critic as train_critic
+from evadrive.train import generator
 
 ROOT = Path(__file__).resolve().parents[2]
 COMMON = ["--config", "demo-coarse", "--train", "6000", "--val", "200", "--steps", "120", "--batch", "32",
@@ -43,7 +46,9 @@ def main(argv=None):
         coarse = Path(tmp) / "coarse"
         train.main(COMMON + STAGE3 + ["--init", str(stage2), "--out", str(coarse), "--log-dir", tmp])
         shutil.copy(Path(tmp) / "demo_log.csv", a.log_dir / "demo_shape_log.csv")
-        train_critic.main(["--init", str(coarse), "--out", str(a.out), "--log-dir", str(a.log_dir)])
+        gathered = Path(tmp) / "gathered"                        # stage 4 (demo-v5), then stage 5
+        train_critic.main(["--init", str(coarse), "--out", str(gathered), "--log-dir", str(a.log_dir)])
+        generator.main(["--init", str(gathered), "--out", str(a.out), "--log-dir", str(a.log_dir)])
 
 
 if __name__ == "__main__":

@@ -163,8 +163,9 @@ fn held_out(m: &evadrive_engine::Manifest) -> Vec<SceneRequest> {
 }
 
 /// How often bf16 answers float32's plan (and its index, and the same final front) on the
-/// held-out scenes: the served gather demo (its gather branch runs in f32; measured 98/100
-/// plans within 0.25 m, index 96/100) and the coarse demo-v4 (98/100, index 94/100).
+/// held-out scenes: the served gather demo (its gather branch runs in f32; demo-v5, the same
+/// critic before stage 5, measured 98/100 plans within 0.25 m, index 96/100) and the coarse
+/// demo-v4 (98/100, index 94/100); the bound is 95.
 #[test]
 fn held_out_agreement_with_f32() {
     for model in ["demo", "previous/demo-v4"] {

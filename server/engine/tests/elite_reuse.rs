@@ -346,23 +346,44 @@ fn wgpu_device_loop_same_answers_with_and_without_reuse() {
     }
 }
 
-/// A scene whose round-1 front has 3 members, fewer than demo's `n_elite` 4 (salt 387, found
-/// by searching seeds with the host loop): round 2 of its chunk needs the spill pass for slot
-/// 3, an offspring. The other chunk keeps its gate shut.
+/// A served model and the first salt whose scene has a round-1 front smaller than its
+/// `n_elite`, found with the CPU engine, so the test follows the committed weights rather than
+/// one version's seed (demo-v5 had one at salt 387; the demo of stage 5 none in 20 000).
+#[cfg(feature = "wgpu")]
+fn small_front_scene() -> (&'static str, Manifest, u64) {
+    for (config, salts) in [("demo", 4_000u64), ("highway", 20_000)] {
+        let cpu = Engine::load(common::model_dir(config), BackendKind::Cpu).unwrap();
+        let m = cpu.manifest().clone();
+        let found = (0..salts).find(|&salt| {
+            let r = cpu
+                .plan_requests(&[common::synthetic_request(&m, salt, 4, 2)])
+                .unwrap();
+            r[0].rounds[1].front.len() < m.n_elite
+        });
+        if let Some(salt) = found {
+            return (config, m, salt);
+        }
+    }
+    panic!("no demo or highway scene with a round-1 front under n_elite");
+}
+
+/// A scene whose round-1 front has fewer members than the model's `n_elite` 4: round 2 of its
+/// chunk needs the spill pass for the slots the elites leave, offspring. The other chunk keeps
+/// its gate shut.
 #[cfg(feature = "wgpu")]
 #[test]
 fn wgpu_device_loop_spills_for_a_small_front() {
     if common::wgpu_engine("tiny").is_none() {
         return;
     }
-    let m = Model::load(common::model_dir("demo")).unwrap().manifest;
-    let mut batch = vec![common::synthetic_request(&m, 387, 4, 2)];
+    let (config, m, salt) = small_front_scene();
+    let mut batch = vec![common::synthetic_request(&m, salt, 4, 2)];
     batch.extend((0..7u64).map(|i| common::synthetic_request(&m, 90 + i, 2 + i as usize % 3, 3)));
-    let (results, spills, reusing) = device_loop_reuse("demo", &batch, 4);
+    let (results, spills, reusing) = device_loop_reuse(config, &batch, 4);
     let small = &results[0].rounds[1];
     assert!(
         small.elites.len() < m.n_elite && small.front.len() == small.elites.len(),
-        "the test scene's round-1 front: {:?}",
+        "{config} salt {salt}: the test scene's round-1 front: {:?}",
         small.front
     );
     assert!(spills >= 1, "no spill ran");
