@@ -40,8 +40,7 @@ def test_manifest_round_trip(name, tmp_path):
     assert ("elite_step" in m) == (cfg.stepped or cfg.gather)
     assert ("critic" in m) == cfg.gather
     assert Config.read(tmp_path / "m.json") == cfg
-    # the coarse demo and highway models ship as the previous ones
-    folder = {"demo-coarse": "previous/demo-v4", "highway-coarse": "previous/highway-v8"}.get(name, name)
+    folder = {"demo-coarse": "previous/demo-v4"}.get(name, name)     # the coarse demo ships as the previous one
     assert (tmp_path / "m.json").read_text() == (config.Path(__file__).parents[1] / folder / "manifest.json").read_text()
 
 

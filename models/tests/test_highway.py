@@ -2,7 +2,6 @@
 the road where the simulator has it. Skipped where highway-env is not installed."""
 import json
 import os
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -109,6 +108,22 @@ def test_training_scenes_carry_the_simulators_own_future():
         off = sc.expert.copy()
         off[:, 1] += 25.0                                 # 25 m to the left: off the 4-lane road
         assert scorer.score(sc, off)["DAC"] == 0.0
+
+
+def test_fine_training_scenes_extend_the_coarse_inputs(tmp_path):
+    """highway.data.fine_worlds (train_critic --data highway): the first n scenes of the split's
+    episodes in order, their inputs the fine layer encoded while the episode ran, whose first
+    32 features per token are exactly the coarse inputs of the same scenes (features.for_model)."""
+    from evadrive.highway import data as highway_data
+    from evadrive.world import features
+    items = highway_data.fine_worlds("train", 12, 1, tmp_path)
+    coarse = highway_data.episode("train", 0)
+    assert len(items) == 12 and len(coarse) >= 12
+    for (sc, f), c in zip(items, coarse):
+        assert f["image_features"].shape == (features.N_TOKENS, features.D_FINE)
+        assert np.array_equal(features.for_model(f["image_features"], features.D_FEATURE), c.inputs["image_features"])
+        assert np.array_equal(sc.expert, c.expert)
+    assert highway_data.fine_worlds("train", 12, 1, tmp_path)[3][0].expert.tolist() == items[3][0].expert.tolist()
 
 
 def test_dagger_scenes_are_the_models_own_states():
@@ -272,7 +287,6 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
     from evadrive.highway import select as highway_select
     from evadrive.train import apo as train
     from evadrive.train import data
-    from evadrive.train import critic as train_critic
     from evadrive.train import highway_chain as train_highway
 
     calls, tuned = [], []
@@ -297,13 +311,6 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
             (out / f).write_bytes(f"{f[0]}{len(calls)}".encode())
 
     monkeypatch.setattr(train, "main", fake_main)
-    gathered = []       # the last stage (issue 34): the gather critic on the chain's coarse model
-
-    def fake_gather(argv):
-        gathered.append(argv)
-        shutil.copytree(argv[argv.index("--init") + 1], argv[argv.index("--out") + 1])
-
-    monkeypatch.setattr(train_critic, "main", fake_gather)
     made, lane = [], []       # v6: stage 1's scenes made up front, stage 4's beside stages 1-3
 
     def fake_dataset(split, n, workers, cache, data="world", model=None):
@@ -354,17 +361,13 @@ def test_train_highway_chains_its_stages(monkeypatch, tmp_path, recipe, n_stages
         calls = calls[:7]
     else:
         assert not tuned
-        assert recipe == "fast" or served(b"c7")
-    [g] = gathered
-    assert value(g, "--out") == str(out) and Path(value(g, "--init")).name == "highway-coarse"
-    assert recipe != "fast" or value(g, "--init") == value(calls[-1][0], "--out")
-    assert value(g, "--config") == "highway" and value(g, "--data") == "highway" and "--headway-ttc" in g
+        assert value(calls[-1][0], "--out") == str(out) if recipe == "fast" else served(b"c7")
     assert all(value(c, "--cache") == str(tmp_path / "c") for c, _ in calls)
     assert all(value(c, "--log-dir") != str(logs) for c, _ in calls)   # a stage's log is copied
     last = calls[-1][0]
     assert "--headway-ttc" in last and "--critic-only" in last and value(last, "--safety-weight") == "4"
     run = json.loads((logs / "highway_run.json").read_text())
-    assert run["recipe"] == recipe and len(run["stage_seconds"]) == n_stages + 1
+    assert run["recipe"] == recipe and len(run["stage_seconds"]) == n_stages
     assert run["seconds"] >= sum(run["stage_seconds"]) - 0.1 * n_stages
     assert run["versions"]["torch"] and run["versions"]["numpy"] and run["cpu_count"] >= 1
     assert set(run["pins"]) == set(reproducible.PINS)
@@ -394,7 +397,6 @@ def test_stage_4s_scenes_made_ahead_are_those_stage_4_makes(monkeypatch, tmp_pat
     workers) reads, with the same scenes: episodes are made in seed order whatever the workers."""
     from evadrive.train import apo as train
     from evadrive.train import data
-    from evadrive.train import critic as train_critic
     from evadrive.train import highway_chain as train_highway
     n = 12
     monkeypatch.setattr(train_highway, "COMMON", ["--train", str(n), "--val", "3"])   # passed to the child
@@ -441,7 +443,6 @@ def test_train_highway_without_the_server_fails_before_training(monkeypatch, tmp
     command at once, not after an hour of training."""
     from evadrive.train import apo as train
     from evadrive.train import data
-    from evadrive.train import critic as train_critic
     from evadrive.train import highway_chain as train_highway
 
     calls = []

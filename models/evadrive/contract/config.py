@@ -256,11 +256,11 @@ DEMO_CRITIC = {
 DEMO = dataclasses.replace(DEMO_COARSE, d_image=32 + 12 * 64, critic=DEMO_CRITIC, elite_step=0.0,
                            offspring_step=1.0)
 # The demo model fine-tuned on highway-env scenes (evadrive.train.highway_chain, issue 18); same
-# shapes, format 2's loop; shipped as models/previous/highway-v8.
-HIGHWAY_COARSE = dataclasses.replace(DEMO_COARSE, name="highway", elite_step=0.0, offspring_step=1.0)
-# The served highway model (issue 34): highway-v8's actor and the demo's gather critic, trained on
-# highway-env episodes' fine inputs (train_critic --config highway --data highway).
-HIGHWAY = dataclasses.replace(HIGHWAY_COARSE, d_image=32 + 12 * 64, critic=DEMO_CRITIC)
+# shapes, format 2's loop (its closed-loop evaluation ran on it).
+HIGHWAY = dataclasses.replace(DEMO_COARSE, name="highway", elite_step=0.0, offspring_step=1.0)
+# Tried, not shipped (issue 34; models/eval/README.md): the highway model's actor with the demo's
+# gather critic trained on highway-env episodes' fine inputs (train_critic --config highway-gather).
+HIGHWAY_GATHER = dataclasses.replace(HIGHWAY, d_image=32 + 12 * 64, critic=DEMO_CRITIC)
 # tiny's sizes with format 3's steps (README §6 step 2), distinct so a swap of the two shows.
 STEPPED = dataclasses.replace(TINY, name="stepped", elite_step=0.25, offspring_step=0.5)
 # tiny's sizes with the gather critic (format 4, README §5b) and the steps: the last 12 of the
@@ -271,7 +271,6 @@ GATHERED = dataclasses.replace(STEPPED, name="gathered", critic={
     "raster": {"channels": 3, "rows": 10, "cols": 4, "patch": [2, 2], "feature_offset": 8,
                "origin": [0.0, -12.0], "cell": 4.0},
     "points": [[0.0, 0.0], [2.45, 1.0], [-2.45, -1.0], [8.0, 0.0]]})
-CONFIGS = {"tiny": TINY, "paper": PAPER, "demo": DEMO, "demo-coarse": DEMO_COARSE, "highway": HIGHWAY,
-           "highway-coarse": HIGHWAY_COARSE, "stepped": STEPPED,
+CONFIGS = {"tiny": TINY, "paper": PAPER, "demo": DEMO, "demo-coarse": DEMO_COARSE, "highway": HIGHWAY, "stepped": STEPPED,
            "gathered": GATHERED}
 RANDOM_CONFIGS = ("tiny", "paper", "stepped", "gathered")   # seeded random weights (make_models) and golden vectors

@@ -26,7 +26,7 @@ import torch
 from evadrive.contract import export
 from evadrive.world import scorer
 from evadrive.contract.actor import Actor
-from evadrive.contract.config import CONFIGS, PRESETS
+from evadrive.contract.config import CONFIGS, HIGHWAY_GATHER, PRESETS
 from evadrive.contract.critic import Critic
 from evadrive.evaluate.scores import _auc
 from evadrive.contract.planner import Request, critic_scene, plan
@@ -206,7 +206,8 @@ def plot(rows, path: Path):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--config", choices=("demo", "highway"), default="demo", help="the gather model made")
+    ap.add_argument("--config", choices=("demo", "highway-gather"), default="demo",
+                    help="the gather model made (highway-gather: tried, not shipped; models/eval/README.md)")
     ap.add_argument("--data", choices=("world", "highway"), default="world",
                     help="training scenes: the synthetic world, or highway-env episodes (fine inputs)")
     ap.add_argument("--headway-ttc", action="store_true",
@@ -228,7 +229,7 @@ def main(argv=None):
     torch.set_num_threads(a.threads)
     t0 = time.time()
     log = lambda m: print(f"[{time.time() - t0:7.1f}s] {m}", flush=True)  # noqa: E731
-    cfg = CONFIGS[a.config]
+    cfg = CONFIGS["demo"] if a.config == "demo" else HIGHWAY_GATHER
     cfg = dataclasses.replace(cfg, elite_step=cfg.elite_step if a.elite_step is None else a.elite_step,
                               offspring_step=cfg.offspring_step if a.offspring_step is None else a.offspring_step)
     coarse_actor, pooled, _ = export.load(a.init)

@@ -45,15 +45,14 @@ from evadrive.contract import export
 from evadrive.highway import select as highway_select
 from evadrive.train import reproducible
 from evadrive.train import apo as train
-from evadrive.train import critic as train_critic
 from evadrive.train import data
 
 ROOT = Path(__file__).resolve().parents[2]
-RECIPE = ["--config", "highway-coarse", "--data", "highway", "--train", "6000", "--val", "200",
+RECIPE = ["--config", "highway", "--data", "highway", "--train", "6000", "--val", "200",
           "--steps", "150", "--batch", "32", "--threads", "1", "--workers", "2",
           "--epochs", "20", "--cycle", "5", "--lr", "1e-3", "--seed", "2", "--refit-vocabulary",
           "--refine-step", "0.5", "--refine-weight", "1.0"]
-COMMON = ["--config", "highway-coarse", "--data", "highway", "--train", "6000", "--val", "200",
+COMMON = ["--config", "highway", "--data", "highway", "--train", "6000", "--val", "200",
           "--steps", "150", "--batch", "32", "--threads", "1", "--workers", "2", "--lr", "5e-4",
           "--seed", "3", "--refine-step", "0.5", "--caution-floor", "0.25", "--dagger-scenes", "1500"]
 STAGE2 = ["--epochs", "10", "--cycle", "5", "--refine-weight", "1.0"]
@@ -71,9 +70,6 @@ NEAR = ["--near-speed-weight", "8"]
 # and a last critic cycle whose BCE weighs the rare NC and TTC failures 4x (`--safety-weight`)
 SAFETY = LANE + ["--critic-only", "--epochs", "3"]
 STAGE6 = SAFETY + ["--safety-weight", "4", "--seed", "5"]
-# the served model (issue 34): the chain's coarse model (highway-v8) with a gather critic trained
-# on highway-env episodes' fine inputs, its TTC labels with the headway term as stage 7's
-GATHER = ["--config", "highway", "--data", "highway", "--train", "3000", "--val", "400", "--headway-ttc"]
 
 
 def stage7(safety_weight: float = 4.0) -> list:
@@ -117,12 +113,7 @@ def main(argv=None):
                 shutil.copy(Path(tmp) / "highway_log.csv", a.log_dir / log)
             if curve:
                 shutil.copy(Path(tmp) / "highway_curve.png", a.log_dir / log.replace("_log.csv", "_curve.png"))
-        served, a.out = a.out, Path(tmp) / "highway-coarse"      # the chain makes the coarse model (v8)
         selection = fast(stage, a, Path(tmp)) if a.recipe == "fast" else v6(stage, a, Path(tmp))
-        t = time.time()          # then the gather critic on its actor, as the demo's stage 4 (issue 34)
-        train_critic.main(GATHER + ["--init", str(a.out), "--out", str(served), "--cache", str(a.cache),
-                                    "--log-dir", str(a.log_dir)])
-        seconds.append(round(time.time() - t, 1))
     total = time.time() - t0
     (a.log_dir / "highway_run.json").write_text(json.dumps(run_record(a.recipe, total, seconds, selection), indent=1) + "\n")
     print(f"train_highway ({a.recipe}): {total:.0f} s")
