@@ -13,7 +13,7 @@ fine-tuned (train.critic.fit) on every round's candidates of the loop the new ac
 
 Tried first and dropped: the critic's own gradient (max E[wbar . r] through the frozen gather
 critic, in a trust region): the critic's reward rose and the true K = 2 - K = 1 did not
-(models/eval/README.md, item 21).
+(models/eval/README.md, issue 34; evadrive/train/README.md, stage 5).
 
     python -m evadrive.train_generator --init models/previous/demo-v5 --out models/demo   # ~27 min, 2 cores
 """

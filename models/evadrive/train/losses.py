@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 
 from evadrive.contract import pareto
-from evadrive.contract.planner import critic_scene
 from evadrive.world import expert
 from evadrive.world import scorer
 from evadrive.world.world import DT
@@ -17,10 +16,8 @@ W = {"traj": 1.0, "heading": 5.0, "y1": 0.5, "cls": 0.1, "div": 0.05, "adv": 0.1
 LIST_T = 0.05          # ListNet temperature on wbar . r (rewards in [0, 1])
 
 
-def rollout(actor, critic, cache, vocab, rounds: int, M: int, gen, seeds, w, inputs=None, detach=False):
-    """Rounds of README §6 (the manifest's loop, elitist or paper) with torch noise; inputs
-    (ego, history, image features) are what a gather critic (README §5b) reads beside A_hat;
-    detach: a round's anchors and elites carry no gradient back into the round before.
+def rollout(actor, critic, cache, vocab, rounds: int, M: int, gen, seeds, w):
+    """Rounds of README §6 (the manifest's loop, elitist or paper) with torch noise.
 
     Returns [(Y1, T_pred, A_hat, r, anchors, eps, new)] per round; `new` [B, N] marks the slots
     the network refined this round (False for the elites carried in from the previous round).
@@ -42,11 +39,10 @@ def rollout(actor, critic, cache, vocab, rounds: int, M: int, gen, seeds, w, inp
             src, keep = carry
             new = ~keep
             m = keep[..., None, None]
-            prev = [x.detach() if detach else x for x in out[-1][:3]]
-            y1 = torch.where(m, prev[0][ar, src], y1)
-            traj = torch.where(m, prev[1][ar, src], traj)
-            a_hat = torch.where(m, prev[2][ar, src], a_hat)
-        r = critic(a_hat, cache.wbar, None if inputs is None else critic_scene(actor, traj, inputs))
+            y1 = torch.where(m, out[-1][0][ar, src], y1)
+            traj = torch.where(m, out[-1][1][ar, src], traj)
+            a_hat = torch.where(m, out[-1][2][ar, src], a_hat)
+        r = critic(a_hat, cache.wbar)
         out.append((y1, traj, a_hat, r, anchors, eps, new))
         if t < rounds - 1:
             rn = r.detach().double().numpy()
@@ -65,7 +61,7 @@ def rollout(actor, critic, cache, vocab, rounds: int, M: int, gen, seeds, w, inp
                 else:
                     idx[b] = g[np.arange(N) % M]                  # slot n takes g[n mod M]
             carry = (torch.from_numpy(src), torch.from_numpy(keep)) if elitist else None
-            anchors = torch.gather(traj.detach() if detach else traj, 1, torch.from_numpy(idx)[:, :, None, None].expand(B, N, P, 3))
+            anchors = torch.gather(traj, 1, torch.from_numpy(idx)[:, :, None, None].expand(B, N, P, 3))
     return out
 
 
