@@ -19,8 +19,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         out.join("descriptor.bin"),
         prost::Message::encode_to_vec(&fds),
     )?;
+    // The large payloads as `Bytes`: decoded as slices of the received buffer, not copied.
     tonic_prost_build::configure()
         .build_client(true)
+        .bytes(".evadrive.v1.ImageFeatures.data")
+        .bytes(".inference.ModelInferRequest.raw_input_contents")
         .compile_fds(fds)?;
 
     // The Foxglove schemas the recorder writes (messages only, no services).

@@ -23,7 +23,7 @@ pub fn scene(
             tokens: tokens as u32,
             channels: channels as u32,
             dtype: pb::Dtype::F32 as i32,
-            data: f32_le_bytes(image),
+            data: f32_le_bytes(image).into(),
         }),
     }
 }

@@ -2,6 +2,10 @@
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
+/// `--http2-max-frame-bytes`'s default, 1 MiB: a paper-size scene (0.5 MiB) crosses in one
+/// frame instead of 32 (server/BENCH.md: 0.1-0.4 ms less per call on loopback).
+pub const DEFAULT_HTTP2_MAX_FRAME_BYTES: u32 = 1 << 20;
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum BackendChoice {
     /// A hardware GPU adapter when there is one, else the CPU.
@@ -144,7 +148,7 @@ pub struct Args {
     pub max_concurrent_streams: u32,
     /// Largest HTTP/2 frame the server accepts (SETTINGS_MAX_FRAME_SIZE, 16 KiB to 16 MiB - 1):
     /// a scene's features (0.5 MiB at the paper size) cross in this many bytes a frame.
-    #[arg(long, env = "EVADRIVE_HTTP2_MAX_FRAME_BYTES", default_value_t = 16384,
+    #[arg(long, env = "EVADRIVE_HTTP2_MAX_FRAME_BYTES", default_value_t = DEFAULT_HTTP2_MAX_FRAME_BYTES,
           value_parser = clap::value_parser!(u32).range(16384..16_777_216))]
     pub http2_max_frame_bytes: u32,
     /// Seconds the wgpu backend waits for the device to finish one batch (one submission)

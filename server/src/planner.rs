@@ -165,6 +165,9 @@ impl PlannerService {
             }
         };
         let (id, all) = (req.request_id.clone(), req.return_candidates);
+        // What the answer echoes, taken now so the scene (0.5 MiB at the paper size) moves
+        // into the queue instead of being copied.
+        let resolved = Resolved::from(scene.request());
         let origin = if self.core.recorder.is_some() {
             Origin::Native(req)
         } else {
@@ -172,20 +175,13 @@ impl PlannerService {
         };
         let mut served = self
             .core
-            .plan_traced(
-                API,
-                &dims,
-                vec![scene.clone()],
-                timeout,
-                origin,
-                span.as_deref(),
-            )
+            .plan_traced(API, &dims, vec![scene], timeout, origin, span.as_deref())
             .await?;
         if let Some(s) = span {
             s.begin_encode();
         }
         let d = served.answers.pop().expect("one scene, one answer");
-        response(&served.dims, id, Resolved::from(scene.request()), d, all)
+        response(&served.dims, id, resolved, d, all)
     }
 }
 

@@ -72,7 +72,7 @@ prop_compose! {
             scene: Some(pb::Scene {
                 ego_status: ego,
                 history,
-                image_features: Some(pb::ImageFeatures { tokens, channels, dtype, data }),
+                image_features: Some(pb::ImageFeatures { tokens, channels, dtype, data: data.into() }),
             }),
             preference: Some(pb::Preference { kind: Some(kind) }),
             iterations,
@@ -153,7 +153,7 @@ proptest! {
         let req = kv::ModelInferRequest {
             model_name: model,
             inputs,
-            raw_input_contents: if raw { contents } else { Vec::new() },
+            raw_input_contents: if raw { contents.into_iter().map(Into::into).collect() } else { Vec::new() },
             ..Default::default()
         };
         let _ = kserve::scenes(dims(), &req);
@@ -183,7 +183,7 @@ proptest! {
         let req = kv::ModelInferRequest {
             model_name: "evadrive".into(),
             inputs,
-            raw_input_contents: contents,
+            raw_input_contents: contents.into_iter().map(Into::into).collect(),
             ..Default::default()
         };
         let mut header = Vec::new();
@@ -206,7 +206,7 @@ proptest! {
         body.extend_from_slice(&binary);
         let grpc = kserve::scenes(dims(), &req).map_err(|e| e.to_string());
         let http = kserve_http::scenes(dims(), &headers, &body).map_err(|e| e.to_string());
-        if binary.len() == req.raw_input_contents.iter().map(Vec::len).sum::<usize>() {
+        if binary.len() == req.raw_input_contents.iter().map(|c| c.len()).sum::<usize>() {
             prop_assert_eq!(grpc, http);
         } else {
             // Typed data is refused in other words than raw bytes; what passes is the same.

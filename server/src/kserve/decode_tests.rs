@@ -42,7 +42,10 @@ fn raw_request(b: usize) -> kv::ModelInferRequest {
             (0..b)
                 .flat_map(|i| (100 + i as u64).to_le_bytes())
                 .collect(),
-        ],
+        ]
+        .into_iter()
+        .map(Into::into)
+        .collect(),
         ..Default::default()
     }
 }
@@ -149,12 +152,13 @@ fn each_bad_input_is_named() {
         (
             "inputs[image_features]",
             Box::new(|r| {
-                r.raw_input_contents[2].pop();
+                let c = &mut r.raw_input_contents[2];
+                c.truncate(c.len() - 1);
             }),
         ),
         (
             "inputs[ego_status]",
-            Box::new(|r| r.raw_input_contents[0][0..4].copy_from_slice(&f32::NAN.to_le_bytes())),
+            Box::new(|r| patch(&mut r.raw_input_contents[0], 0, &f32::NAN.to_le_bytes())),
         ),
         (
             "inputs[iterations]",
@@ -162,11 +166,11 @@ fn each_bad_input_is_named() {
         ),
         (
             "inputs[iterations][1]",
-            Box::new(|r| r.raw_input_contents[3][4..8].copy_from_slice(&9i32.to_le_bytes())),
+            Box::new(|r| patch(&mut r.raw_input_contents[3], 4, &9i32.to_le_bytes())),
         ),
         (
             "inputs[iterations]",
-            Box::new(|r| r.raw_input_contents[3][0..4].copy_from_slice(&(-1i32).to_le_bytes())),
+            Box::new(|r| patch(&mut r.raw_input_contents[3], 0, &(-1i32).to_le_bytes())),
         ),
         ("inputs[seed]", Box::new(|r| r.inputs[4].shape = vec![3])),
         (
@@ -192,9 +196,8 @@ fn a_bad_preference_names_its_scene() {
     let d = tiny();
     let mut r = raw_request(2);
     r.inputs.push(tensor("preference", "FP32", &[2, 5]));
-    r.raw_input_contents.push(f32_bytes([
-        0.2, 0.2, 0.2, 0.2, 0.2, 0.0, 0.0, 0.0, 0.0, 0.0,
-    ]));
+    r.raw_input_contents
+        .push(f32_bytes([0.2, 0.2, 0.2, 0.2, 0.2, 0.0, 0.0, 0.0, 0.0, 0.0]).into());
     assert_eq!(
         field_of(scenes(&d, &r).unwrap_err()),
         "inputs[preference][1]"
@@ -240,4 +243,11 @@ fn requested_outputs_must_be_known_and_distinct() {
     let mut long = out(&[]);
     long.id = "x".repeat(10_000);
     assert_eq!(field_of(check(&long).unwrap_err()), "id");
+}
+
+/// `c` with `with` written at byte `at` (raw contents are immutable `Bytes` on the wire type).
+fn patch(c: &mut prost::bytes::Bytes, at: usize, with: &[u8]) {
+    let mut v = c.to_vec();
+    v[at..at + with.len()].copy_from_slice(with);
+    *c = v.into();
 }

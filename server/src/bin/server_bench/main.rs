@@ -2,7 +2,12 @@
 //!
 //! `cargo run --release -p evadrive-server --bin server-bench -- --model models/paper`
 //! Prints a Markdown report (machine, engine-alone latency and best batch throughput, the
-//! server's unary latency at 1 caller and its throughput at 1, 8 and 32 callers).
+//! server's unary latency at 1 caller and its throughput at 1, 8 and 32 callers), and where
+//! the time outside the engine goes: the in-process steps, the request path without the
+//! engine (a request read whole and then refused), and the transport's floor on this machine
+//! (the same bytes over plain HTTP/2), each back to back and after idling for the engine's time.
+mod floor;
+
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -27,9 +32,12 @@ struct Args {
     /// Requests per concurrency level.
     #[arg(long, default_value_t = 96)]
     requests: usize,
-    /// More arguments for the server (e.g. `--server-arg=--http2-max-frame-bytes=1048576`).
+    /// More arguments for the server (e.g. `--server-arg=--http2-max-frame-bytes=16384`).
     #[arg(long)]
     server_arg: Vec<String>,
+    /// The floor's largest HTTP/2 frame (set it to the server's `--http2-max-frame-bytes`).
+    #[arg(long, default_value_t = evadrive_server::config::DEFAULT_HTTP2_MAX_FRAME_BYTES)]
+    floor_frame_bytes: u32,
 }
 
 fn scene(engine: &Engine, k: usize, seed: u64) -> ValidScene {
@@ -83,7 +91,7 @@ fn split(engine: &Engine, one: &ValidScene, resp: &pb::PlanResponse) -> Vec<(&'s
     let served = evadrive_server::engine_adapter::dims(engine, limits);
     let req =
         evadrive_server::wire::plan_request(one, m.n_image_tokens, m.d_image, String::new(), false);
-    let bytes = req.encode_to_vec();
+    let wire = prost::bytes::Bytes::from(req.encode_to_vec());
     let resp_bytes = resp.encode_to_vec();
     let reps = 200;
     vec![
@@ -101,9 +109,10 @@ fn split(engine: &Engine, one: &ValidScene, resp: &pb::PlanResponse) -> Vec<(&'s
             }),
         ),
         (
+            // From `Bytes`, as tonic hands it over: the features stay a slice of it.
             "server: decode the request (prost)",
             micros(reps, || {
-                black_box(pb::PlanRequest::decode(black_box(&bytes[..])).unwrap());
+                black_box(pb::PlanRequest::decode(black_box(wire.clone())).unwrap());
             }),
         ),
         (
@@ -222,9 +231,12 @@ async fn main() -> anyhow::Result<()> {
         false,
     );
     let first = client.clone().plan(req.clone()).await?.into_inner();
+    // Read whole, then refused: K out of range is checked after the features are decoded.
+    let mut refused = req.clone();
+    refused.iterations = 1000;
     // Engine alone and through the server, interleaved, so the machine's drift hits both alike.
-    let (mut alone, mut lat, mut queue, mut compute) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut alone, mut lat, mut queue, mut compute, mut beside) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for _ in 0..a.reps {
         let t = Instant::now();
         engine.plan(&one)?;
@@ -235,9 +247,49 @@ async fn main() -> anyhow::Result<()> {
         let timing = r.timing.unwrap_or_default();
         queue.push(timing.queue_ms);
         compute.push(timing.compute_ms);
+        beside.push(lat.last().unwrap() - timing.queue_ms - timing.compute_ms);
     }
     let (engine_ms, server_ms, queue_ms, compute_ms) =
         (median(alone), median(lat), median(queue), median(compute));
+    // Per call, so the engine's own jitter (a few % between calls) cancels.
+    let outside = median(beside);
+
+    // The request path without the engine, and the transport's floor, in pairs: back to back,
+    // and after idling for the engine's median (as a serial caller's next request meets it).
+    let body = {
+        use prost::Message;
+        let msg = refused.encode_to_vec();
+        let mut framed = vec![0u8; 5];
+        framed[1..5].copy_from_slice(&(msg.len() as u32).to_be_bytes());
+        framed.extend_from_slice(&msg);
+        axum::body::Bytes::from(framed)
+    };
+    let frame = a.floor_frame_bytes;
+    let mut plain = floor::Floor::start(body, frame).await?;
+    let idle = Duration::from_secs_f64(engine_ms / 1e3);
+    let mut path = [Vec::new(), Vec::new(), Vec::new(), Vec::new()];
+    for rep in 0..=a.reps {
+        for (cold, pause) in [(0, Duration::ZERO), (2, idle)] {
+            let (mut caller, request) = (client.clone(), refused.clone());
+            floor::idle(pause);
+            let t = Instant::now();
+            let r = caller.plan(request).await;
+            let refused_ms = t.elapsed().as_secs_f64() * 1e3;
+            anyhow::ensure!(
+                r.as_ref()
+                    .is_err_and(|s| s.code() == tonic::Code::InvalidArgument),
+                "K = 1000 was not refused: {r:?}"
+            );
+            floor::idle(pause);
+            let floor_ms = plain.round_trip().await?;
+            if rep > 0 {
+                path[cold].push(refused_ms);
+                path[cold + 1].push(floor_ms);
+            }
+        }
+    }
+    let [warm_refused, warm_floor, cold_refused, cold_floor] = path.map(median);
+
     let mut rows = Vec::new();
     for callers in [1usize, 8, 32] {
         let per = a.requests.div_ceil(callers);
@@ -286,9 +338,8 @@ async fn main() -> anyhow::Result<()> {
         100.0 * (server_ms / engine_ms - 1.0)
     );
     println!("| of which: queue wait / engine batch (server-reported), median ms | {queue_ms:.2} / {compute_ms:.2} | |");
-    let outside = server_ms - compute_ms - queue_ms;
     println!(
-        "| of which outside the engine batch and queue (client included), median ms | {outside:.2} | {:.2}% of engine alone |",
+        "| of which outside the engine batch and queue (client included), median over calls, ms | {outside:.2} | {:.2}% of engine alone |",
         100.0 * outside / engine_ms
     );
     let mut counted = 0.0;
@@ -303,6 +354,31 @@ async fn main() -> anyhow::Result<()> {
         "| split: the rest (transport, hand-offs, response build), ms | {:.2} | {:.2}% |",
         outside - counted,
         100.0 * (outside - counted) / engine_ms
+    );
+    let pct = |ms: f64| format!("{:.2}%", 100.0 * ms / engine_ms);
+    for (what, ms) in [
+        (
+            "the request path without the engine (read whole, then refused), back to back",
+            warm_refused,
+        ),
+        (
+            "its floor: the same bytes over plain HTTP/2 (hyper, no gRPC), back to back",
+            warm_floor,
+        ),
+        (
+            "the request path without the engine, after idling the engine's time",
+            cold_refused,
+        ),
+        ("its floor, after idling the engine's time", cold_floor),
+    ] {
+        println!("| {what}, median ms | {ms:.2} | {} |", pct(ms));
+    }
+    println!(
+        "| of which the server's gRPC stack adds (back to back / after idling), ms | {:.2} / {:.2} | {} / {} |",
+        warm_refused - warm_floor,
+        cold_refused - cold_floor,
+        pct(warm_refused - warm_floor),
+        pct(cold_refused - cold_floor)
     );
     println!(
         "| engine best batch throughput (batch {}), scenes/s | {:.1} | 1.00 |",
