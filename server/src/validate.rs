@@ -96,8 +96,16 @@ pub fn decode_floats(
     // Written in place into one allocation (features are up to 0.5 MiB a scene).
     let mut v = vec![0.0f32; count];
     if dtype_f16 {
-        for (x, b) in v.iter_mut().zip(data.chunks_exact(2)) {
-            *x = half::f16::from_le_bytes([b[0], b[1]]).to_f32();
+        // Blocks through half's slice conversion (F16C where the CPU has it, detected at run
+        // time): one value at a time is ten times slower than the f32 path.
+        use half::slice::HalfFloatSliceExt;
+        let mut block = [half::f16::ZERO; 1024];
+        for (out, bytes) in v.chunks_mut(1024).zip(data.chunks(2048)) {
+            let halves = &mut block[..out.len()];
+            for (h, b) in halves.iter_mut().zip(bytes.chunks_exact(2)) {
+                *h = half::f16::from_le_bytes([b[0], b[1]]);
+            }
+            halves.convert_to_f32_slice(out);
         }
     } else {
         for (x, b) in v.iter_mut().zip(data.chunks_exact(4)) {

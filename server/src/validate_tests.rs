@@ -175,4 +175,17 @@ fn f16_and_f32_bytes_decode_and_wrong_lengths_fail() {
     assert!(decode_floats("x", false, &h, 2).is_err());
     let inf = half::f16::INFINITY.to_le_bytes();
     assert!(decode_floats("x", true, &inf, 1).is_err());
+    // Across the 1024-value blocks and a partial last one: every finite f16 value, as the
+    // scalar conversion gives it.
+    let all: Vec<half::f16> = (0..=u16::MAX)
+        .map(half::f16::from_bits)
+        .filter(|h| h.is_finite())
+        .collect();
+    let bytes: Vec<u8> = all.iter().flat_map(|h| h.to_le_bytes()).collect();
+    let got = decode_floats("x", true, &bytes, all.len()).unwrap();
+    let want: Vec<f32> = all.iter().map(|h| h.to_f32()).collect();
+    assert_eq!(
+        got.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+        want.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+    );
 }

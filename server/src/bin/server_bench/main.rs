@@ -35,6 +35,9 @@ struct Args {
     /// More arguments for the server (e.g. `--server-arg=--http2-max-frame-bytes=16384`).
     #[arg(long)]
     server_arg: Vec<String>,
+    /// Send the image features as f16 (`DTYPE_F16`), half the bytes.
+    #[arg(long)]
+    f16: bool,
     /// The floor's largest HTTP/2 frame (set it to the server's `--http2-max-frame-bytes`).
     #[arg(long, default_value_t = evadrive_server::config::DEFAULT_HTTP2_MAX_FRAME_BYTES)]
     floor_frame_bytes: u32,
@@ -50,8 +53,9 @@ fn scene(engine: &Engine, k: usize, seed: u64) -> ValidScene {
         history: (0..m.n_history)
             .flat_map(|i| [4.0 * (i as f32 + 1.0 - m.n_history as f32), 0.0, 0.0])
             .collect(),
+        // Values an f16 holds exactly, so `--f16` plans the same scene.
         image_features: (0..m.n_image_tokens * m.d_image)
-            .map(|i| ((i * 7919) % 23) as f32 / 23.0)
+            .map(|i| half::f16::from_f32(((i * 7919) % 23) as f32 / 23.0).to_f32())
             .collect(),
         preference: [0.2; 5],
         iterations: k,
@@ -77,7 +81,12 @@ fn micros(reps: usize, mut f: impl FnMut()) -> f64 {
 
 /// The request path's work outside the engine, in process (median microseconds): what the
 /// client and the server each do to one request and its answer.
-fn split(engine: &Engine, one: &ValidScene, resp: &pb::PlanResponse) -> Vec<(&'static str, f64)> {
+fn split(
+    engine: &Engine,
+    one: &ValidScene,
+    resp: &pb::PlanResponse,
+    f16: bool,
+) -> Vec<(&'static str, f64)> {
     use prost::Message;
     use std::hint::black_box;
     let m = engine.manifest();
@@ -89,8 +98,20 @@ fn split(engine: &Engine, one: &ValidScene, resp: &pb::PlanResponse) -> Vec<(&'s
         max_stream_inflight: 8,
     };
     let served = evadrive_server::engine_adapter::dims(engine, limits);
-    let req =
-        evadrive_server::wire::plan_request(one, m.n_image_tokens, m.d_image, String::new(), false);
+    let build = || {
+        let mut r = evadrive_server::wire::plan_request(
+            one,
+            m.n_image_tokens,
+            m.d_image,
+            String::new(),
+            false,
+        );
+        if f16 {
+            as_f16(&mut r);
+        }
+        r
+    };
+    let req = build();
     let wire = prost::bytes::Bytes::from(req.encode_to_vec());
     let resp_bytes = resp.encode_to_vec();
     let reps = 200;
@@ -98,14 +119,7 @@ fn split(engine: &Engine, one: &ValidScene, resp: &pb::PlanResponse) -> Vec<(&'s
         (
             "client: build + encode the request",
             micros(reps, || {
-                let r = evadrive_server::wire::plan_request(
-                    one,
-                    m.n_image_tokens,
-                    m.d_image,
-                    String::new(),
-                    false,
-                );
-                black_box(r.encode_to_vec());
+                black_box(build().encode_to_vec());
             }),
         ),
         (
@@ -136,6 +150,30 @@ fn split(engine: &Engine, one: &ValidScene, resp: &pb::PlanResponse) -> Vec<(&'s
             }),
         ),
     ]
+}
+
+/// The request's image features sent as f16 (half the bytes; the scene's values are exact in
+/// f16, so the server plans what the engine alone plans).
+fn as_f16(req: &mut pb::PlanRequest) {
+    let img = req
+        .scene
+        .as_mut()
+        .and_then(|s| s.image_features.as_mut())
+        .expect("a scene with image features");
+    use half::slice::HalfFloatSliceExt;
+    let floats: Vec<f32> = img
+        .data
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    let mut halves = vec![half::f16::ZERO; floats.len()];
+    halves.convert_from_f32_slice(&floats);
+    img.data = halves
+        .iter()
+        .flat_map(|h| h.to_le_bytes())
+        .collect::<Vec<u8>>()
+        .into();
+    img.dtype = pb::Dtype::F16 as i32;
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -223,13 +261,16 @@ async fn main() -> anyhow::Result<()> {
         tokio::time::sleep(Duration::from_millis(50)).await;
     };
     let client = PlannerClient::new(channel).max_decoding_message_size(64 << 20);
-    let req = evadrive_server::wire::plan_request(
+    let mut req = evadrive_server::wire::plan_request(
         &one[0],
         m.n_image_tokens,
         m.d_image,
         String::new(),
         false,
     );
+    if a.f16 {
+        as_f16(&mut req);
+    }
     let first = client.clone().plan(req.clone()).await?.into_inner();
     // Read whole, then refused: K out of range is checked after the features are decoded.
     let mut refused = req.clone();
@@ -314,9 +355,13 @@ async fn main() -> anyhow::Result<()> {
     }
     let _ = child.kill();
     let _ = child.wait();
-    let parts = split(&engine, &one[0], &first);
+    let parts = split(&engine, &one[0], &first, a.f16);
 
-    println!("# evadrive-server benchmark ({}, K = {k})\n", m.name);
+    let dtype = if a.f16 { "f16" } else { "f32" };
+    println!(
+        "# evadrive-server benchmark ({}, K = {k}, features sent as {dtype})\n",
+        m.name
+    );
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     let load: Vec<&str> = load.split_whitespace().take(3).collect();
     println!(
@@ -326,8 +371,9 @@ async fn main() -> anyhow::Result<()> {
         load.join(" ")
     );
     println!(
-        "Reproduce: `cargo run --release -p evadrive-server --bin server-bench -- --model {}`\n",
-        a.model.display()
+        "Reproduce: `cargo run --release -p evadrive-server --bin server-bench -- --model {}{}`\n",
+        a.model.display(),
+        if a.f16 { " --f16" } else { "" }
     );
     println!("| measure | value | ratio |");
     println!("|---|---|---|");
