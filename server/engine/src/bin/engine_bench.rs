@@ -172,8 +172,8 @@ Notes:
   3.3 M softmax exponentials per scene and round; layer norms; and the remainder tiles of faer's
   96-row micro-kernel on 256-wide outputs (256 = 96 + 96 + 64). Weights are stored transposed
   and shared keys transposed per request, so the layer products run without packing.
-- Variance: the 2 vCPUs are shared with other sessions' builds and load tests. During the day the
-  GEMM reference of a run ranged from 185 to 322 GFLOP/s, so compare numbers only within one run.
+- Variance: when other jobs share the 2 vCPUs, the GEMM reference of a run has ranged from 185
+  to 322 GFLOP/s in one day (412 quiet), so compare numbers only within one run.
   PyTorch's OpenMP threads suffer far more than rayon's work stealing when another process takes
   a core (batch 1, K = 1: 32 ms in a quiet moment earlier, much slower in a loaded one), so its
   K != 2 points, measured once, are pessimistic; the K = 2 points are the best of two runs.
@@ -401,7 +401,7 @@ fn main() {
         }
         md.push_str(&format!(
             "Load average (1, 5, 15 min) before / after the Rust run: {load_before} / {load_after}. \
-             The machine is shared with other sessions' builds and load tests, so times are the fastest repetition over two sweeps (Rust; GEMM rates the best of the sweeps) and the fastest `ms_min` over the PyTorch runs (PyTorch ran before and, for K = 2, again after the Rust run).\n\n"
+             Times are the fastest repetition over two sweeps (Rust; GEMM rates the best of the sweeps) and the fastest `ms_min` over the PyTorch runs (PyTorch ran before and, for K = 2, again after the Rust run), which keeps another process's burst out of them; the load averages say how quiet the machine was.\n\n"
         ));
         md.push_str(&format!(
             "FLOPs per scene (what the engine executes, multiply-add = 2): {:.3} GFLOP once per request + \
