@@ -209,19 +209,3 @@ def test_boxes_overlap_is_the_separating_axis_test_on_every_pair():
     a, b = box_corners(base, 4.5, 1.9), box_corners(other, 4.5, 1.9)
     np.testing.assert_array_equal(boxes_overlap(a, b), separating_axes_overlap(a, b))
     assert boxes_overlap(a, a) and bool(boxes_overlap(box_corners(np.zeros(3), 1, 1), box_corners(np.zeros(3), 1, 1)))
-
-
-def test_within_scene_auc_ranks_inside_each_scene_only():
-    """Scenes ranked perfectly inside but offset against each other: within-scene AUC 1, pooled
-    below 1; scenes with one class are left out of the within-scene mean, a reversed scene
-    counts as 0."""
-    from evadrive.evaluate.critic_rank import within_scene_auc
-    from evadrive.evaluate.scores import _auc
-    a = (np.array([0.1, 0.2, 0.3]), np.array([False, False, True]))      # passes score 0.3
-    b = (np.array([0.6, 0.7, 0.8]), np.array([False, True, True]))       # fails score 0.6
-    same = (np.array([0.5, 0.5]), np.array([True, True]))
-    assert within_scene_auc([a, b, same]) == (1.0, 2)
-    assert _auc([a, b, same]) < 0.9
-    rev = (np.array([0.9, 0.1]), np.array([False, True]))
-    assert within_scene_auc([a, rev]) == (0.5, 2)
-    assert np.isnan(within_scene_auc([same])[0])

@@ -3,7 +3,7 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 
 /// `--http2-max-frame-bytes`'s default, 1 MiB: a paper-size scene (0.5 MiB) crosses in one
-/// frame instead of 32 (server/BENCH.md: 0.1-0.4 ms less per call on loopback).
+/// frame instead of 32 (server/BENCH.md has the paired runs behind it).
 pub const DEFAULT_HTTP2_MAX_FRAME_BYTES: u32 = 1 << 20;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]

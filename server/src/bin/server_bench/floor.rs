@@ -2,7 +2,7 @@
 //! (hyper, in this process, the server's window and frame settings), answered at once, so
 //! server-bench can say how much of the request path is the platform's and how much the
 //! server's gRPC stack adds.
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use axum::body::Bytes;
 use http_body_util::{BodyExt, Full};
@@ -59,10 +59,4 @@ impl Floor {
         answer.into_body().collect().await?;
         Ok(t.elapsed().as_secs_f64() * 1e3)
     }
-}
-
-/// Sleeps `idle` on this thread, as a caller that waited for the engine would have: every
-/// thread of both processes goes idle, which on a VM costs wake-ups and cold caches.
-pub fn idle(idle: Duration) {
-    std::thread::sleep(idle);
 }

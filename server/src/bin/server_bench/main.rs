@@ -173,8 +173,9 @@ async fn main() -> anyhow::Result<()> {
         let t = Instant::now();
         engine.plan(&one)?;
         alone.push(t.elapsed().as_secs_f64() * 1e3);
+        let (mut caller, request) = (client.clone(), req.clone());
         let t = Instant::now();
-        let r = client.clone().plan(req.clone()).await?.into_inner();
+        let r = caller.plan(request).await?.into_inner();
         lat.push(t.elapsed().as_secs_f64() * 1e3);
         let timing = r.timing.unwrap_or_default();
         queue.push(timing.queue_ms);
@@ -200,10 +201,12 @@ async fn main() -> anyhow::Result<()> {
     let mut plain = floor::Floor::start(body, frame).await?;
     let idle = Duration::from_secs_f64(engine_ms / 1e3);
     let mut path = [Vec::new(), Vec::new(), Vec::new(), Vec::new()];
+    // The pause sleeps this thread, as a caller that waited for the engine would: every thread
+    // of both processes goes idle, which on a VM costs wake-ups and cold caches.
     for rep in 0..=a.reps {
         for (cold, pause) in [(0, Duration::ZERO), (2, idle)] {
             let (mut caller, request) = (client.clone(), refused.clone());
-            floor::idle(pause);
+            std::thread::sleep(pause);
             let t = Instant::now();
             let r = caller.plan(request).await;
             let refused_ms = t.elapsed().as_secs_f64() * 1e3;
@@ -212,7 +215,7 @@ async fn main() -> anyhow::Result<()> {
                     .is_err_and(|s| s.code() == tonic::Code::InvalidArgument),
                 "K = 1000 was not refused: {r:?}"
             );
-            floor::idle(pause);
+            std::thread::sleep(pause);
             let floor_ms = plain.round_trip().await?;
             if rep > 0 {
                 path[cold].push(refused_ms);
